@@ -41,8 +41,9 @@ def runs(
             val_fraction=0.3,
             variant={"variant": variant, "attention_dim": 16, "mlp_hidden": 32},
             # The synthetic world defines its safe speed at this fall probability; the learner is
-            # asked to recover that definition, so it uses the same budget.
-            loss={"loss": "default", "fall_risk_budget": SAFE_FALL_PROBABILITY},
+            # asked to recover that definition, so it uses the same budget. Its rows are independent
+            # draws (no passes), ~80 per terrain x payload cell in training: 48 neighbours stay in one.
+            loss={"loss": "default", "fall_risk_budget": SAFE_FALL_PROBABILITY, "neighbours": 48},
         )
         out[variant] = train(config, [task_dataset], tmp_path_factory.mktemp(variant), progress=False)
     return out

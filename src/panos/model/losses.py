@@ -49,20 +49,23 @@ class DefaultLossConfig(BaseModel):
     label: Literal["command", "odometry"] = "command"
     """Speed space of the safe-speed targets: the operator's command where the bag records it
     (what the regulator outputs), or odometry's ``v_applied`` (see ``command_space_speed``)."""
-    neighbours: int = Field(default=48, ge=2)
-    """Sequences that form a sequence's visual–payload context (k nearest neighbours)."""
+    neighbours: int = Field(default=512, ge=2)
+    """Sequences that form a sequence's visual–payload context (k nearest neighbours). Must span
+    many passes at different speeds (one pass is a few dozen sequences)."""
     risk_budget: float = Field(default=0.3, gt=0.0, lt=1.0)
     """A speed is admissible in a context when the mean risk of the context's passes at about that
-    speed stays below this, for the sensed risk (a weighted mean of normalised slip, tracking error
-    and effort spread) used when the data holds too few falls to calibrate it."""
-    fall_risk_budget: float = Field(default=0.05, gt=0.0, lt=1.0)
+    speed (and at every slower speed) stays below this, for the sensed risk (a weighted mean of
+    normalised slip, tracking error and effort spread) used when the data holds too few falls to
+    calibrate it."""
+    fall_risk_budget: float = Field(default=0.0125, gt=0.0, lt=1.0)
     """The same bound when the risk is calibrated on recorded falls, i.e. a probability of falling
-    within the horizon (2 s). Its scale differs from the sensed risk's: a 5 % chance per 2 s is
-    already a likely fall over a 6 m patch, so the budget is much tighter."""
-    speed_bandwidth: float = Field(default=0.1, gt=0.0)
-    """Half-width, m/s, of the speed window over which a context's risk is averaged."""
-    quantile: float = Field(default=0.9, gt=0.0, le=1.0)
-    """The target is this quantile of the admissible speeds ("the highest", robust to one outlier)."""
+    within the horizon (2 s). Its scale differs from the sensed risk's: 1.25 % per 2 s is already a
+    ~6 % chance of a fall over a 6 m patch at 0.6 m/s, so the budget is much tighter. Chosen on
+    held-out simulator seeds (docs/model.md), not on the benchmark's."""
+    speed_bin: float = Field(default=0.1, gt=0.0)
+    """Width, m/s, of the speed bins of a context's risk-versus-speed curve."""
+    min_bin_count: int = Field(default=12, ge=1)
+    """Sequences a speed bin needs to count as evidence (about one second of driving)."""
     slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
     """With no admissible speed, the target is this fraction of the slowest speed driven there."""
     weight_floor: float = Field(default=0.25, ge=0.0, le=1.0)

@@ -9,17 +9,23 @@ learn to echo it. Instead every sequence gets the safe speed of its context:
 1. Context = the sequence's pooled visual tokens (mean and std over tokens, standardised, first
    ``context_dims`` principal components) plus, when the bags are tagged, the payload (training
    metadata only; at run time the head must read the payload from proprioception).
-2. Its ``neighbours`` nearest sequences in that space are the context's evidence.
-3. The context's risk at a speed is the mean risk of its passes within ``±speed_bandwidth`` of
-   it (an empirical risk-versus-speed curve); speeds whose risk stays within the budget are
-   admissible (``fall_risk_budget`` when the risk is a fall probability calibrated on recorded
-   falls, ``risk_budget`` for the uncalibrated sensed risk: the two scales differ), and the
-   target is the ``quantile`` (0.9: "the highest") of the admissible speeds. When no speed was
-   safe there, the target is ``slow_factor`` × the slowest speed driven.
+2. Its ``neighbours`` nearest sequences in that space are the context's evidence. There must be
+   many more of them than one pass holds (a pass at 10 Hz is 20–60 sequences of one speed), or the
+   "context" is a single pass and its curve has one point.
+3. The context's risk-versus-speed curve: the neighbours' commanded speeds are binned
+   ``speed_bin`` wide and each bin's risk is the mean risk of its passes (bins with fewer than
+   ``min_bin_count`` sequences are no evidence either way).
+4. A speed is admissible when its bin *and every slower bin* stay within the budget
+   (``fall_risk_budget`` when the risk is a fall probability calibrated on recorded falls,
+   ``risk_budget`` for the uncalibrated sensed risk: the two scales differ). Risk does not fall
+   when the robot speeds up, so a slow bin over budget means the context is hard, and one quiet
+   fast bin (a lucky pass) is not evidence that driving fast there is safe.
+5. The target is the mean speed driven in the fastest admissible bin. When no bin is admissible,
+   it is ``slow_factor`` × the slowest speed driven there.
 
-On easy ground every pass is low risk and the target is near the fastest speed driven; on rough
-ground under payload the fast passes carry high risk (slip, tracking error, effort, falls), vote
-little and are discounted, so the target drops to what was held safely.
+On easy ground every bin is low risk and the target is near the fastest speed driven; on rough
+ground under payload the curve crosses the budget early and the target drops to what was held
+safely.
 """
 
 from __future__ import annotations
@@ -67,6 +73,35 @@ def knn_indices(points: np.ndarray, k: int, chunk: int = 2048) -> np.ndarray:
     return out
 
 
+def risk_curves(
+    speeds: np.ndarray, risks: np.ndarray, edges: np.ndarray, min_count: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean risk and mean speed per speed bin, per row of neighbour samples.
+
+    Args:
+        speeds: (N, K) neighbour speeds.
+        risks: (N, K) their risks.
+        edges: (B + 1,) increasing bin edges.
+        min_count: bins with fewer samples come out NaN.
+
+    Returns:
+        ``(risk, speed)``, each (N, B) float64, NaN where a bin holds too few samples.
+    """
+    n, k = speeds.shape
+    bins = len(edges) - 1
+    which = np.clip(np.searchsorted(edges, speeds, side="right") - 1, 0, bins - 1)
+    flat = (np.arange(n)[:, None] * bins + which).ravel()
+    count = np.bincount(flat, minlength=n * bins).reshape(n, bins)
+    risk_sum = np.bincount(flat, weights=risks.ravel(), minlength=n * bins).reshape(n, bins)
+    speed_sum = np.bincount(flat, weights=speeds.ravel(), minlength=n * bins).reshape(n, bins)
+    enough = count >= max(min_count, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (
+            np.where(enough, risk_sum / count, np.nan),
+            np.where(enough, speed_sum / count, np.nan),
+        )
+
+
 def safe_speed_targets(
     context: np.ndarray,
     v_applied: np.ndarray,
@@ -78,7 +113,7 @@ def safe_speed_targets(
 
     Args:
         context: (N, D) from :func:`context_embedding`.
-        v_applied: (N,) applied speed, m/s.
+        v_applied: (N,) the speed each sequence was driven at, m/s (the held command by default).
         risk: (N,) stability risk in [0, 1].
         config: loss settings.
         risk_is_probability: the risk is calibrated on recorded falls (``fall_risk_budget``
@@ -89,22 +124,21 @@ def safe_speed_targets(
     """
     v = np.asarray(v_applied, np.float64)
     r = np.clip(np.nan_to_num(np.asarray(risk, np.float64), nan=1.0), 0.0, 1.0)
+    if len(v) == 0:
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
     neighbours = knn_indices(context, config.neighbours)
     speeds = v[neighbours]  # (N, K)
-    risks = r[neighbours]
-    # Risk of driving at each neighbour's speed = mean risk of the context's passes within ±h.
-    near = np.abs(speeds[:, :, None] - speeds[:, None, :]) <= config.speed_bandwidth  # (N, K, K)
-    local_risk = (near * risks[:, None, :]).sum(axis=2) / near.sum(axis=2)
+    lo, hi = float(v.min()), float(v.max())
+    edges = lo + config.speed_bin * np.arange(int(np.floor((hi - lo) / config.speed_bin)) + 2)
+    # A context with fewer neighbours than bins still has a curve: scale the evidence threshold.
+    min_count = min(config.min_bin_count, max(1, speeds.shape[1] // (2 * (len(edges) - 1))))
+    bin_risk, bin_speed = risk_curves(speeds, r[neighbours], edges, min_count)
     budget = config.fall_risk_budget if risk_is_probability else config.risk_budget
-    admissible = local_risk <= budget
-    masked = np.where(admissible, speeds, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # rows with no admissible speed
-            target = np.nanquantile(masked, config.quantile, axis=1)
+    # Admissible = within budget, and so is every slower bin with evidence (empty bins are skipped).
+    over = np.nan_to_num(bin_risk, nan=0.0) > budget
+    admissible = np.isfinite(bin_risk) & (np.cumsum(over, axis=1) == 0)
+    fastest = np.where(admissible, bin_speed, -np.inf).max(axis=1)
     fallback = config.slow_factor * speeds.min(axis=1)
-    target = np.where(admissible.any(axis=1), target, fallback)
+    target = np.where(np.isfinite(fastest), fastest, fallback)
     weight = np.maximum(1.0 - r, config.weight_floor)
     return target.astype(np.float32), weight.astype(np.float32)
