@@ -41,19 +41,19 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
 
 def atomic_write_json(path: str | os.PathLike[str], obj: Any, indent: int = 2) -> Path:
     """Atomically write ``obj`` as JSON; NaN and infinities are written as null."""
-    return atomic_write_text(path, json.dumps(_json_safe(obj), indent=indent, sort_keys=False) + "\n")
+    return atomic_write_text(path, json.dumps(json_safe(obj), indent=indent, sort_keys=False) + "\n")
 
 
-def _json_safe(obj: Any) -> Any:
+def json_safe(obj: Any) -> Any:
     """Replace non-finite floats by None and numpy scalars/arrays by Python values."""
     if isinstance(obj, float):
         return obj if obj == obj and obj not in (float("inf"), float("-inf")) else None
     if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if hasattr(obj, "tolist"):  # numpy scalars and arrays
-        return _json_safe(obj.tolist())
+        return json_safe(obj.tolist())
     if isinstance(obj, Path):
         return str(obj)
     return obj

@@ -14,7 +14,7 @@ from typing import Annotated
 import typer
 from rich.console import Console
 
-from panos.config import _json_safe
+from panos.config import json_safe
 
 
 class PresetName(StrEnum):
@@ -56,9 +56,7 @@ def ingest_command(
         err(f"error: {exc}")
         raise typer.Exit(1) from None
     if json_out:
-        typer.echo(
-            json.dumps(_json_safe({"dataset": report.dataset, "bags": [vars(b) for b in report.bags]}))
-        )
+        typer.echo(json.dumps(json_safe({"dataset": report.dataset, "bags": [vars(b) for b in report.bags]})))
     else:
         for b in report.bags:
             status = "error" if b.error else "ok"
@@ -86,7 +84,7 @@ def inspect_command(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
     if json_out:
-        typer.echo(json.dumps(_json_safe(info)))
+        typer.echo(json.dumps(json_safe(info)))
     else:
         render(info, Console())
 

@@ -338,16 +338,9 @@ def json_roundtrip(obj: Any) -> Any:
     """``obj`` as it reads back from the atomic JSON writer (tuples → lists, non-finite → None)."""
     import json
 
-    def finite(x: Any) -> Any:
-        if isinstance(x, float) and not math.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {str(k): finite(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [finite(v) for v in x]
-        return x.tolist() if hasattr(x, "tolist") else x
+    from panos.config import json_safe
 
-    return json.loads(json.dumps(finite(obj), default=str))
+    return json.loads(json.dumps(json_safe(obj), default=str))
 
 
 class _ProfileRecorder:

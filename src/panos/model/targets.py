@@ -87,7 +87,7 @@ def risk_curves(
     Returns:
         ``(risk, speed)``, each (N, B) float64, NaN where a bin holds too few samples.
     """
-    n, k = speeds.shape
+    n = speeds.shape[0]
     bins = len(edges) - 1
     which = np.clip(np.searchsorted(edges, speeds, side="right") - 1, 0, bins - 1)
     flat = (np.arange(n)[:, None] * bins + which).ravel()
