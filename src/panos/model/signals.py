@@ -88,6 +88,13 @@ def tracking_error(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
         return np.maximum(command - applied, 0.0)
 
 
+def fell_within(time_to_fall_s: np.ndarray, horizon_s: float) -> np.ndarray:
+    """Bool (N,): a recorded fall follows within ``horizon_s`` (False where none is recorded)."""
+    ttf = np.asarray(time_to_fall_s, np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(ttf) & (ttf >= 0.0) & (ttf <= horizon_s)
+
+
 def fit_risk_scales(arrays: Mapping[str, np.ndarray], horizon_s: float = 2.0) -> RiskScales:
     """Fit :class:`RiskScales` on the given sequences (the training split).
 
@@ -122,8 +129,7 @@ def _fit_calibration(
     """Logistic regression of "fall within horizon" on the signals, weights projected to ≥ 0."""
     ttf = np.asarray(arrays["time_to_fall_s"], np.float64)
     keep = ~np.isnan(ttf)
-    with np.errstate(invalid="ignore"):
-        label = ((ttf >= 0.0) & (ttf <= horizon_s))[keep].astype(np.float64)
+    label = fell_within(ttf, horizon_s)[keep].astype(np.float64)
     if label.sum() < 5 or (1 - label).sum() < 5:
         return None
     parts = _normalised_signals(arrays, scales)
@@ -205,8 +211,7 @@ def stability_risk(
     risk = sensed_risk(arrays, scales or fit_risk_scales(arrays, horizon_s))
     if use_falls and "time_to_fall_s" in arrays:
         ttf = np.asarray(arrays["time_to_fall_s"], np.float64)
-        with np.errstate(invalid="ignore"):
-            near = np.isfinite(ttf) & (ttf >= 0.0) & (ttf <= horizon_s)
+        near = fell_within(ttf, horizon_s)
         fall_risk = 1.0 - 0.5 * np.clip(ttf, 0.0, horizon_s) / horizon_s
         risk = np.where(near, np.fmax(risk, fall_risk), risk)
     return risk
@@ -238,6 +243,4 @@ def fall_auc(score: np.ndarray, time_to_fall_s: np.ndarray, horizon_s: float = 2
     score = np.asarray(score, np.float64)
     ttf = np.asarray(time_to_fall_s, np.float64)
     keep = ~np.isnan(ttf) & np.isfinite(score)
-    with np.errstate(invalid="ignore"):
-        label = (ttf >= 0.0) & (ttf <= horizon_s)
-    return roc_auc(score[keep], label[keep])
+    return roc_auc(score[keep], fell_within(ttf, horizon_s)[keep])
