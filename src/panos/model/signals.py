@@ -123,6 +123,33 @@ def _normalised_signals(arrays: Mapping[str, np.ndarray], scales: RiskScales) ->
     }
 
 
+def fit_logistic(
+    x: np.ndarray, label: np.ndarray, monotone: int = 0, steps: int = 500, lr: float = 2.0
+) -> tuple[np.ndarray, float]:
+    """Logistic regression by (projected) gradient descent: a few features, convex objective.
+
+    Args:
+        x: (N, F) features, roughly unit scale.
+        label: (N,) 0/1.
+        monotone: the first ``monotone`` weights are kept ≥ 0 (more of that signal is never safer).
+        steps: gradient steps.
+        lr: step size.
+
+    Returns:
+        ``(weights, bias)``.
+    """
+    y = np.asarray(label, np.float64)
+    w = np.zeros(x.shape[1])
+    rate = float(np.clip(y.mean(), 1e-6, 1 - 1e-6))
+    b = float(np.log(rate / (1 - rate)))
+    for _ in range(steps):
+        g = 1.0 / (1.0 + np.exp(-(x @ w + b))) - y
+        w = w - lr * (x.T @ g) / len(g)
+        w[:monotone] = np.maximum(w[:monotone], 0.0)
+        b -= lr * float(g.mean())
+    return w, b
+
+
 def _fit_calibration(
     arrays: Mapping[str, np.ndarray], scales: RiskScales, horizon_s: float
 ) -> RiskCalibration | None:
@@ -137,13 +164,7 @@ def _fit_calibration(
     if not names:
         return None
     x = np.stack([np.nan_to_num(parts[k][keep], nan=0.0) for k in names], axis=1)
-    w = np.zeros(len(names))
-    b = float(np.log(label.mean() / (1 - label.mean())))
-    for _ in range(500):  # projected gradient descent: a handful of features, convex objective
-        p = 1.0 / (1.0 + np.exp(-(x @ w + b)))
-        g = p - label
-        w = np.maximum(w - 2.0 * (x.T @ g) / len(g), 0.0)
-        b -= 2.0 * float(g.mean())
+    w, b = fit_logistic(x, label, monotone=len(names))
     score = x @ w + b
     return RiskCalibration(
         weights={k: float(v) for k, v in zip(names, w, strict=True)},
