@@ -4,20 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from panos.model.signals import fell_within, fit_logistic
+from panos.model.signals import fell_within, fit_non_negative_logistic
 
 
-def test_fit_logistic_recovers_signs_and_keeps_monotone_weights_non_negative() -> None:
+def test_fit_non_negative_logistic_recovers_risky_signals_and_never_rewards_one() -> None:
     rng = np.random.default_rng(0)
     x = rng.uniform(0.0, 1.0, (4000, 3))
-    logit = -3.0 + 4.0 * x[:, 0] - 3.0 * x[:, 1] - 3.0 * x[:, 2]
+    logit = -3.0 + 4.0 * x[:, 0] + 2.0 * x[:, 1] - 3.0 * x[:, 2]
     label = rng.random(4000) < 1.0 / (1.0 + np.exp(-logit))
-    free, _ = fit_logistic(x, label, monotone=0)
-    assert free[0] > 1.0 and free[1] < -1.0 and free[2] < -1.0
-    constrained, _ = fit_logistic(x, label, monotone=2)
-    assert constrained[0] > 1.0
-    assert constrained[1] == 0.0  # a signal may never make a fall less likely
-    assert constrained[2] < -1.0  # past the monotone columns, weights are free
+    w, b = fit_non_negative_logistic(x, label)
+    assert w[0] > w[1] > 0.5  # the stronger signal weighs more
+    assert w[2] == 0.0  # a signal may never make a fall less likely
+    assert b < -1.0
 
 
 def test_fell_within_counts_only_recorded_falls_inside_the_horizon() -> None:

@@ -33,7 +33,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from panos.config import atomic_write_json, atomic_write_text, load_config, save_config
+from panos.config import atomic_write_json, atomic_write_text, json_safe, load_config, save_config
 from panos.eval import report as rp
 from panos.eval.metrics import mean_of
 
@@ -337,8 +337,6 @@ def finished_row(job: RunJob) -> dict[str, Any] | None:
 def json_roundtrip(obj: Any) -> Any:
     """``obj`` as it reads back from the atomic JSON writer (tuples → lists, non-finite → None)."""
     import json
-
-    from panos.config import json_safe
 
     return json.loads(json.dumps(json_safe(obj), default=str))
 

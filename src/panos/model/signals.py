@@ -123,15 +123,16 @@ def _normalised_signals(arrays: Mapping[str, np.ndarray], scales: RiskScales) ->
     }
 
 
-def fit_logistic(
-    x: np.ndarray, label: np.ndarray, monotone: int = 0, steps: int = 500, lr: float = 2.0
+def fit_non_negative_logistic(
+    x: np.ndarray, label: np.ndarray, steps: int = 500, lr: float = 2.0
 ) -> tuple[np.ndarray, float]:
-    """Logistic regression by (projected) gradient descent: a few features, convex objective.
+    """Logistic regression with every weight kept ≥ 0 (more of a signal is never safer).
+
+    Projected gradient descent: a handful of features, convex objective.
 
     Args:
         x: (N, F) features, roughly unit scale.
         label: (N,) 0/1.
-        monotone: the first ``monotone`` weights are kept ≥ 0 (more of that signal is never safer).
         steps: gradient steps.
         lr: step size.
 
@@ -144,8 +145,7 @@ def fit_logistic(
     b = float(np.log(rate / (1 - rate)))
     for _ in range(steps):
         g = 1.0 / (1.0 + np.exp(-(x @ w + b))) - y
-        w = w - lr * (x.T @ g) / len(g)
-        w[:monotone] = np.maximum(w[:monotone], 0.0)
+        w = np.maximum(w - lr * (x.T @ g) / len(g), 0.0)
         b -= lr * float(g.mean())
     return w, b
 
@@ -164,7 +164,7 @@ def _fit_calibration(
     if not names:
         return None
     x = np.stack([np.nan_to_num(parts[k][keep], nan=0.0) for k in names], axis=1)
-    w, b = fit_logistic(x, label, monotone=len(names))
+    w, b = fit_non_negative_logistic(x, label)
     score = x @ w + b
     return RiskCalibration(
         weights={k: float(v) for k, v in zip(names, w, strict=True)},
