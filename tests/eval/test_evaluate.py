@@ -10,7 +10,7 @@ import pytest
 
 import panos.sim.runner
 from panos.eval import evaluate as ev
-from panos.eval.metrics import IMU_NAMES
+from panos.metrics.stability import IMU_NAMES
 from panos.sim.controllers import ControlObservation, parse_controller
 from panos.sim.courses import get_course
 

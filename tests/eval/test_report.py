@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from panos.eval import report as rp
-from panos.eval.metrics import IMU_NAMES
+from panos.metrics.stability import IMU_NAMES
 
 PATCHES = ("concrete", "grass", "gravel", "pebble", "concrete2")
 SPEEDS = (0.3, 0.45, 0.6, 0.9, 1.2)

@@ -75,7 +75,4 @@ def evaluate_command(
 
 def register(app: typer.Typer) -> None:
     """Add this package's sub-commands to the main `panos` app."""
-    from panos.eval.compare import register_metrics
-
-    register_metrics(app)
     app.command("evaluate")(evaluate_command)

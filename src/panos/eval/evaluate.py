@@ -35,7 +35,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from panos.config import atomic_write_json, atomic_write_text, json_safe, load_config, save_config
 from panos.eval import report as rp
-from panos.eval.metrics import mean_of
+from panos.metrics.stability import mean_of
 
 # --------------------------------------------------------------------------------------------
 # Configuration

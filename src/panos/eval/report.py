@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from panos.config import atomic_write_bytes, atomic_write_text
-from panos.eval.metrics import IMU_NAMES, improvement, mean_of
+from panos.metrics.stability import IMU_NAMES, improvement, mean_of
 
 Row = dict[str, Any]
 

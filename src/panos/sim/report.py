@@ -1,6 +1,6 @@
 """Run bookkeeping and scoring: the trace of a run, its metrics, ``timeseries.csv`` and ``run.png``.
 
-Jerk and vibration cost come from :mod:`panos.eval.metrics` (the project's fixed definitions):
+Jerk and vibration cost come from :mod:`panos.metrics.stability` (the project's fixed definitions):
 jerk per IMU over its own timestamps, averaged over the run window, and vibration cost from the
 joint positions. The run window is from crossing x = 0 to crossing the course end (or the fall).
 """
@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from panos.config import atomic_write_bytes, atomic_write_text
-from panos.eval.metrics import IMU_NAMES, imu_jerk, mean_jerk, vibration_cost_cm
+from panos.metrics.stability import IMU_NAMES, imu_jerk, mean_jerk, vibration_cost_cm
 from panos.sim.courses import Course
 from panos.sim.world import IMU_SITES
 

@@ -1,11 +1,11 @@
-"""The paper's stability metrics (``panos.eval.metrics``)."""
+"""The paper's stability metrics (``panos.metrics.stability``)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from panos.eval import metrics
+from panos.metrics import stability as metrics
 
 
 def test_jerk_of_a_linear_ramp_and_uneven_sampling() -> None:

@@ -23,7 +23,7 @@ from typing import Annotated, Any
 
 import typer
 
-from panos.eval.metrics import IMU_NAMES, improvement, mean_jerk
+from panos.metrics.stability import IMU_NAMES, improvement, mean_jerk
 
 REQUIRED_COLUMNS: tuple[str, ...] = ("method", "payload_kg", *IMU_NAMES, "vibration_cost_cm")
 OUTPUT_KEYS: tuple[str, ...] = ("baseline", "payload_kg", "jerk_improvement", "vibration_improvement")
@@ -143,10 +143,3 @@ def compare_command(
             _pct(r["vibration_improvement"]),
         )
     Console().print(out)
-
-
-def register_metrics(app: typer.Typer) -> None:
-    """Add the ``metrics`` sub-group (with ``compare``) to ``app``."""
-    metrics = typer.Typer(help="Stability metrics (DESIGN §3).", no_args_is_help=True)
-    metrics.command("compare")(compare_command)
-    app.add_typer(metrics, name="metrics")

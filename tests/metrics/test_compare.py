@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from panos.cli import app
-from panos.eval.compare import OUTPUT_KEYS, CompareError, compare, read_table
+from panos.metrics.compare import OUTPUT_KEYS, CompareError, compare, read_table
 
 # Table I of the paper (mean jerk per IMU, m/s³, and vibration cost, cm); payload 15 lb = 6.8 kg.
 TABLE_I = """method,payload_kg,FR,FL,HR,HL,HC,vibration_cost_cm
