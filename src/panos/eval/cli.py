@@ -2,9 +2,25 @@
 
 from __future__ import annotations
 
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
+
+
+def _plain_progress(every_s: float = 10.0) -> Callable[[str, int, int], None]:
+    """A progress callback printing one plain line per stage change and at most every ``every_s``."""
+    last: dict[str, float] = {}
+
+    def progress(label: str, done: int, total: int) -> None:
+        now = time.monotonic()
+        if label not in last or done == total or now - last[label] >= every_s:
+            last[label] = now
+            print(f"{label}: {done}/{total}", file=sys.stderr, flush=True)
+
+    return progress
 
 
 def evaluate_command(
@@ -14,6 +30,11 @@ def evaluate_command(
     ),
     demo: bool = typer.Option(False, "--demo", help="Use the shipped small demo config."),
     jobs: int | None = typer.Option(None, "--jobs", min=1, help="Worker processes (default: every core)."),
+    executor: str = typer.Option("local", "--executor", help="Where runs go: local (process pool) or ray."),
+    address: str | None = typer.Option(
+        None, "--address", help="Ray cluster address for --executor ray (default: a local Ray instance)."
+    ),
+    plan: bool = typer.Option(False, "--plan", help="Print the run plan and its cost estimate; run nothing."),
 ) -> None:
     """Run every method on the same courses, payloads and seeds, and write the report.
 
@@ -21,44 +42,68 @@ def evaluate_command(
     train, inside OUT). Finished runs are never redone.
     """
     from rich.console import Console
-    from rich.markdown import Markdown
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TaskID,
-        TextColumn,
-        TimeElapsedColumn,
-    )
 
-    from panos.eval.evaluate import load_evaluate_config, run_evaluation
-    from panos.eval.report import headline_table, targets_markdown
+    from panos.eval.config import ConfigError
+    from panos.eval.evaluate import check_out_dir, estimate_cost, load_evaluate_config, run_evaluation
 
     console = Console(stderr=True)
+
+    def fail(message: str, code: int = 1) -> typer.Exit:
+        console.print(f"[red]error:[/red] {message}", highlight=False, markup=True)
+        return typer.Exit(code)
+
     if config is not None and demo:
-        console.print("[red]error:[/red] give --config or --demo, not both")
-        raise typer.Exit(2)
+        raise fail("give --config or --demo, not both", 2)
+    if executor not in ("local", "ray"):
+        raise fail(f"--executor {executor!r}: choose local or ray", 2)
+    if address is not None and executor != "ray":
+        raise fail("--address is for --executor ray", 2)
     try:
+        check_out_dir(out)
         cfg = load_evaluate_config(config, demo=demo)
-    except (OSError, ValueError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
-    bar = Progress(
-        TextColumn("{task.description:<22}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        console=console,
-    )
-    tasks: dict[str, TaskID] = {}
+    except (ConfigError, OSError) as exc:
+        raise fail(str(exc)) from exc
+    if plan:
+        est = estimate_cost(cfg, cores=jobs or cfg.jobs or 2)
+        print(f"{cfg.name}: {est['runs']} runs; core-seconds {est['core_s']}")
+        print(f"estimated wall time on {est['cores']} cores: {est['wall_min']:.0f} min")
+        return
+    if sys.stderr.isatty():
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TaskID,
+            TextColumn,
+            TimeElapsedColumn,
+        )
 
-    def progress(label: str, done: int, total: int) -> None:
-        if label not in tasks:
-            tasks[label] = bar.add_task(label, total=total)
-        bar.update(tasks[label], completed=done, total=total)
+        bar = Progress(
+            TextColumn("{task.description:<22}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+        )
+        tasks: dict[str, TaskID] = {}
 
-    with bar:
-        result = run_evaluation(cfg, out, jobs=jobs, progress=progress)
+        def progress(label: str, done: int, total: int) -> None:
+            if label not in tasks:
+                tasks[label] = bar.add_task(label, total=total)
+            bar.update(tasks[label], completed=done, total=total)
+
+        with bar:
+            result = run_evaluation(
+                cfg, out, jobs=jobs, progress=progress, executor=executor, address=address
+            )
+    else:
+        result = run_evaluation(
+            cfg, out, jobs=jobs, progress=_plain_progress(), executor=executor, address=address
+        )
+    from rich.markdown import Markdown
+
+    from panos.eval.tables import headline_table, targets_markdown
+
     out_console = Console()
     out_console.print(Markdown(headline_table(result.data)))
     out_console.print(Markdown(targets_markdown(result.data)))

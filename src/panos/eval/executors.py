@@ -1,0 +1,194 @@
+"""Executors: where the benchmark's jobs run.
+
+:class:`LocalExecutor` (the default) is a spawn-context process pool on this machine (inline for one
+job); :class:`RayExecutor` sends each job to a Ray cluster (``panos evaluate --executor ray
+[--address ADDR]``; a local Ray instance without an address). Both take the same picklable jobs
+and return their results; the evaluation sorts the rows, so ``results.json`` is the same whichever
+executor ran it. A failed job never throws the others away: failures are collected and the next
+call redoes them (finished runs are found on disk).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from typing import Any, Protocol
+
+#: ``(stage label, done, total)``.
+Progress = Callable[[str, int, int], None]
+
+
+class Executor(Protocol):
+    """Runs a function over jobs; a context manager that owns its workers."""
+
+    jobs: int
+    failures: list[str]
+
+    def __enter__(self) -> Executor: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        label: str,
+        progress: Progress | None,
+        strict: bool = True,
+    ) -> list[Any]:
+        """``fn`` over ``items``; with ``strict`` failures are raised once every item finished, else
+        kept in :attr:`failures` and the successful results returned."""
+        ...
+
+
+def _finish(errors: list[str], total: int, label: str, strict: bool, failures: list[str]) -> None:
+    if errors and strict:
+        raise RuntimeError(f"{len(errors)} of {total} {label} failed:\n" + "\n".join(errors[:10]))
+    failures += errors
+
+
+class LocalExecutor:
+    """A spawn-context process pool (or inline execution for ``jobs == 1``)."""
+
+    def __init__(self, jobs: int) -> None:
+        self.jobs = jobs
+        self._ex: ProcessPoolExecutor | None = None
+        self.failures: list[str] = []
+
+    def __enter__(self) -> LocalExecutor:
+        if self.jobs > 1:
+            self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._ex is not None:
+            self._ex.shutdown(wait=True, cancel_futures=True)
+
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        label: str,
+        progress: Progress | None,
+        strict: bool = True,
+    ) -> list[Any]:
+        """See :class:`Executor`."""
+        results: list[Any] = []
+        errors: list[str] = []
+        total = len(items)
+        if progress:
+            progress(label, 0, total)
+        if self._ex is None:
+            for k, item in enumerate(items):
+                try:
+                    results.append(fn(item))
+                except Exception as exc:
+                    errors.append(f"{item}: {type(exc).__name__}: {exc}")
+                if progress:
+                    progress(label, k + 1, total)
+        else:
+            owner: dict[Future[Any], Any] = {self._ex.submit(fn, it): it for it in items}
+            pending: set[Future[Any]] = set(owner)
+            done = 0
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    done += 1
+                    try:
+                        results.append(f.result())
+                    except Exception as exc:
+                        errors.append(f"{owner.get(f)}: {type(exc).__name__}: {exc}")
+                    if progress:
+                        progress(label, done, total)
+        _finish(errors, total, label, strict, self.failures)
+        return results
+
+
+class RayExecutor:
+    """Each job a Ray task of one CPU, on the cluster at ``address`` (a local instance when None).
+
+    Args:
+        jobs: CPUs of the local instance (ignored with an address: the cluster has its own).
+        address: a Ray cluster address (``ray://host:10001`` or ``host:6379``), or None.
+        shutdown: shut Ray down on exit when this executor started it.
+    """
+
+    def __init__(self, jobs: int | None = None, address: str | None = None, shutdown: bool = True) -> None:
+        self.jobs = jobs or 1
+        self.address = address
+        self.failures: list[str] = []
+        self._shutdown = shutdown
+        self._started = False
+
+    def __enter__(self) -> RayExecutor:
+        try:
+            import ray
+        except ImportError as exc:
+            raise RuntimeError("--executor ray needs Ray: pip install 'panos[ray]'") from exc
+        if not ray.is_initialized():
+            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+            if self.address:
+                kwargs["address"] = self.address
+            else:
+                kwargs["num_cpus"] = self.jobs
+            ray.init(**kwargs)
+            self._started = True
+        cpus = int(ray.cluster_resources().get("CPU", self.jobs))
+        self.jobs = max(1, cpus)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._started and self._shutdown:
+            import ray
+
+            ray.shutdown()
+
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        label: str,
+        progress: Progress | None,
+        strict: bool = True,
+    ) -> list[Any]:
+        """See :class:`Executor`."""
+        import ray
+
+        total = len(items)
+        if progress:
+            progress(label, 0, total)
+        remote = ray.remote(num_cpus=1, max_retries=0)(fn)
+        owner = {remote.remote(it): it for it in items}
+        pending = list(owner)
+        results: list[Any] = []
+        errors: list[str] = []
+        done = 0
+        while pending:
+            finished, pending = ray.wait(pending, num_returns=1)
+            for ref in finished:
+                done += 1
+                try:
+                    results.append(ray.get(ref))
+                except Exception as exc:
+                    cause = getattr(exc, "cause", None) or exc
+                    errors.append(f"{owner[ref]}: {type(cause).__name__}: {cause}")
+                if progress:
+                    progress(label, done, total)
+        _finish(errors, total, label, strict, self.failures)
+        return results
+
+
+def make_executor(kind: str, jobs: int, address: str | None = None) -> Executor:
+    """The executor named ``kind`` (``local`` or ``ray``).
+
+    Raises:
+        ValueError: another name.
+    """
+    if kind == "local":
+        if address:
+            raise ValueError("--address is for --executor ray")
+        return LocalExecutor(jobs)
+    if kind == "ray":
+        return RayExecutor(jobs, address)
+    raise ValueError(f"unknown executor {kind!r}; known: local, ray")
