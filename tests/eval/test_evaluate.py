@@ -7,12 +7,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 import panos.sim.runner
 from panos.eval import evaluate as ev
 from panos.metrics.stability import IMU_NAMES
 from panos.sim.controllers import ControlObservation, parse_controller
-from panos.sim.courses import get_course
+from panos.sim.courses import COURSES, get_course
 
 
 class FakeSim:
@@ -85,8 +86,11 @@ def test_parse_methods() -> None:
     careful = ev.parse_method("panos-careful", cfg)
     assert careful.training == "panos" and careful.caution == 0.9
     assert ev.parse_method("panos@0.5", cfg).caution == 0.5
+    extero = ev.parse_method("extero-only@0.75", cfg)
+    assert extero.training == "extero-only" and extero.caution == 0.75 and extero.family == "extero-only"
+    assert ev.parse_method("oracle-terrain-blind", cfg).kind == "oracle-terrain-blind"
     assert ev.parse_method("panos-paper", cfg).training == "panos-paper"
-    for bad in ("constant:x", "constant:-1", "panos@2", "vern", "globals"):
+    for bad in ("constant:x", "constant:-1", "panos@2", "vern", "globals", "oracle@0.5"):
         with pytest.raises(ValueError):
             ev.parse_method(bad, cfg)
 
@@ -99,14 +103,18 @@ def test_config_validation_and_shipped_configs() -> None:
     cfg = _config(sweep_speeds_mps=[0.3, 0.6])
     assert 1.0 in cfg.sweep_speeds_mps  # the nominal speed is always swept
     assert _config(collect={"payloads_kg": [0.0]}).unseen_payloads_kg == [3.0]
-    full = ev.load_evaluate_config()
     demo = ev.load_evaluate_config(demo=True)
-    assert len(full.seeds) >= 8 and full.unseen_payloads_kg
-    assert len(demo.seeds) < len(full.seeds)
-    for cfg in (full, demo):
-        names = {m.name for m in ev.resolve_methods(cfg)}
-        assert {"constant:1.0", "oracle", "oracle-terrain", "panos", "panos-careful", "panos-paper"} <= names
-        assert {"extero-only", "pca-vision"} <= names
+    assert demo.calibration_seeds and demo.targets
+    names = {m.name for m in ev.resolve_methods(demo)}
+    assert {
+        "constant:1.0",
+        "oracle",
+        "oracle-terrain",
+        "oracle-terrain-blind",
+        "panos",
+        "panos-careful",
+    } <= names
+    assert {"extero-only", "pca-vision", "panos-paper"} <= names
 
 
 def test_run_dir_layout(tmp_path: Path) -> None:
@@ -119,10 +127,13 @@ def test_run_evaluation_with_fake_sim_is_resumable(tmp_path: Path, fake_sim: Fak
     seen: list[tuple[str, int, int]] = []
     result = ev.run_evaluation(cfg, tmp_path, jobs=1, progress=lambda *a: seen.append(a))
     n_sweep = 3 * 2 * 2
-    assert len(fake_sim.calls) == n_sweep + 2 * 2  # sweep, then oracle-terrain per cell × seed
+    assert len(fake_sim.calls) == n_sweep + 2 * 2 * 2  # sweep, then oracle and oracle-terrain
     # With payload, odd seeds fall on pebble above 0.7: oracle = 0.6, terrain schedule slows there.
-    assert result.data.oracle_speeds[("test", 3.0)] == 0.6
-    assert result.data.schedules[("test", 3.0)] == [1.0, 1.0, 1.0, 0.6]
+    refs = result.data.references
+    assert not refs.calibrated  # no calibration seeds: picked from the evaluation sweep, and said so
+    assert refs.oracle[("test", 3.0)].speeds == [0.6] * 4
+    assert refs.terrain[("test", 3.0)].speeds == [1.0, 1.0, 1.0, 0.6]
+    assert refs.terrain[("test", 0.0)].speeds == [1.0] * 4
     assert "schedule:1,1,1,0.6" in fake_sim.calls
     for name in (
         "results.json",
@@ -130,10 +141,15 @@ def test_run_evaluation_with_fake_sim_is_resumable(tmp_path: Path, fake_sim: Fak
         "report.md",
         "targets.md",
         "pareto.png",
+        "hazard.png",
         "speed_profiles.png",
     ):
         assert (tmp_path / name).is_file(), name
-    runs = json.loads((tmp_path / "results.json").read_text())["runs"]
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert {"runs", "hazard", "comparisons", "versions", "references"} <= set(results)
+    assert results["versions"]["mujoco"] != "absent"
+    runs = results["runs"]
+    assert runs == sorted(runs, key=lambda r: (r["method"], r["course"], r["payload_kg"], r["seed"]))
     assert {r["method"] for r in runs} == {
         "constant:0.3",
         "constant:0.6",
@@ -146,6 +162,8 @@ def test_run_evaluation_with_fake_sim_is_resumable(tmp_path: Path, fake_sim: Fak
     assert "jerk_FR" in header
     saved = ev.load_evaluate_config(tmp_path / "config.json")
     assert saved == cfg
+    env = json.loads((tmp_path / "config.json").read_text())["environment"]
+    assert env["cpu"] and env["python"] and "numpy" in env["packages"]
     run = ev.run_dir_for(tmp_path, "constant:0.6", "test", 3.0, 1)
     assert (run / "metrics.json").is_file() and (run / "profile.json").is_file()
     assert seen and seen[-1][1] == seen[-1][2]
@@ -176,6 +194,49 @@ def test_model_jobs_are_planned_with_caution(tmp_path: Path) -> None:
     assert len(model_jobs) == 3 * 2 * 2
     assert ev.train_config_for("panos-paper", cfg.train)["loss"] == {"loss": "paper"}
     assert ev.train_config_for("extero-only", cfg.train)["variant"] == {"variant": "extero-only"}
+    # The fall budget reaches the training config only where it has the field.
+    with_budget = ev.train_config_for("panos", cfg.train, 0.02, train_fields={"fall_budget_per_course": None})
+    assert with_budget["fall_budget_per_course"] == 0.02
+    assert "fall_budget_per_course" not in ev.train_config_for("panos", cfg.train, 0.02, train_fields={})
+
+
+def test_seed_groups_and_calibration_jobs(tmp_path: Path) -> None:
+    cfg = _config(
+        seeds={"first": 0, "count": 2},
+        seed_groups=[
+            {"methods": ["constant:0.6"], "seeds": {"first": 0, "count": 5}},
+            {"methods": ["constant:*"], "courses": ["test"], "seeds": []},
+        ],
+        calibration_seeds={"first": 100, "count": 3},
+    )
+    assert cfg.seeds_for("constant:0.6", "test") == [0, 1, 2, 3, 4]
+    assert cfg.seeds_for("constant:1.0", "test") == []
+    assert cfg.seeds_for("oracle", "test") == [0, 1]
+    jobs = ev.plan_runs(cfg, tmp_path, ev.resolve_methods(cfg), {})
+    evaluation = [j for j in jobs if j.role == "evaluation"]
+    calibration = [j for j in jobs if j.role == "calibration"]
+    assert len(evaluation) == 5 * 2 and {j.method for j in evaluation} == {"constant:0.6"}
+    assert len(calibration) == 3 * 2 * 3 and {j.seed for j in calibration} == {100, 101, 102}
+    assert all("/calibration/" in j.out_dir for j in calibration)
+    with pytest.raises(ValueError, match="disjoint"):
+        _config(calibration_seeds=[1, 7])
+
+
+def test_cost_estimate_of_the_shipped_configs() -> None:
+    """The demo stays within 20 min on 2 cores; the full benchmark within 90 min (cost model)."""
+    demo = ev.load_evaluate_config(demo=True)
+    assert ev.estimate_cost(demo, cores=2)["wall_min"] <= 20
+    text = ev.shipped_config_path("full").read_text()
+    doc = yaml.safe_load(text)
+    doc["courses"] = [c if c in COURSES else "mixed" for c in doc["courses"]]  # until mixed-b exists
+    doc["courses"] = list(dict.fromkeys(doc["courses"]))
+    full = ev.EvaluateConfig.model_validate(doc)
+    est = ev.estimate_cost(full, cores=2)
+    assert est["wall_min"] <= 90
+    # Each named fall comparison gets ≥ 96 paired runs on the main course.
+    for m in ("panos", "extero-only", "pca-vision", "constant:0.45"):
+        assert len(full.seeds_for(m, "mixed")) * len(full.payloads_kg) >= 96
+    assert full.collect.operator == "per-patch" and 4.5 in full.unseen_payloads_kg
 
 
 def test_a_failed_run_is_reported_and_redone(

@@ -1,4 +1,4 @@
-"""Report building on synthetic results: Table I, oracle derivation, excess-jerk fit, targets, files."""
+"""Report building on synthetic results: Table I, references, excess-jerk fit, targets, files."""
 
 from __future__ import annotations
 
@@ -12,7 +12,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from panos.eval import analysis as an
 from panos.eval import report as rp
+from panos.eval import tables
+from panos.eval.config import EvaluateConfig
+from panos.eval.evaluate import derive
+from panos.eval.methods import constant_method, constant_speed
+from panos.eval.records import RunRecord, record_from_row, records_from_rows
 from panos.metrics.stability import IMU_NAMES
 
 PATCHES = ("concrete", "grass", "gravel", "pebble", "concrete2")
@@ -56,7 +62,7 @@ def _sweep(payload: float) -> list[dict[str, Any]]:
                 fell = 3
             if payload > 0 and v >= 1.2 and seed == 0:
                 fell = 2
-            rows.append(_run(rp.constant_method(v), payload, seed, v, jerk=2.0 + 4.0 * v, fell_on=fell))
+            rows.append(_run(constant_method(v), payload, seed, v, jerk=2.0 + 4.0 * v, fell_on=fell))
     return rows
 
 
@@ -83,71 +89,114 @@ def rows() -> list[dict[str, Any]]:
             )
             out.append(_run("pca-vision", payload, seed, 0.75, jerk=5.0))
             fell = 3 if payload > 0 and seed == 1 else None
-            out.append(_run(rp.constant_method(1.0), payload, seed, 1.0, jerk=6.0, fell_on=fell))
+            out.append(_run(constant_method(1.0), payload, seed, 1.0, jerk=6.0, fell_on=fell))
     return out
 
 
-def test_oracle_speed_is_fastest_speed_without_falls(rows: list[dict[str, Any]]) -> None:
-    speeds = rp.derive_oracle_speeds(rows)
-    assert speeds[("mixed", 0.0)] == 1.2
-    assert speeds[("mixed", 3.0)] == 0.6
-    oracle = rp.oracle_rows(rows)
-    assert {r["source_method"] for r in oracle if r["payload_kg"] == 3.0} == {"constant:0.6"}
-    assert len([r for r in oracle if r["payload_kg"] == 3.0]) == 3
+def _cfg(**kw: Any) -> EvaluateConfig:
+    base: dict[str, Any] = {
+        "name": "unit",
+        "courses": ["mixed"],
+        "payloads_kg": [0.0, 3.0, 5.0],
+        "seeds": [0, 1, 2],
+        "sweep_speeds_mps": [*SPEEDS, 1.0],
+        "methods": ["oracle", "oracle-terrain", "extero-only", "pca-vision", "panos", "panos-careful"],
+        "collect": {"payloads_kg": [0.0, 3.0]},
+        "targets": [
+            {
+                "name": "t-ratio",
+                "kind": "time_ratio",
+                "method": "panos",
+                "reference": "oracle-terrain",
+                "threshold": 1.1,
+            },
+            {
+                "name": "faster",
+                "kind": "paired_time_faster",
+                "method": "panos",
+                "reference": "pca-vision",
+                "pooled": True,
+            },
+            {
+                "name": "falls",
+                "kind": "fall_not_worse",
+                "method": "panos",
+                "reference": "constant:1.0",
+                "pooled": True,
+            },
+            {
+                "name": "careful jerk",
+                "kind": "jerk_reduction",
+                "method": "panos-careful",
+                "reference": "constant:1.0",
+                "payloads": [3.0, 5.0],
+                "pooled": True,
+                "threshold": 0.55,
+            },
+            {"name": "mae", "kind": "payload_mae", "method": "panos", "threshold": 0.4},
+        ],
+    }
+    return EvaluateConfig.model_validate({**base, **kw})
 
 
-def test_oracle_speed_when_every_speed_falls() -> None:
-    rows = [_run(rp.constant_method(v), 1.0, 0, v, 1.0, fell_on=1) for v in (0.5, 0.8)]
-    assert rp.derive_oracle_speeds(rows)[("mixed", 1.0)] == 0.5
+def _data(rows: list[dict[str, Any]]) -> rp.ReportData:
+    cfg = _cfg()
+    records = records_from_rows(rows)
+    return rp.build_report_data(records, cfg, derive(cfg, records), versions={"mujoco": "x"})
 
 
-def test_terrain_schedule_per_patch(rows: list[dict[str, Any]]) -> None:
-    sched = rp.derive_terrain_schedules(rows)
-    assert sched[("mixed", 0.0)] == [1.2] * 5
-    # With payload: gravel (2) safe up to 1.0 (1.2 fell there), pebble (3) up to 0.6; concrete2 (4)
-    # was reached and crossed at 1.2 by seed 2, so it is fast again.
-    assert sched[("mixed", 3.0)] == [1.2, 1.2, 1.0, 0.6, 1.2]
-    assert rp.schedule_spec(sched[("mixed", 3.0)]) == "schedule:1.2,1.2,1,0.6,1.2"
+def test_references_from_the_sweep(rows: list[dict[str, Any]]) -> None:
+    refs = _data(rows).references
+    assert refs.oracle[("mixed", 0.0)].speeds == [1.2] * 5
+    assert refs.oracle[("mixed", 3.0)].speeds == [0.6] * 5
+    # With payload, gravel fell at 1.2 and pebble at 0.9+: the schedule slows exactly there.
+    assert refs.terrain[("mixed", 3.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
+    assert refs.terrain[("mixed", 0.0)].speeds == [1.2] * 5
+    # Blind: safe at every payload, so the loaded schedule at 0 kg too.
+    assert refs.blind[("mixed", 0.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
+    assert refs.blind[("mixed", 0.0)].time_s > refs.terrain[("mixed", 0.0)].time_s
 
 
 def test_excess_jerk_fit(rows: list[dict[str, Any]]) -> None:
-    fits = rp.fit_jerk_speed(rows)
+    records = records_from_rows(rows)
+    fits = an.fit_jerk_speed(records)
     a, b = fits[("mixed", 3.0)]
     assert a == pytest.approx(2.0) and b == pytest.approx(4.0)
-    excess = rp.excess_jerk(rows, fits)
-    # mean over IMUs of the scale factors multiplies every jerk; the fit absorbs it.
+    excess = an.excess_jerk(records, fits)
     scale = float(np.mean(list(IMU_SCALE.values())))
     assert excess["panos"] == pytest.approx(1.0 * scale)
     assert excess["constant:0.6"] == pytest.approx(0.0, abs=1e-9)
 
 
 def test_table_one_numbers(rows: list[dict[str, Any]]) -> None:
-    data = rp.build_report_data(rows, unseen_payloads=[5.0])
+    data = _data(rows)
     s = data.stats_with["panos"]
     expected = 2.0 + 4.0 * 0.8 + 1.0
     for imu in IMU_NAMES:
         assert s.jerk[imu] == pytest.approx(expected * IMU_SCALE[imu])
-    table = rp.table_one(data)
-    assert "| panos |" in table
+    table = tables.table_one(data)
     assert f"{expected * IMU_SCALE['FR']:.2f}" in table.split("| panos |")[1].split("\n")[0]
-    assert data.methods.index("constant:0.3") < data.methods.index("oracle") < data.methods.index("panos")
+    assert (
+        data.methods.index("constant:0.3")
+        < data.methods.index("oracle-terrain")
+        < data.methods.index("panos")
+    )
+    assert "0/9 = 0.0% [0.0, 29.9]" in tables.headline_table(data)  # panos, with its Wilson interval
 
 
-def test_improvement_and_targets(rows: list[dict[str, Any]]) -> None:
-    data = rp.build_report_data(rows, unseen_payloads=[5.0])
-    targets = {t.name: t for t in data.targets}
-    assert targets["panos: no falls"].passed is True
-    # panos 30/0.8 = 37.5 s; oracle with payload 30/0.6 = 50 s → 0.75 ≤ 0.85.
-    assert targets["panos time vs oracle, 3 kg"].passed is True
-    # vs oracle-terrain 30/0.85 = 35.3 s → 1.0625 ≤ 1.1.
-    assert targets["panos time vs oracle-terrain, 5 kg (unseen)"].passed is True
-    careful = targets["panos-careful jerk vs constant:1.0, with payload"]
-    # jerk: 1.0·s vs 6.0·s → 83% lower; time 60 s vs oracle 50 s = 1.2 ≤ 1.3.
-    assert careful.passed is True and "+83.3%" in careful.measured
-    assert targets["unseen 5 kg: panos vs extero-only"].passed is True  # fewer falls
-    assert targets["unseen 5 kg: panos vs pca-vision"].passed is False  # equal falls, only 6% shorter
-    imp = rp.improvement_table(data)
-    assert "panos vs constant:1.0" in imp
+def test_targets_and_comparisons(rows: list[dict[str, Any]]) -> None:
+    data = _data(rows)
+    checks = {(t.target, t.scope): t for t in data.targets}
+    # panos 30/0.8 = 37.5 s vs oracle-terrain 30/0.85 = 35.3 s → 1.0625 ≤ 1.1 at every payload.
+    assert checks[("t-ratio", "3 kg")].passed is True and "1.062" in checks[("t-ratio", "3 kg")].measured
+    assert checks[("t-ratio", "5 kg (unseen)")].passed is True
+    assert checks[("faster", "pooled 0, 3, 5 kg")].passed is True  # 37.5 s vs 40 s on every seed
+    assert checks[("falls", "pooled 0, 3, 5 kg")].passed is True  # panos never fell
+    assert checks[("careful jerk", "pooled 3, 5 kg")].passed is True  # 1.0 vs 6.0 → 83 % lower
+    assert checks[("mae", "0 kg")].verdict == "n/a (missing key: payload_estimate_kg)"
+    pair = next(c for c in data.comparisons if (c.a, c.b, c.payload_kg) == ("panos", "constant:1.0", None))
+    assert pair.n_pairs == 9 and pair.falls_b == 2 and pair.only_b == 2
+    assert "panos vs constant:1.0" in tables.improvement_table(data)
 
 
 def test_flatten_and_csv(rows: list[dict[str, Any]]) -> None:
@@ -160,21 +209,32 @@ def test_flatten_and_csv(rows: list[dict[str, Any]]) -> None:
 
 
 def test_constant_method_names() -> None:
-    assert rp.constant_method(1) == "constant:1.0"
-    assert rp.constant_method(0.45) == "constant:0.45"
-    assert rp.constant_speed("constant:0.45") == 0.45 and rp.constant_speed("panos") is None
+    assert constant_method(1) == "constant:1.0"
+    assert constant_method(0.45) == "constant:0.45"
+    assert constant_speed("constant:0.45") == 0.45 and constant_speed("panos") is None
 
 
-def test_metric_aliases() -> None:
-    row = {"fell": True, "jerk_FR": 2.0, "jerk_FL": 4.0}
-    assert rp.falls_of(row) == 1
-    assert rp.metric(row, "jerk_FR") == 2.0
-    assert rp.metric(row, "mean_jerk") == pytest.approx(3.0)
-    assert math.isnan(rp.metric({}, "vibration_cost_cm"))
+def test_records_parse_aliases() -> None:
+    r = record_from_row(
+        {
+            "method": "m",
+            "course": "c",
+            "payload_kg": 1,
+            "seed": 0,
+            "fell": True,
+            "jerk_FR": 2.0,
+            "jerk_FL": 4.0,
+        }
+    )
+    assert isinstance(r, RunRecord) and r.falls == 1 and not r.completed
+    assert r.jerk["FR"] == 2.0 and r.mean_jerk == pytest.approx(3.0)
+    assert math.isnan(r.vibration_cost_cm)
+    with pytest.raises(ValueError, match="seed"):
+        record_from_row({"method": "m", "course": "c", "payload_kg": 1})
 
 
 def test_write_report_files(tmp_path: Path, rows: list[dict[str, Any]]) -> None:
-    data = rp.build_report_data(rows, unseen_payloads=[5.0])
+    data = _data(rows)
     x = np.linspace(-2, 30, 100)
     profiles = {
         ("panos", "mixed", p): [{"x_m": x.tolist(), "command_mps": (0.8 + 0 * x).tolist()}]
@@ -188,11 +248,19 @@ def test_write_report_files(tmp_path: Path, rows: list[dict[str, Any]]) -> None:
         "report.md",
         "targets.md",
         "pareto.png",
+        "hazard.png",
         "speed_profiles.png",
     ):
         assert paths[name].exists() and paths[name].stat().st_size > 0
-    runs = json.loads((tmp_path / "results.json").read_text())["runs"]
-    assert {r["method"] for r in runs} >= {"oracle", "panos", "constant:0.3"}
+    results = json.loads((tmp_path / "results.json").read_text())
+    assert {r["method"] for r in results["runs"]} >= {"panos", "constant:0.3"}
+    pebble = [
+        h
+        for h in results["hazard"]
+        if h["terrain"] == "pebble" and h["payload_kg"] == 3.0 and h["command_mps"] == 0.9
+    ]
+    assert pebble and pebble[0]["falls"] == 1 and pebble[0]["crossings"] == 3
+    assert results["comparisons"] and results["versions"] == {"mujoco": "x"}
     md = (tmp_path / "report.md").read_text()
-    assert "Table I" in md and "Targets" in md and "excess jerk" in md.lower()
+    assert "Table I" in md and "Targets" in md and "Hazard per crossing" in md and "Wilson" in md
     assert "PASS" in (tmp_path / "targets.md").read_text()

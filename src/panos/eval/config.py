@@ -31,8 +31,8 @@ def _seed_list(value: Any) -> Any:
     """``{first: A, count: N}`` → ``[A, …, A+N-1]``; lists pass through (validated as ints)."""
     if isinstance(value, dict) and set(value) <= {"first", "count"} and "count" in value:
         first, count = int(value.get("first", 0)), int(value["count"])
-        if count < 1:
-            raise ValueError("seed count must be ≥ 1")
+        if count < 0:
+            raise ValueError("seed count must be ≥ 0")
         return list(range(first, first + count))
     return value
 
@@ -49,7 +49,8 @@ class SeedGroup(BaseModel):
     Attributes:
         methods: method names or shell patterns (``constant:*``, ``*@*``); empty = every method.
         courses: course names; empty = every course.
-        seeds: the seeds (a list, or ``{first: A, count: N}``).
+        seeds: the seeds (a list, or ``{first: A, count: N}``); empty: the matched methods are not
+            run on the matched courses.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -66,8 +67,6 @@ class SeedGroup(BaseModel):
     @field_validator("seeds")
     @classmethod
     def _check(cls, value: list[int]) -> list[int]:
-        if not value:
-            raise ValueError("must not be empty")
         return _unique(value, "seeds")
 
     def matches(self, method: str, course: str) -> bool:

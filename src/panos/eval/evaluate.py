@@ -205,7 +205,8 @@ class CostModel:
 
     Attributes:
         constant_rtf: real-time factor of a run without camera (constants, schedules): 13–18×.
-        model_rtf: real-time factor of a model run (camera, tokens, head).
+        model_rtf: real-time factor of a model run (camera, tokens, head): 2.0–2.8× today, the
+            measured wall times of the first full benchmark (16–18 s per mixed run) fit 2.8.
         model_speed_mps: assumed mean speed of a model run.
         collect_rtf: real-time factor of teleop collection with camera.
         train_s_per_variant: training wall time of one variant (30 epochs, patchstats).
@@ -213,7 +214,7 @@ class CostModel:
     """
 
     constant_rtf: float = 13.0
-    model_rtf: float = 2.4
+    model_rtf: float = 2.8
     model_speed_mps: float = 0.65
     collect_rtf: float = 4.5
     train_s_per_variant: float = 120.0

@@ -99,7 +99,8 @@ def plot_pareto(data: ReportData, path: Path) -> None:
                 continue
             x = np.array([p.fall_rate for p in pts])
             y = np.array([p.time_s for p in pts])
-            xerr = [np.maximum(0, x - np.array([p.fall_lo for p in pts])), np.maximum(0, np.array([p.fall_hi for p in pts]) - x)]
+            lo_x, hi_x = np.array([p.fall_lo for p in pts]), np.array([p.fall_hi for p in pts])
+            xerr = [np.maximum(0, x - lo_x), np.maximum(0, hi_x - x)]
             y_lo = np.array([p.time_lo_s if math.isfinite(p.time_lo_s) else p.time_s for p in pts])
             y_hi = np.array([p.time_hi_s if math.isfinite(p.time_hi_s) else p.time_s for p in pts])
             marker = "*" if family.startswith("oracle") else "o"

@@ -1,0 +1,117 @@
+"""Config validation at the door and declarative target evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from panos.cli import app
+from panos.eval.config import ConfigError, EvaluateConfig, load_evaluate_config
+from panos.eval.records import record_from_row
+from panos.eval.targets import TargetSpec, evaluate_target
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("", "empty"),
+        ("null\n", "empty"),
+        ("{}\n", "empty"),
+        ("- a\n- b\n", "mapping"),
+        ("name: x\ncourses: [mars]\n", "unknown course 'mars'"),
+        ("name: x\nmethods: [vern]\n", "unknown method 'vern'"),
+        ("name: x\nbogus: 1\n", "bogus"),
+        ("name: [unclosed\n", "malformed YAML"),
+        ("name: x\npayloads_kg: [.nan]\n", "payloads_kg"),
+        ("name: x\ntargets: [{kind: time_ratio, method: panos}]\n", "needs a reference"),
+        ("name: x\ntargets: [{kind: fall_rate_max, method: nope}]\n", "not run by this config"),
+    ],
+)
+def test_bad_configs_are_refused_naming_the_problem(tmp_path: Path, text: str, needle: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=r"bad\.yaml") as info:
+        load_evaluate_config(path)
+    assert needle in str(info.value)
+
+
+def test_cli_refuses_bad_config_and_file_out_before_any_work(tmp_path: Path) -> None:
+    runner = CliRunner()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("null\n")
+    res = runner.invoke(app, ["evaluate", "--config", str(bad), "--out", str(tmp_path / "r")])
+    assert res.exit_code == 1 and "empty" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "r").exists()
+    out_file = tmp_path / "report.txt"
+    out_file.write_text("x")
+    res = runner.invoke(app, ["evaluate", "--demo", "--out", str(out_file)])
+    assert res.exit_code == 1 and "is a file" in res.output
+    res = runner.invoke(app, ["evaluate", "--demo", "--out", str(tmp_path / "p"), "--plan"])
+    assert res.exit_code == 0 and "estimated wall time" in res.output and not (tmp_path / "p").exists()
+
+
+def _run(method: str, payload: float, seed: int, fell: bool, t: float, **extra: Any) -> Any:
+    return record_from_row(
+        {
+            "method": method,
+            "course": "c",
+            "payload_kg": payload,
+            "seed": seed,
+            "fell": fell,
+            "completion_time_s": None if fell else t,
+            **extra,
+        }
+    )
+
+
+def test_targets_evaluate_with_intervals_and_missing_keys() -> None:
+    runs = {
+        "a": [
+            _run("a", p, s, s == 0 and p == 3.0, 10.0 + 0.1 * s, payload_estimate_kg=p + 0.2)
+            for p in (0.0, 3.0)
+            for s in range(20)
+        ],
+        "b": [_run("b", p, s, s < 6 and p == 3.0, 12.0 + 0.1 * s) for p in (0.0, 3.0) for s in range(20)],
+    }
+    seen = [0.0]
+
+    def check(**kw: Any) -> Any:
+        return evaluate_target(TargetSpec.model_validate(kw), runs, [0.0, 3.0], seen, 500, 0)
+
+    ratio = check(kind="time_ratio", method="a", reference="b", threshold=0.9)
+    assert [r.passed for r in ratio] == [True, True] and "[" in ratio[0].measured
+    assert check(kind="paired_time_faster", method="a", reference="b", pooled=True)[0].passed is True
+    worse = check(kind="fall_not_worse", method="b", reference="a", pooled=True)
+    assert worse[0].passed is False and "p = 0.031" in worse[0].measured  # 5 vs 0 discordant: 1/32
+    assert check(kind="fall_not_worse", method="a", reference="b", pooled=True)[0].passed is True
+    floor = check(kind="fall_rate_max", method="a", threshold=0.06)
+    assert [r.passed for r in floor] == [True, True] and "1/20 = 5.00%" in floor[1].measured
+    assert check(kind="fall_rate_max", method="a", threshold=0.06, bound="upper")[1].passed is False
+    mae = check(kind="payload_mae", method="a", payloads="unseen", threshold=0.25)
+    assert len(mae) == 1 and mae[0].passed is True and mae[0].scope == "3 kg (unseen)"
+    missing = check(kind="per_patch_command", method="a", terrain="pebble", threshold=0.6)
+    assert missing[0].verdict == "n/a (missing key: per_patch mean_command_mps)"
+    assert check(kind="time_ratio", method="a", reference="zzz", threshold=1)[0].note == "not run: zzz"
+    assert check(kind="fall_rate_max", method="a", min_pairs=50)[0].note.startswith("underpowered")
+
+
+def test_gap_closed() -> None:
+    runs = {
+        "m": [_run("m", 0.0, s, False, 11.0) for s in range(10)],
+        "aware": [_run("aware", 0.0, s, False, 10.0) for s in range(10)],
+        "blind": [_run("blind", 0.0, s, False, 13.0) for s in range(10)],
+    }
+    spec = TargetSpec(kind="gap_closed", method="m", reference="aware", baseline="blind", threshold=0.6)
+    (res,) = evaluate_target(spec, runs, [0.0], [0.0])
+    assert res.passed is True and res.measured.startswith("67%")
+    spec = TargetSpec(kind="gap_closed", method="m", reference="aware", baseline="blind", threshold=0.7)
+    assert evaluate_target(spec, runs, [0.0], [0.0])[0].passed is False
+
+
+def test_config_seed_shorthand_and_defaults() -> None:
+    cfg = EvaluateConfig.model_validate({"name": "x", "courses": ["test"], "seeds": {"first": 3, "count": 2}})
+    assert cfg.seeds == [3, 4] and cfg.fall_budget_per_course == 0.02
+    assert cfg.collect.operator == "random" and cfg.collect.operator_options == {}
