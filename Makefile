@@ -54,3 +54,13 @@ bench-course: install
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache .mypy_cache .ruff_cache
+
+# The full closed-loop benchmark (~90 min on 2 cores, training included) and the powered one for a
+# Ray cluster (RAY_ADDRESS=host:6379; see docs/evaluation.md).
+.PHONY: bench-full bench-powered
+bench-full: install
+	MUJOCO_GL=egl $(BIN)/panos evaluate --out benchmarks/results/full
+
+bench-powered: install
+	MUJOCO_GL=egl $(BIN)/panos evaluate --config src/panos/configs/full-powered.yaml --executor ray \
+		$(if $(RAY_ADDRESS),--address $(RAY_ADDRESS)) --out runs/full-powered
