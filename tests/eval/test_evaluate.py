@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 import panos.sim.runner
 from panos.eval import evaluate as ev
@@ -222,21 +222,33 @@ def test_seed_groups_and_calibration_jobs(tmp_path: Path) -> None:
         _config(calibration_seeds=[1, 7])
 
 
-def test_cost_estimate_of_the_shipped_configs() -> None:
-    """The demo stays within 20 min on 2 cores; the full benchmark within 90 min (cost model)."""
+def test_cost_estimate_of_the_shipped_configs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The demo stays within 20 min on 2 cores, the full benchmark within 90 min (cost model); every
+    shipped config validates (with a stand-in for the second course until the simulator has it)."""
+    if "mixed-b" not in COURSES:
+        monkeypatch.setitem(COURSES, "mixed-b", replace(COURSES["mixed"], name="mixed-b"))
     demo = ev.load_evaluate_config(demo=True)
     assert ev.estimate_cost(demo, cores=2)["wall_min"] <= 20
-    text = ev.shipped_config_path("full").read_text()
-    doc = yaml.safe_load(text)
-    doc["courses"] = [c if c in COURSES else "mixed" for c in doc["courses"]]  # until mixed-b exists
-    doc["courses"] = list(dict.fromkeys(doc["courses"]))
-    full = ev.EvaluateConfig.model_validate(doc)
-    est = ev.estimate_cost(full, cores=2)
-    assert est["wall_min"] <= 90
+    full = ev.load_evaluate_config()
+    assert ev.estimate_cost(full, cores=2)["wall_min"] <= 90
     # Each named fall comparison gets ≥ 96 paired runs on the main course.
     for m in ("panos", "extero-only", "pca-vision", "constant:0.45"):
         assert len(full.seeds_for(m, "mixed")) * len(full.payloads_kg) >= 96
-    assert full.collect.operator == "per-patch" and 4.5 in full.unseen_payloads_kg
+    assert full.collect.operator == "per-patch" and full.unseen_payloads_kg == [4.5]
+    assert "mixed-b" in full.courses and "mixed-b" not in full.collect.courses
+    powered = ev.load_evaluate_config(ev.shipped_config_path("full-powered"))
+    assert len(powered.seeds_for("panos", "mixed-b")) >= len(full.seeds_for("panos", "mixed"))
+    runs = len(powered.calibration_seeds) + len(powered.seeds_for("constant:0.3", "mixed"))
+    assert runs * len(powered.payloads_kg) >= 192  # enough to show a 0.5 % safe floor per course
+    assert {t.kind for t in full.targets} >= {
+        "per_patch_command",
+        "payload_mae",
+        "fall_not_worse",
+        "time_ratio",
+        "gap_closed",
+        "paired_time_faster",
+        "fall_rate_max",
+    }
 
 
 def test_a_failed_run_is_reported_and_redone(

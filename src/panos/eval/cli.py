@@ -65,7 +65,10 @@ def evaluate_command(
         raise fail(str(exc)) from exc
     if plan:
         est = estimate_cost(cfg, cores=jobs or cfg.jobs or 2)
-        print(f"{cfg.name}: {est['runs']} runs; core-seconds {est['core_s']}")
+        runs = ", ".join(f"{n} {k}" for k, n in est["runs"].items())
+        stages = ", ".join(f"{k} {v / 60:.0f}" for k, v in est["core_s"].items())
+        print(f"{cfg.name}: runs: {runs} (model runs among the evaluation runs)")
+        print(f"core-minutes: {stages}")
         print(f"estimated wall time on {est['cores']} cores: {est['wall_min']:.0f} min")
         return
     if sys.stderr.isatty():
