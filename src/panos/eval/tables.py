@@ -203,12 +203,19 @@ def comparisons_markdown(data: ReportData) -> str:
                 f"{c.a} vs {c.b}",
                 scope,
                 str(c.n_pairs),
-                f"{c.falls_a} vs {c.falls_b}",
+                f"{fmt_rate(c.falls_a, c.n_pairs)} vs {fmt_rate(c.falls_b, c.n_pairs)}",
                 f"{c.p_mcnemar:.3f}",
                 (f"{c.time_diff_s:+.2f}" if math.isfinite(c.time_diff_s) else "—") + ci,
             ]
         )
-    header = ["a vs b", "payload kg", "paired runs", "falls a vs b", "McNemar p", "time a − b s [95 % CI]"]
+    header = [
+        "a vs b",
+        "payload kg",
+        "paired runs",
+        "falls a vs b [95 % CI]",
+        "McNemar p",
+        "time a − b s [95 % CI]",
+    ]
     return table(header, body)
 
 

@@ -37,7 +37,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from panos.eval.records import RunRecord
-from panos.eval.statistics import bootstrap_mean_ci, bootstrap_ratio_ci, compare, paired, wilson
+from panos.eval.statistics import bootstrap_mean_ci, bootstrap_ratio_ci, compare, fmt_rate, paired, wilson
 
 TargetKind = Literal[
     "fall_rate_max",
@@ -221,7 +221,7 @@ def _check(
         c = compare(spec.method, a, spec.reference or "", b, samples=samples, seed=seed)
         req = f"not more falls than {spec.reference} (exact one-sided McNemar p ≥ {spec.alpha:g})"
         measured = (
-            f"{c.falls_a} vs {c.falls_b} falls on {c.n_pairs} paired runs "
+            f"falls {fmt_rate(c.falls_a, c.n_pairs)} vs {fmt_rate(c.falls_b, c.n_pairs)} on paired runs "
             f"(only {spec.method}: {c.only_a}, only {spec.reference}: {c.only_b}); p = {c.p_a_worse:.3f}"
         )
         return TargetResult(spec.label, kind, scope, req, measured, c.p_a_worse >= spec.alpha)
@@ -267,7 +267,8 @@ def _check(
         ok = frac >= t and c.p_a_worse >= spec.alpha
         measured = (
             f"{100 * frac:.0f}%{_ci(lo, hi, 0, 100)} of a {sum(gaps) / len(gaps):.2f} s gap on "
-            f"{len(triples)} runs; falls {c.falls_a} vs {c.falls_b} (p = {c.p_a_worse:.3f})"
+            f"{len(triples)} runs; falls {fmt_rate(c.falls_a, c.n_pairs)} vs "
+            f"{fmt_rate(c.falls_b, c.n_pairs)} (p = {c.p_a_worse:.3f})"
         )
         return TargetResult(spec.label, kind, scope, req, measured, ok)
     if kind == "per_patch_command":
