@@ -238,7 +238,7 @@ def _check(
         )
     if kind == "paired_time_faster":
         c = compare(spec.method, a, spec.reference or "", b, samples=samples, seed=seed)
-        req = f"paired time difference vs {spec.reference}: 95 % interval below {-t:g} s"
+        req = f"paired time difference vs {spec.reference}: 95 % interval below {-t if t else 0:g} s"
         if not math.isfinite(c.time_diff_hi_s):
             return na(req, "too few runs finished by both")
         measured = (
