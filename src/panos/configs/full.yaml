@@ -1,8 +1,9 @@
 # The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), sized to finish in
 # about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate).
-# Runs go where they buy power: the cheap camera-less constant sweep on 10 calibration seeds carries
+# Runs go where they buy power: the cheap camera-less constant sweep on 8 calibration seeds carries
 # the hazard table behind the references; each fall comparison a target names gets 96 paired runs
-# (32 seeds x 3 payloads); Pareto points, the second course and the other variants use fewer.
+# (32 seeds x 3 payloads); Pareto points (every learned method at cautions 0, 0.25, 0.75), the
+# second course and the other variants use fewer; the other sweep speeds run on calibration seeds only.
 # 4.5 kg is never seen in training; no training data comes from mixed-b.
 name: full
 courses: [mixed, mixed-b]
@@ -18,16 +19,18 @@ seed_groups:
     seeds: {first: 0, count: 32}
   - methods: ["*@*"]
     seeds: {first: 0, count: 2}
+  - methods: ["constant:1.0"]
+    seeds: {first: 0, count: 4}
   - methods: ["constant:*"]
-    seeds: {first: 0, count: 2}
-calibration_seeds: {first: 500, count: 10}
+    seeds: []
+calibration_seeds: {first: 500, count: 8}
 calibration_courses: [mixed]
 sweep_speeds_mps: [0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2]
 nominal_speed_mps: 1.0
 methods: [oracle, oracle-terrain, oracle-terrain-blind, extero-only, pca-vision, panos-paper, panos, panos-careful]
 caution: 0.25
 careful_caution: 1.0
-pareto_methods: [panos]
+pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.75]
 fall_budget_per_course: 0.02
 collect:
