@@ -8,7 +8,7 @@
 name: full
 courses: [mixed, mixed-b]
 payloads_kg: [0.0, 3.0, 4.5]
-seeds: {first: 0, count: 4}
+seeds: {first: 0, count: 3}
 seed_groups:
   - courses: [mixed-b]
     methods: [panos-paper, panos-careful, "*@*", "constant:*"]
@@ -20,7 +20,7 @@ seed_groups:
   - methods: ["*@*"]
     seeds: {first: 0, count: 2}
   - methods: ["constant:1.0"]
-    seeds: {first: 0, count: 4}
+    seeds: {first: 0, count: 3}
   - methods: ["constant:*"]
     seeds: []
 calibration_seeds: {first: 500, count: 8}
