@@ -28,6 +28,14 @@ from panos.eval.targets import TargetSpec, evaluate_target
         ("name: x\npayloads_kg: [.nan]\n", "payloads_kg"),
         ("name: x\ntargets: [{kind: time_ratio, method: panos}]\n", "needs a reference"),
         ("name: x\ntargets: [{kind: fall_rate_max, method: nope}]\n", "not run by this config"),
+        ("name: x\nseed_groups: [{methods: [panso], seeds: [1]}]\n", "'panso' matches no method"),
+        ("name: x\nseed_groups: [{courses: [mixd], seeds: [1]}]\n", "unknown course 'mixd'"),
+        ("name: x\ncalibration_seeds: [3]\n", "disjoint"),
+        (
+            "name: x\ntargets: [{kind: fall_rate_max, method: panos, payloads: [2.0]}]\n",
+            "not an evaluation payload",
+        ),
+        ("name: x\ntargets: [{kind: per_patch_command, method: panos, terrain: lava}]\n", "unknown terrain"),
     ],
 )
 def test_bad_configs_are_refused_naming_the_problem(tmp_path: Path, text: str, needle: str) -> None:

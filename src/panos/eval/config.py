@@ -232,7 +232,26 @@ class EvaluateConfig(BaseModel):
                 f"calibration_seeds must be disjoint from the evaluation seeds; shared: {shared}"
             )
         known = {m.name for m in self.resolve_methods()}
+        for k, group in enumerate(self.seed_groups):
+            unknown = [c for c in group.courses if c not in COURSES]
+            if unknown:
+                raise ValueError(f"seed_groups[{k}]: unknown course {unknown[0]!r}")
+            for pattern in group.methods:
+                if not any(fnmatch.fnmatchcase(m, pattern) for m in known):
+                    raise ValueError(f"seed_groups[{k}]: {pattern!r} matches no method of this config")
+        from panos.sim.terrain import TERRAINS
+
         for t in self.targets:
+            if isinstance(t.payloads, list):
+                absent = [p for p in t.payloads if p not in self.payloads_kg]
+                if absent:
+                    raise ValueError(
+                        f"target {t.label!r}: payload {absent[0]:g} kg is not an evaluation payload"
+                    )
+            if t.terrain is not None and t.terrain not in TERRAINS:
+                raise ValueError(
+                    f"target {t.label!r}: unknown terrain {t.terrain!r}; known: {', '.join(TERRAINS)}"
+                )
             named: list[str | None] = [t.method, t.reference, t.baseline]
             for used in named:
                 if used is not None and used not in known:
