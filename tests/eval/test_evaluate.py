@@ -11,6 +11,8 @@ import pytest
 
 import panos.sim.runner
 from panos.eval import evaluate as ev
+from panos.eval import jobs as jobs_mod
+from panos.eval import training
 from panos.metrics.stability import IMU_NAMES
 from panos.sim.controllers import ControlObservation, parse_controller
 from panos.sim.courses import COURSES, get_course
@@ -270,3 +272,17 @@ def test_a_failed_run_is_reported_and_redone(
     again = ev.run_evaluation(cfg, tmp_path, jobs=1)
     assert fake_sim.calls == ["constant:0.6"] and not again.failures
     assert not (tmp_path / "failures.json").exists()
+
+
+def test_collect_operator_reaches_collect_only_where_it_exists(tmp_path: Path) -> None:
+    cfg = _config(collect={"operator": "per-patch", "operator_options": {"grid_mps": [0.4, 0.6]}})
+    job = training.collect_jobs(cfg, tmp_path)[0]
+    assert job.operator == "per-patch" and job.operator_options == {"grid_mps": [0.4, 0.6]}
+    new_sim = {"course": None, "operator": None, "grid_mps": None}
+    assert jobs_mod.collect_kwargs(job, new_sim) == {"operator": "per-patch", "grid_mps": [0.4, 0.6]}
+    with pytest.raises(ValueError, match="only the random operator"):
+        jobs_mod.collect_kwargs(job, {"course": None})
+    with pytest.raises(ValueError, match="takes no grid_mps"):
+        jobs_mod.collect_kwargs(job, {"operator": None})
+    plain = training.collect_jobs(_config(), tmp_path)[0]
+    assert jobs_mod.collect_kwargs(plain, {"course": None}) == {}
