@@ -19,6 +19,9 @@ payloads_kg: [0.0]
 seeds: [0]
 sweep_speeds_mps: [1.0]
 methods: [panos]
+targets:
+  - {kind: fall_rate_max, method: "constant:1.0", threshold: 1.0}
+  - {kind: paired_time_faster, method: panos, reference: "constant:1.0"}
 sim:
   max_time_s: 25.0
 collect:

@@ -37,11 +37,13 @@ def test_ray_and_local_executors_give_identical_results(tmp_path: Path) -> None:
             "targets": [{"kind": "fall_rate_max", "method": "constant:1.0", "threshold": 0.5}],
         }
     )
-    local = ev.run_evaluation(cfg, tmp_path / "local", jobs=2)
-    ray_run = ev.run_evaluation(cfg, tmp_path / "ray", jobs=2, executor="ray")
+    # The same report directory (rows name their run directories), one executor after the other.
+    local = ev.run_evaluation(cfg, tmp_path / "report", jobs=2)
+    (tmp_path / "report").rename(tmp_path / "local")
+    ray_run = ev.run_evaluation(cfg, tmp_path / "report", jobs=2, executor="ray")
     assert not local.failures and not ray_run.failures
     a = json.loads((tmp_path / "local" / "results.json").read_text())
-    b = json.loads((tmp_path / "ray" / "results.json").read_text())
+    b = json.loads((tmp_path / "report" / "results.json").read_text())
     assert len(a["runs"]) == 3 and {r["role"] for r in a["runs"]} == {"evaluation", "calibration"}
     assert _strip(a) == _strip(b)
     import ray

@@ -32,7 +32,7 @@ class RunJob:
         payload_kg: payload.
         seed: seed.
         out_dir: the run directory.
-        root: the report directory (``run_dir`` in the row is relative to it).
+        root: the report directory (the run identity names the model run relative to it).
         role: ``evaluation``, or ``calibration`` (a sweep run that feeds the references).
         model_run: trained run directory for ``model``.
         caution: regulator caution for ``model``.
@@ -218,9 +218,9 @@ def execute_run(job: RunJob) -> dict[str, Any]:
         "payload_kg": job.payload_kg,
         "seed": job.seed,
         "role": job.role,
-        "controller": f"model:{_relative(job.model_run, job.root)}" if job.model_run else job.controller,
+        "controller": f"model:{job.model_run}" if job.model_run else job.controller,
         "wall_s": wall,
-        "run_dir": _relative(str(out), job.root),
+        "run_dir": str(out),
         "run_identity": job.identity,
     }
     add_patch_commands(row.get("per_patch"), profile)

@@ -198,7 +198,7 @@ def load_profiles(
     for r in records:
         if r.raw.get("role") == "calibration":
             continue
-        path = root / str(r.raw.get("run_dir", "")) / "profile.json"
+        path = root / str(r.raw.get("run_dir", "")) / "profile.json"  # absolute run_dir: root is ignored
         if not path.is_file():
             continue
         try:
