@@ -49,7 +49,7 @@ def evaluate_command(
     console = Console(stderr=True)
 
     def fail(message: str, code: int = 1) -> typer.Exit:
-        console.print(f"[red]error:[/red] {message}", highlight=False, markup=True)
+        print(f"error: {' '.join(message.split())}", file=sys.stderr)  # one line, never wrapped
         return typer.Exit(code)
 
     if config is not None and demo:

@@ -343,6 +343,8 @@ def load_evaluate_config(path: str | Path | None = None, demo: bool = False) -> 
         return EvaluateConfig.model_validate(doc)
     except ValidationError as exc:
         problems = "; ".join(
-            f"{'.'.join(str(p) for p in e['loc']) or 'config'}: {e['msg']}" for e in exc.errors()
+            (f"{'.'.join(str(p) for p in e['loc'])}: " if e["loc"] else "")
+            + e["msg"].removeprefix("Value error, ")
+            for e in exc.errors()
         )
         raise ConfigError(f"{source}: {problems}") from exc
