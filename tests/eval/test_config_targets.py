@@ -57,6 +57,15 @@ def test_cli_refuses_bad_config_and_file_out_before_any_work(tmp_path: Path) -> 
     out_file.write_text("x")
     res = runner.invoke(app, ["evaluate", "--demo", "--out", str(out_file)])
     assert res.exit_code == 1 and "is a file" in res.output
+    # A stage that fails (here: an operator this simulator lacks, or a bad option) is one error line.
+    cfg = tmp_path / "op.yaml"
+    cfg.write_text(
+        "name: op\ncourses: [test]\nseeds: [0]\nmethods: [panos]\nsweep_speeds_mps: [1.0]\n"
+        "collect: {courses: [test], payloads_kg: [0.0], bags_per_payload: 1, duration_s: 1.0,"
+        " operator: per-patch, operator_options: {no_such_option: 1}}\n"
+    )
+    res = runner.invoke(app, ["evaluate", "--config", str(cfg), "--out", str(tmp_path / "op"), "--jobs", "1"])
+    assert res.exit_code == 1 and "collect" in res.output and "Traceback" not in res.output
     res = runner.invoke(app, ["evaluate", "--demo", "--out", str(tmp_path / "p"), "--plan"])
     assert res.exit_code == 0 and "estimated wall time" in res.output and not (tmp_path / "p").exists()
 

@@ -6,6 +6,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -44,7 +45,7 @@ def evaluate_command(
     from rich.console import Console
 
     from panos.eval.config import ConfigError
-    from panos.eval.evaluate import check_out_dir, estimate_cost, load_evaluate_config, run_evaluation
+    from panos.eval.evaluate import check_out_dir, estimate_cost, load_evaluate_config
 
     console = Console(stderr=True)
 
@@ -71,6 +72,34 @@ def evaluate_command(
         print(f"core-minutes: {stages}")
         print(f"estimated wall time on {est['cores']} cores: {est['wall_min']:.0f} min")
         return
+    try:
+        result = _run(cfg, out, jobs, executor, address, console)
+    except RuntimeError as exc:  # a stage failed (collect, ingest, training): the text says which
+        raise fail(
+            f"{exc} (report directory {out}); fix it and run the same command again to resume"
+        ) from exc
+    from rich.markdown import Markdown
+
+    from panos.eval.tables import headline_table, targets_markdown
+
+    out_console = Console()
+    out_console.print(Markdown(headline_table(result.data)))
+    out_console.print(Markdown(targets_markdown(result.data)))
+    out_console.print(
+        f"report: {result.out_dir / 'report.md'} ({len(result.rows)} runs, {result.seconds / 60:.1f} min)"
+    )
+    if result.failures:
+        console.print(
+            f"[red]{len(result.failures)} run(s) failed[/red] (see {result.out_dir / 'failures.json'}); "
+            "run the same command again to redo them"
+        )
+        raise typer.Exit(1)
+
+
+def _run(cfg: Any, out: Path, jobs: int | None, executor: str, address: str | None, console: Any) -> Any:
+    """Run the benchmark with a progress bar on a terminal, plain progress lines elsewhere."""
+    from panos.eval.evaluate import run_evaluation
+
     if sys.stderr.isatty():
         from rich.progress import (
             BarColumn,
@@ -96,29 +125,11 @@ def evaluate_command(
             bar.update(tasks[label], completed=done, total=total)
 
         with bar:
-            result = run_evaluation(
-                cfg, out, jobs=jobs, progress=progress, executor=executor, address=address
-            )
+            return run_evaluation(cfg, out, jobs=jobs, progress=progress, executor=executor, address=address)
     else:
-        result = run_evaluation(
+        return run_evaluation(
             cfg, out, jobs=jobs, progress=_plain_progress(), executor=executor, address=address
         )
-    from rich.markdown import Markdown
-
-    from panos.eval.tables import headline_table, targets_markdown
-
-    out_console = Console()
-    out_console.print(Markdown(headline_table(result.data)))
-    out_console.print(Markdown(targets_markdown(result.data)))
-    out_console.print(
-        f"report: {result.out_dir / 'report.md'} ({len(result.rows)} runs, {result.seconds / 60:.1f} min)"
-    )
-    if result.failures:
-        console.print(
-            f"[red]{len(result.failures)} run(s) failed[/red] (see {result.out_dir / 'failures.json'}); "
-            "run the same command again to redo them"
-        )
-        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:
