@@ -324,7 +324,7 @@ def load_evaluate_config(path: str | Path | None = None, demo: bool = False) -> 
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{source}: cannot read the config ({exc})") from exc
     try:
-        doc = yaml.safe_load(text) if source.suffix in {".yaml", ".yml"} else json.loads(text)
+        doc = json.loads(text) if source.suffix == ".json" else yaml.safe_load(text)
     except (yaml.YAMLError, ValueError) as exc:
         detail = " ".join(str(exc).split())
         raise ConfigError(
