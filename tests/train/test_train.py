@@ -16,6 +16,7 @@ import typer
 from safetensors.torch import load_file
 from typer.testing import CliRunner
 
+from panos.cli import guard
 from panos.model.predictor import SpeedPredictor
 from panos.train import cli as train_cli
 from panos.train.checkpoint import list_checkpoints
@@ -29,7 +30,7 @@ ConfigFn = Callable[..., TrainConfig]
 def _app() -> typer.Typer:
     app = typer.Typer()
     train_cli.register(app)
-    return app
+    return guard(app)  # the `panos` app's one error path
 
 
 def test_resume_after_kill_is_identical(small_dataset: Path, tmp_path: Path, make_config: ConfigFn) -> None:
@@ -152,5 +153,5 @@ def test_predict_refuses_other_schema(small_dataset: Path, tmp_path: Path, make_
         tmp_path / "other", bags_per_payload=1, sequences_per_bag=10, proprio_features=renamed
     )
     result = CliRunner().invoke(_app(), ["predict", str(run), str(other)])
-    assert result.exit_code == 2
+    assert result.exit_code == 1
     assert "FR_calf_joint.effort" in result.output and "FR_calf_joint.torque" in result.output

@@ -12,9 +12,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-
-from panos.config import json_safe
 
 
 class PresetName(StrEnum):
@@ -41,9 +38,11 @@ def ingest_command(
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""
+    from panos.config import json_safe
     from panos.data.ingest import ingest
     from panos.data.presets import PresetError, get_preset, load_topics_yaml, with_overrides
     from panos.data.store import DatasetError
+    from panos.progress import progress
 
     def err(line: str) -> None:  # plain lines: a rich console would wrap paths mid-word
         typer.echo(line, err=True)
@@ -51,7 +50,9 @@ def ingest_command(
     try:
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
-        report = ingest(bags, resolved, out, payload_kg=payload_kg, log=err)
+        # Off a terminal a plain "still ingesting" line every ~10 s; on one, a spinner-like bar.
+        with progress(f"ingest {len(bags)} bag(s)") as bar:
+            report = ingest(bags, resolved, out, payload_kg=payload_kg, log=bar.log)
     except (PresetError, DatasetError, OSError) as exc:
         err(f"error: {exc}")
         raise typer.Exit(1) from None
@@ -74,6 +75,9 @@ def inspect_command(
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
 ) -> None:
     """Show a bag's topics (type, count, rate) or a dataset's contents and statistics."""
+    from rich.console import Console
+
+    from panos.config import json_safe
     from panos.data.bagio import BagError
     from panos.data.inspect import inspect_path, render
     from panos.data.store import DatasetError

@@ -5,22 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-from panos.features.backbones import load_backbone
-from panos.features.cache import ProgressFn, cache_dir, extract_tokens
-
-
-def rich_progress(description: str) -> tuple[Progress, ProgressFn]:
-    """A rich progress bar and the ``(done, total)`` callback that drives it."""
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeRemainingColumn())
-    task = bar.add_task(description, total=None)
-
-    def update(done: int, total: int) -> None:
-        bar.update(task, completed=done, total=total)
-
-    return bar, update
 
 
 def features_command(
@@ -37,20 +21,32 @@ def features_command(
     ),
 ) -> None:
     """Extract visual tokens into DATASET/tokens/<key>/ (resumable; a finished cache is reused)."""
-    console = Console(stderr=True)
+    from panos.data.store import SCHEMA_FILE
+    from panos.errors import PanosError, UsageError
+
+    # Checked before the backbone loads (DINOv2 takes a while): a non-dataset is refused at once.
+    if not dataset.is_dir():
+        raise PanosError("not a dataset directory", dataset, "give a dataset written by `panos ingest`")
+    if not (dataset / SCHEMA_FILE).is_file():
+        raise PanosError(
+            f"not a PANOS dataset (no {SCHEMA_FILE})", dataset, "give a dataset written by `panos ingest`"
+        )
+    from panos.features.backbones import load_backbone
+    from panos.features.cache import cache_dir, extract_tokens
+    from panos.progress import progress
+
     try:
         encoder = load_backbone(
             backbone, model_path=model_path, device=device, image_size=image_size, token_pool=token_pool
         )
-    except (ValueError, OSError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
-    bar, update = rich_progress(f"tokens {encoder.key}")
-    with bar:
-        meta = extract_tokens(dataset, encoder, batch_size=batch_size, progress=update)
-    console.print(
+    except (ValueError, OSError) as exc:  # a bad backbone name or weights path is a usage error
+        raise UsageError(str(exc), "--backbone/--model-path", "see `panos features --help`") from exc
+    with progress(f"tokens {encoder.key}", unit="rows") as bar:
+        meta = extract_tokens(dataset, encoder, batch_size=batch_size, progress=bar.update)
+    typer.echo(
         f"{cache_dir(dataset, encoder.key)}: {meta.rows_done}/{meta.rows} rows, "
-        f"{meta.n_tokens}×{meta.dim} tokens, {meta.non_finite_rows} non-finite"
+        f"{meta.n_tokens}×{meta.dim} tokens, {meta.non_finite_rows} non-finite",
+        err=True,
     )
 
 

@@ -1,11 +1,73 @@
-"""`panos sim ...`: list courses, collect teleop bags, run a controller over a course."""
+"""`panos sim ...`: list courses, collect teleop bags, run a controller over a course.
+
+Every option is checked before the simulation starts (course, controller speeds, schedule length,
+``--out``): a bad one is refused at once, not after minutes of simulation.
+"""
 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
+
+from panos.errors import UsageError, check_out_dir
+
+if TYPE_CHECKING:
+    from panos.sim.courses import Course
+
+#: Highest speed a ``constant:``/``schedule:`` controller may ask for (m/s): the runner clamps
+#: commands to ``panos.sim.runner.CMD_MAX_MPS`` (1.5), so a higher one would be silently lower.
+MAX_SPEED_MPS = 1.5
+
+
+def _course(name: str) -> Course:
+    """The course, or a usage error listing the known ones."""
+    from panos.sim.courses import COURSES, get_course
+
+    if name not in COURSES:
+        raise UsageError(
+            f"unknown course {name!r}",
+            "--course",
+            f"choose one of {', '.join(sorted(COURSES))} (`panos sim courses` shows them)",
+        )
+    return get_course(name)
+
+
+def _finite(value: float, option: str, low: float | None = None) -> None:
+    if not math.isfinite(value) or (low is not None and value < low):
+        bound = f" and >= {low:g}" if low is not None else ""
+        raise UsageError(f"{option} must be finite{bound}, got {value}", option, "give a number")
+
+
+def _check_speeds(spec: str, course: Course) -> None:
+    """Refuse non-finite, negative or too-high speeds and a schedule that does not fit the course."""
+    kind, _, arg = spec.partition(":")
+    if kind not in {"constant", "schedule"} or not arg:
+        return  # model:RUN and malformed specs are checked by parse_controller
+    try:
+        speeds = [float(v) for v in arg.split(",")]
+    except ValueError:
+        return  # parse_controller names the bad number
+    bad = [v for v in speeds if not (math.isfinite(v) and 0.0 <= v <= MAX_SPEED_MPS)]
+    if bad:
+        raise UsageError(
+            f"speed {bad[0]} in {spec!r} is not in [0, {MAX_SPEED_MPS:g}] m/s",
+            "--controller",
+            f"give finite speeds from 0 to {MAX_SPEED_MPS:g} m/s",
+        )
+    if kind == "constant" and len(speeds) != 1:
+        raise UsageError(f"constant takes one speed, got {len(speeds)}", "--controller", "give constant:V")
+    if kind == "schedule" and len(speeds) != len(course.patches):
+        names = ", ".join(p.name for p in course.patches)
+        raise UsageError(
+            f"schedule has {len(speeds)} speeds but course {course.name!r} has {len(course.patches)} patches",
+            "--controller",
+            f"give one speed per patch, in order: {names}",
+        )
+
 
 sim_app = typer.Typer(
     help="Simulated Go2: courses, teleop data collection, closed-loop runs.", no_args_is_help=True
@@ -72,6 +134,17 @@ def collect_cmd(
     camera: bool = typer.Option(True, "--camera/--no-camera"),
 ) -> None:
     """Teleop-style driving with random held speeds, written as a ROS 2 MCAP bag."""
+    check_out_dir(out, must_not_exist=True)  # bags are never overwritten
+    _course(course)
+    _finite(payload_kg, "--payload-kg", 0.0)
+    _finite(duration, "--duration", 0.0)
+    lo, hi = speed_range
+    _finite(lo, "--speed-range", 0.0)
+    _finite(hi, "--speed-range", 0.0)
+    if lo > hi:
+        raise UsageError(
+            f"--speed-range LO HI needs LO <= HI, got {lo:g} {hi:g}", "--speed-range", "swap them"
+        )
     from panos.sim.collect import collect
 
     summary = collect(course, payload_kg, duration, seed, out, speed_range=speed_range, camera=camera)
@@ -102,13 +175,19 @@ def run_cmd(
     ),
 ) -> None:
     """Walk a course under a speed controller and score it."""
+    check_out_dir(out)  # before the simulation: its results must have somewhere to go
+    crs = _course(course)
+    _finite(payload_kg, "--payload-kg", 0.0)
+    _check_speeds(controller, crs)
     from panos.sim.controllers import parse_controller
     from panos.sim.runner import run_course
 
     try:
         ctrl = parse_controller(controller)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:
-        raise typer.BadParameter(str(exc), param_hint="--controller") from exc
+        raise UsageError(
+            str(exc), "--controller", "give constant:V, schedule:V1,V2,... or model:RUN_DIR"
+        ) from exc
     metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
     keys = (
         "fell",

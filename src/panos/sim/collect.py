@@ -9,6 +9,7 @@ the course end it restarts from the beginning (a new lap), so any duration works
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from typing import Any
 import numpy as np
 from rosbags.rosbag2 import StoragePlugin, Writer
 
+from panos.progress import Progress
 from panos.sim.courses import get_course
 from panos.sim.messages import TOPIC_CAMERA, TOPIC_TYPES, Message
 from panos.sim.runner import CMD_SLEW_MPS_PER_TICK
@@ -130,18 +132,18 @@ def collect(
     sink.open({"panos_sim_metadata": json.dumps(meta, sort_keys=True)}, camera=camera)
     n_ticks = round(duration_s / session.control_dt)
     falls = laps = 0
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=n_ticks, unit="tick", desc=f"collect {course} {payload_kg:g} kg", leave=False)
+    # A rich bar on a terminal; off it (a log file) a plain line every ~10 s.
+    bar = Progress(
+        f"collect {course} {payload_kg:g} kg", n_ticks, unit="ticks", mode=None if progress else "off"
+    )
+    bar.__enter__()
     try:
         session.reset(crs.start_x_m, rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), rng)
         sink.write(
             [session.metadata(meta), session.event({"event": "start", "x_m": crs.start_x_m, "lap": 0})]
         )
         cmd, target, hold_until = 0.0, 0.0, -1.0
-        for _ in range(n_ticks):
+        for tick_index in range(n_ticks):
             if session.t_s >= hold_until:
                 target = float(rng.uniform(lo, hi))
                 hold_until = session.t_s + float(rng.uniform(*teleop.hold_s))
@@ -175,11 +177,11 @@ def collect(
                     [session.event({"event": "reset", "reason": "lap", "x_m": crs.start_x_m, "lap": laps})]
                 )
                 cmd = 0.0
-            if bar is not None:
-                bar.update(1)
+            if tick_index % 50 == 49:  # 1 s of simulation: cheap enough, frequent enough
+                bar.update(tick_index + 1, note=f"{falls} fall(s)")
+        bar.update(n_ticks, note=f"{falls} fall(s)")
     finally:
-        if bar is not None:
-            bar.close()
+        bar.__exit__(*sys.exc_info())
         sink.close()
         session.close()
     return {"metadata": meta, "counts": dict(sink.counts), "falls": falls, "laps": laps}

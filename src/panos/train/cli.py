@@ -1,24 +1,26 @@
-"""`panos train`, `panos predict` and `panos export`."""
+"""`panos train`, `panos predict` and `panos export`.
+
+Heavy modules (torch, the model, the dataset store) are imported inside each command so that
+``import panos.cli`` stays cheap. Errors are raised, not printed: the ``panos`` app turns them into
+one ``error:`` line (see :mod:`panos.cli`).
+"""
 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.table import Table
 
-from panos.config import load_config
-from panos.data.store import Dataset, DatasetError
-from panos.features.backbones import BackboneConfig, backbone_from_config
-from panos.features.cache import ensure_tokens
-from panos.model.configuration import variant_config
-from panos.model.losses import DefaultLossConfig, PaperLossConfig
-from panos.model.predictor import SpeedPredictor
-from panos.model.spec import SchemaMismatchError
-from panos.train.config import TrainConfig
+from panos.errors import PanosError, UsageError, check_out_file
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from panos.model.predictor import SpeedPredictor
+    from panos.train.config import TrainConfig
 
 
 def build_config(
@@ -31,6 +33,11 @@ def build_config(
     device: str | None,
 ) -> TrainConfig:
     """A :class:`TrainConfig` from an optional file, with command-line overrides on top."""
+    from panos.config import load_config
+    from panos.model.configuration import variant_config
+    from panos.model.losses import DefaultLossConfig, PaperLossConfig
+    from panos.train.config import TrainConfig
+
     config = load_config(TrainConfig, config_file) if config_file else TrainConfig()
     update: dict[str, object] = {}
     if variant is not None and variant != config.variant.variant:
@@ -64,22 +71,55 @@ def train_command(
     backbone: str | None = typer.Option(None, "--backbone", help="patchstats (default) | dinov2"),
     model_path: str | None = typer.Option(None, "--model-path", help="dinov2 weights directory or hub name."),
     device: str | None = typer.Option(None, "--device", help="cpu | cuda"),
-    resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in --out."),
+    resume: bool = typer.Option(
+        False, "--resume", help="Continue the run in --out from its last checkpoint (same settings)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace the run in --out (its checkpoints and metrics are deleted)."
+    ),
+    resume_or_start: bool = typer.Option(
+        False, "--resume-or-start", help="Continue the run in --out if it has a checkpoint, else start it."
+    ),
 ) -> None:
-    """Train a speed head; writes config.json, model.safetensors, metrics, curves and report.json."""
+    """Train a speed head; writes config.json, model.safetensors, metrics, curves and report.json.
+
+    An existing run in --out is never mixed with a new one: give --resume to continue it (the
+    settings must match its config.json, except --epochs and --device) or --overwrite to replace it.
+    """
+    from panos.data.store import SCHEMA_FILE
+    from panos.train.checkpoint import prepare_run_dir
+
+    cfg = build_config(config, variant, loss, epochs, backbone, model_path, device)
+    for dataset in datasets:
+        if not (dataset / SCHEMA_FILE).is_file():
+            raise PanosError(
+                "not a PANOS dataset" if dataset.exists() else "no such dataset",
+                dataset,
+                "give dataset directories written by `panos ingest`",
+            )
+    main_rank = int(os.environ.get("RANK", "0")) == 0
+    point = prepare_run_dir(
+        out,
+        cfg.model_dump(mode="json"),
+        datasets,
+        resume=resume,
+        overwrite=overwrite,
+        resume_or_start=resume_or_start,
+        main_rank=main_rank,
+    )
+    if main_rank:
+        if point is not None:
+            typer.echo(f"resuming {out} from epoch {point.epoch} of {cfg.epochs}: {point.path}", err=True)
+        elif resume_or_start:
+            typer.echo(f"no checkpoint in {out}: starting a new run", err=True)
+
     from panos.train.loop import train
 
-    console = Console(stderr=True)
-    try:
-        cfg = build_config(config, variant, loss, epochs, backbone, model_path, device)
-        result = train(cfg, datasets, out, resume=resume)
-    except (ValueError, DatasetError, OSError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
+    result = train(cfg, datasets, out, resume=point is not None)
     report = result.report
     final = report.get("final", {})
-    console.print(f"trained {cfg.variant.variant}/{cfg.loss.loss} → {out}")
-    console.print(
+    typer.echo(f"trained {cfg.variant.variant}/{cfg.loss.loss} → {out}", err=True)
+    typer.echo(
         json.dumps(
             {
                 "final": final,
@@ -87,11 +127,17 @@ def train_command(
                 "risk_auc_vs_falls": report.get("risk_auc_vs_falls"),
             },
             indent=1,
-        )
+        ),
+        err=True,
     )
 
 
 def _dataset_tokens(predictor: SpeedPredictor, dataset: Path) -> np.ndarray:
+    import numpy as np
+
+    from panos.features.backbones import BackboneConfig, backbone_from_config
+    from panos.features.cache import ensure_tokens
+
     config: BackboneConfig = predictor.backbone
     backbone = backbone_from_config(config)
     if backbone.key != predictor.data.token_key:
@@ -106,15 +152,14 @@ def predict_command(
     batch_size: int = typer.Option(1024, "--batch-size", min=1),
 ) -> None:
     """Predicted speed and confidence per sequence."""
-    console = Console(stderr=True)
-    try:
-        predictor = SpeedPredictor.from_run(run_dir)
-        data = Dataset(dataset)
-        predictor.data.check_features(data.proprio_features, where=str(dataset))
-        tokens = _dataset_tokens(predictor, dataset)
-    except (SchemaMismatchError, DatasetError, ValueError, OSError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
-        raise typer.Exit(2) from exc
+    import numpy as np
+
+    from panos.data.store import Dataset
+
+    predictor = _load_predictor(run_dir)
+    data = Dataset(dataset)
+    predictor.data.check_features(data.proprio_features, where=str(dataset))
+    tokens = _dataset_tokens(predictor, dataset)
     arrays = data.arrays(["bag", "stamp_ns", "proprio"])
     speed = np.full(len(data), np.nan)
     confidence = np.full(len(data), np.nan)
@@ -137,6 +182,9 @@ def predict_command(
     if as_json:
         typer.echo(json.dumps(records))
         return
+    from rich.console import Console
+    from rich.table import Table
+
     table = Table("index", "bag", "stamp_ns", "speed m/s", "confidence")
     for r in records:
         table.add_row(
@@ -151,13 +199,75 @@ def export_command(
     tolerance: float = typer.Option(1e-4, "--tolerance", help="Max allowed |torch − onnxruntime|."),
 ) -> None:
     """Export the head to ONNX (dynamic batch) and check parity with onnxruntime."""
+    check_out_file(onnx, "--onnx", overwrite=True)  # an existing .onnx file is replaced atomically
+    if not (tolerance >= 0.0):  # NaN too
+        raise UsageError(f"tolerance must be >= 0, got {tolerance}", "--tolerance", "give e.g. 1e-4")
+    _check_run(run_dir)
     from panos.train.export import export_onnx
 
-    diff = export_onnx(run_dir, onnx)
+    try:
+        diff = export_onnx(run_dir, onnx)
+    except Exception as exc:
+        error = _run_file_error(exc, run_dir)
+        if error is exc:
+            raise
+        raise error from exc
     typer.echo(f"{onnx}: max abs difference torch vs onnxruntime = {diff:.3g}")
     if not diff <= tolerance:
         typer.echo(f"parity check failed (> {tolerance:g})", err=True)
         raise typer.Exit(1)
+
+
+def _check_run(run_dir: Path) -> None:
+    """Refuse, naming the file, a path that is not a trained run."""
+    from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE
+
+    if not run_dir.is_dir():
+        raise PanosError(
+            "no such run directory" if not run_dir.exists() else "not a run directory",
+            run_dir,
+            "give a directory written by `panos train --out`",
+        )
+    for name in (CONFIG_FILE, WEIGHTS_FILE):
+        if not (run_dir / name).is_file():
+            raise PanosError(
+                f"not a trained run (no {name})",
+                run_dir,
+                "give a finished `panos train` run (or finish it with `panos train --resume`)",
+            )
+
+
+def _load_predictor(run_dir: Path) -> SpeedPredictor:
+    """The run's predictor; a damaged model or config file is an error naming it."""
+    from panos.model.predictor import SpeedPredictor
+
+    _check_run(run_dir)
+    try:
+        return SpeedPredictor.from_run(run_dir)
+    except Exception as exc:
+        raise _run_file_error(exc, run_dir) from exc
+
+
+def _run_file_error(exc: Exception, run_dir: Path) -> Exception:
+    """A damaged ``model.safetensors`` or ``config.json`` as an error naming the file (else ``exc``)."""
+    from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE
+
+    if isinstance(exc, PanosError) or type(exc).__name__ == "SchemaMismatchError":
+        return exc
+    module = type(exc).__module__
+    if module.startswith("safetensors") or isinstance(exc, RuntimeError):
+        return PanosError(
+            f"unreadable model file ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})",
+            run_dir / WEIGHTS_FILE,
+            "retrain the run (`panos train --overwrite`) or restore the file",
+        )
+    if module.startswith("pydantic") or type(exc).__name__ == "JSONDecodeError":
+        return PanosError(
+            f"unreadable run config ({' '.join(str(exc).split())[:300]})",
+            run_dir / CONFIG_FILE,
+            "retrain the run or restore the file",
+        )
+    return exc
 
 
 def register(app: typer.Typer) -> None:

@@ -29,19 +29,22 @@ def export_onnx(run_dir: str | Path, out_path: str | Path, opset: int = 17, samp
     target = Path(out_path)
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = target.with_name(f".{target.name}.tmp")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the legacy exporter's deprecation notice
-        torch.onnx.export(
-            head,
-            (tokens, proprio),
-            str(tmp),
-            input_names=list(ONNX_INPUTS),
-            output_names=list(ONNX_OUTPUTS),
-            dynamic_axes={name: {0: "batch"} for name in (*ONNX_INPUTS, *ONNX_OUTPUTS)},
-            opset_version=opset,
-            dynamo=False,
-        )
-    os.replace(tmp, target)  # readers never see a half-written model
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the legacy exporter's deprecation notice
+            torch.onnx.export(
+                head,
+                (tokens, proprio),
+                str(tmp),
+                input_names=list(ONNX_INPUTS),
+                output_names=list(ONNX_OUTPUTS),
+                dynamic_axes={name: {0: "batch"} for name in (*ONNX_INPUTS, *ONNX_OUTPUTS)},
+                opset_version=opset,
+                dynamo=False,
+            )
+        os.replace(tmp, target)  # readers never see a half-written model
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed export leaves nothing behind
     return onnx_parity(head, out_path, data.n_tokens, data.token_dim, len(data.proprio_features), samples)
 
 

@@ -18,7 +18,6 @@ from typing import cast
 import numpy as np
 import torch
 import torch.distributed as dist
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from torch import nn
 from torch.utils.data import Dataset, DistributedSampler
 
@@ -30,6 +29,7 @@ from panos.model.modeling_pca import PcaVisionModel
 from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE, build_model
 from panos.model.signals import fall_auc, fit_risk_scales, normalised_slip, sensed_risk, tracking_error
 from panos.model.spec import FittedData
+from panos.progress import progress as progress_bar
 from panos.train.checkpoint import (
     CHECKPOINT_DIR,
     list_checkpoints,
@@ -188,7 +188,7 @@ def train(
         out_dir: run directory (``config.json``, ``model.safetensors``, ``checkpoints/``,
             ``metrics.csv``, ``curves.png``, ``tb/``, ``report.json``).
         resume: continue from the newest checkpoint in ``out_dir`` (identical result when seeded).
-        progress: show a rich progress bar (main rank only).
+        progress: show progress (main rank only): a rich bar on a terminal, plain lines elsewhere.
         stop_after_epoch: return after this epoch without finishing (simulates a killed run).
 
     Returns:
@@ -255,15 +255,9 @@ def train(
         if d.main
         else None
     )
-    bar = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        disable=not (progress and d.main),
-    )
-    task = bar.add_task("train", total=config.epochs, completed=start_epoch)
-    with bar:
+    # A rich bar on a terminal; off it (a log file) a plain line every ~10 s (panos.progress).
+    with progress_bar("train", total=config.epochs, unit="epochs", enabled=progress and d.main) as bar:
+        bar.update(start_epoch, note=f"resumed after epoch {start_epoch}" if start_epoch else "")
         for epoch in range(start_epoch + 1, config.epochs + 1):
             t0 = time.perf_counter()
             sampler.set_epoch(epoch)
@@ -287,7 +281,7 @@ def train(
                 if epoch % config.checkpoint_every == 0 or epoch == config.epochs:
                     save_checkpoint(ckpt_dir, epoch, model, loss, optimizer, config.keep_checkpoints)
             _barrier(d)
-            bar.update(task, completed=epoch, description=f"train loss {row.get('train_loss', math.nan):.4f}")
+            bar.update(epoch, note=f"loss {row.get('train_loss', math.nan):.4f}")
             if stop_after_epoch is not None and epoch >= stop_after_epoch:
                 if log is not None:
                     log.close()
