@@ -86,11 +86,24 @@ def save_config(config: BaseModel, path: str | os.PathLike[str]) -> Path:
 
 
 def load_config(cls: type[ModelT], path: str | os.PathLike[str]) -> ModelT:
-    """Load and validate a config saved by :func:`save_config` (or hand-written JSON/YAML)."""
+    """Load and validate a config saved by :func:`save_config` (or hand-written JSON/YAML).
+
+    Raises:
+        OSError: the file cannot be read.
+        panos.errors.ConfigError: malformed YAML/JSON or invalid fields (named, with the file).
+    """
+    from panos.errors import ConfigError, describe
+
     source = Path(path)
     text = source.read_text(encoding="utf-8")
-    if source.suffix in {".yaml", ".yml"}:
-        import yaml
+    try:
+        if source.suffix in {".yaml", ".yml"}:
+            import yaml
 
-        return cls.model_validate(yaml.safe_load(text) or {})
-    return cls.model_validate_json(text)
+            return cls.model_validate(yaml.safe_load(text) or {})
+        return cls.model_validate_json(text)
+    except Exception as exc:  # pydantic's ValidationError, yaml's YAMLError
+        problem = describe(exc)
+        if problem is None:
+            raise
+        raise ConfigError(problem.what, f"{source}: {problem.where}", problem.hint) from exc

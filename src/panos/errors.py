@@ -57,6 +57,10 @@ class UsageError(PanosError):
     exit_code = EXIT_USAGE
 
 
+class ConfigError(PanosError, ValueError):
+    """A config file that cannot be read or validated (also a ``ValueError``, as before)."""
+
+
 class OutputExistsError(PanosError):
     """An ``--out`` path that would overwrite something the user did not ask to overwrite."""
 
@@ -151,6 +155,10 @@ def _os_error(exc: OSError) -> PanosError:
 
 def _validation_error(exc: BaseException) -> PanosError:
     errors = exc.errors()  # type: ignore[attr-defined]
+    if errors and all(e.get("type") == "json_invalid" for e in errors):
+        return PanosError(
+            f"malformed JSON: {errors[0].get('msg', '')}", "JSON", "fix the file (it must be valid JSON)"
+        )
     fields = [".".join(str(p) for p in e.get("loc", ())) or "(top level)" for e in errors]
     details = "; ".join(f"{f}: {e.get('msg', '')}" for f, e in zip(fields, errors, strict=True))
     title = getattr(exc, "title", "config")
@@ -164,7 +172,12 @@ def _validation_error(exc: BaseException) -> PanosError:
 def _yaml_error(exc: BaseException) -> PanosError:
     mark = getattr(exc, "problem_mark", None)
     problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-    where = f"{mark.name}, line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "YAML"
+    if mark is None:
+        where = "YAML"
+    elif str(mark.name).startswith("<"):  # parsed from a string: the caller names the file
+        where = f"line {mark.line + 1}, column {mark.column + 1}"
+    else:
+        where = f"{mark.name}, line {mark.line + 1}, column {mark.column + 1}"
     return PanosError(f"malformed YAML: {problem}", where, "fix the file (it must be valid YAML)")
 
 

@@ -220,8 +220,12 @@ class Progress:
     def _describe(self, name: str, done: float, total: float | None, note: str, final: bool = False) -> str:
         elapsed = time.monotonic() - self._started.get(name, self._t0)
         unit = f" {self.unit}" if self.unit and name == self._first_label() else ""
-        count = f"{done:g}" if total is None else f"{done:g}/{total:g}{unit}"
-        parts = [f"[panos] {name}: {count}"]
+        if total is None:  # nothing to count: elapsed time only (a heartbeat)
+            parts = [f"[panos] {name}: {f'{done:g}{unit}, ' if done else ''}{_clock(elapsed)} elapsed"]
+            if note:
+                parts.append(note)
+            return ", ".join(parts)
+        parts = [f"[panos] {name}: {done:g}/{total:g}{unit}"]
         if total:
             parts[0] += f" ({100.0 * min(done / total, 1.0):.0f}%)"
         parts.append(f"{_clock(elapsed)} elapsed")

@@ -41,7 +41,10 @@ def build_config(
     config = load_config(TrainConfig, config_file) if config_file else TrainConfig()
     update: dict[str, object] = {}
     if variant is not None and variant != config.variant.variant:
-        update["variant"] = variant_config(variant)
+        try:
+            update["variant"] = variant_config(variant)
+        except ValueError as exc:
+            raise UsageError(str(exc), "--variant", "see `panos train --help`") from exc
     if loss is not None and loss != config.loss.loss:
         match loss:
             case "default":
@@ -49,7 +52,7 @@ def build_config(
             case "paper":
                 update["loss"] = PaperLossConfig()
             case _:
-                raise typer.BadParameter(f"unknown loss {loss!r}; choose default or paper")
+                raise UsageError(f"unknown loss {loss!r}", "--loss", "choose default or paper")
     if epochs is not None:
         update["epochs"] = epochs
     if device is not None:
@@ -58,7 +61,23 @@ def build_config(
         update["backbone"] = config.backbone.model_copy(
             update={k: v for k, v in {"name": backbone, "model_path": model_path}.items() if v is not None}
         )
-    return TrainConfig.model_validate(config.model_copy(update=update).model_dump())
+    built = TrainConfig.model_validate(config.model_copy(update=update).model_dump())
+    _check_device(built.device)
+    return built
+
+
+def _check_device(device: str) -> None:
+    """Refuse a device torch cannot use here, before any data is loaded."""
+    kind, _, index = device.partition(":")
+    if kind not in {"cpu", "cuda"} or (index and not index.isdigit()) or (kind == "cpu" and index):
+        raise UsageError(f"unknown device {device!r}", "--device", "give cpu, cuda or cuda:N")
+    if kind == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise PanosError(
+                "CUDA is not available on this machine", f"--device {device}", "use --device cpu"
+            )
 
 
 def train_command(
