@@ -99,6 +99,13 @@ CASES: tuple[Case, ...] = (
     c("features-missing", "features {ws}/nowhere", 1, "nowhere"),
     c("features-file", "features {ws}/afile", 1, "afile"),
     c("features-bad-backbone", "features {ws}/ds --backbone nope", 2, "--backbone", "nope"),
+    c("features-bad-device", "features {ws}/ds --device tpu", 2, "--device", "tpu"),
+    c(
+        "features-missing-weights",
+        "features {ws}/ds --backbone dinov2 --model-path {ws}/nowhere",
+        1,
+        "nowhere",
+    ),
     # export
     c("export-missing-run", "export {ws}/nowhere --onnx {ws}/h.onnx", 1, "nowhere"),
     c("export-to-directory", "export {ws}/run --onnx {ws}/existing_dir", 1, "--onnx", "existing_dir"),
@@ -161,6 +168,14 @@ CASES: tuple[Case, ...] = (
     c("train-unknown-variant", "train {ws}/ds --out {ws}/fresh --variant nope", 2, "--variant", "nope"),
     c("train-unknown-device", "train {ws}/ds --out {ws}/fresh --device tpu", 2, "--device", "tpu"),
     c("train-zero-epochs", "train {ws}/ds --out {ws}/fresh --epochs 0", 2, "--epochs"),
+    c("train-dataset-twice", "train {ws}/ds {ws}/ds --out {ws}/fresh --config {ws}/cfg.json", 2, "twice"),
+    c("train-config-is-dir", "train {ws}/ds --out {ws}/fresh --config {ws}/notds", 1, "notds"),
+    c(
+        "train-missing-weights",
+        "train {ws}/ds --out {ws}/fresh --backbone dinov2 --model-path {ws}/nowhere",
+        1,
+        "--model-path",
+    ),
     # sim run / collect: checked before any simulation
     c("sim-run-unknown-course", "sim run --out {ws}/s --course moon --controller constant:0.5", 2, "moon"),
     c("sim-collect-unknown-course", "sim collect --out {ws}/b --course moon --duration 1", 2, "moon"),
@@ -188,8 +203,20 @@ CASES: tuple[Case, ...] = (
     c(
         "sim-run-model-missing",
         "sim run --out {ws}/s --course test --controller model:{ws}/nowhere",
-        2,
+        1,
         "nowhere",
+    ),
+    c(
+        "sim-run-model-not-a-run",
+        "sim run --out {ws}/s --course test --controller model:{ws}/ds",
+        1,
+        "config.json",
+    ),
+    c(
+        "sim-run-model-corrupt",
+        "sim run --out {ws}/s --course test --controller model:{ws}/corrupt_model",
+        1,
+        "model.safetensors",
     ),
     c(
         "sim-run-payload-nan",

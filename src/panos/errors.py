@@ -181,6 +181,44 @@ def _yaml_error(exc: BaseException) -> PanosError:
     return PanosError(f"malformed YAML: {problem}", where, "fix the file (it must be valid YAML)")
 
 
+def check_device(device: str, option: str = "--device") -> None:
+    """Refuse a device torch cannot use here (``cpu``, ``cuda``, ``cuda:N``), before any work.
+
+    Raises:
+        UsageError: not a device name.
+        PanosError: CUDA asked for on a machine without it.
+    """
+    kind, _, index = device.partition(":")
+    if kind not in {"cpu", "cuda"} or (index and not index.isdigit()) or (kind == "cpu" and index):
+        raise UsageError(f"unknown device {device!r}", option, "give cpu, cuda or cuda:N")
+    if kind == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise PanosError(
+                "CUDA is not available on this machine", f"{option} {device}", "use --device cpu"
+            )
+        if index and int(index) >= torch.cuda.device_count():
+            raise PanosError(
+                f"no GPU {index} (this machine has {torch.cuda.device_count()})",
+                f"{option} {device}",
+                "use cuda:0",
+            )
+
+
+def check_model_path(model_path: str | None, option: str = "--model-path") -> None:
+    """Refuse a local weights path that does not exist (a hub name, without a slash prefix, passes)."""
+    if model_path is None:
+        return
+    looks_local = model_path.startswith((os.sep, ".", "~")) or os.sep + os.sep in model_path
+    if looks_local and not Path(model_path).expanduser().is_dir():
+        raise PanosError(
+            "no such model directory",
+            f"{option} {model_path}",
+            "give a local `save_pretrained` directory or a hub name such as facebook/dinov2-small",
+        )
+
+
 def check_out_dir(
     path: str | os.PathLike[str], option: str = "--out", *, must_not_exist: bool = False
 ) -> Path:

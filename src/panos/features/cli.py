@@ -22,7 +22,7 @@ def features_command(
 ) -> None:
     """Extract visual tokens into DATASET/tokens/<key>/ (resumable; a finished cache is reused)."""
     from panos.data.store import SCHEMA_FILE
-    from panos.errors import PanosError, UsageError
+    from panos.errors import PanosError, UsageError, check_device, check_model_path
 
     # Checked before the backbone loads (DINOv2 takes a while): a non-dataset is refused at once.
     if not dataset.is_dir():
@@ -31,6 +31,8 @@ def features_command(
         raise PanosError(
             f"not a PANOS dataset (no {SCHEMA_FILE})", dataset, "give a dataset written by `panos ingest`"
         )
+    check_device(device)
+    check_model_path(model_path)
     from panos.features.backbones import load_backbone
     from panos.features.cache import cache_dir, extract_tokens
     from panos.progress import progress

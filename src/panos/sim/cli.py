@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from panos.errors import UsageError, check_out_dir
+from panos.errors import PanosError, UsageError, check_out_dir
 
 if TYPE_CHECKING:
     from panos.sim.courses import Course
@@ -182,9 +182,23 @@ def run_cmd(
     from panos.sim.controllers import parse_controller
     from panos.sim.runner import run_course
 
+    if controller.startswith("model:"):
+        from panos.train.cli import check_run_dir
+
+        check_run_dir(Path(controller.removeprefix("model:")))
     try:
         ctrl = parse_controller(controller)
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+    except PanosError:
+        raise
+    except Exception as exc:
+        if controller.startswith("model:"):
+            from panos.train.cli import run_file_error
+
+            error = run_file_error(exc, Path(controller.removeprefix("model:")))
+            if error is not exc:
+                raise error from exc
+        if not isinstance(exc, (ValueError, RuntimeError, FileNotFoundError)):
+            raise
         raise UsageError(
             str(exc), "--controller", "give constant:V, schedule:V1,V2,... or model:RUN_DIR"
         ) from exc

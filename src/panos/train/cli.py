@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from panos.errors import PanosError, UsageError, check_out_file
+from panos.errors import PanosError, UsageError, check_device, check_model_path, check_out_file
 
 if TYPE_CHECKING:
     import numpy as np
@@ -62,22 +62,9 @@ def build_config(
             update={k: v for k, v in {"name": backbone, "model_path": model_path}.items() if v is not None}
         )
     built = TrainConfig.model_validate(config.model_copy(update=update).model_dump())
-    _check_device(built.device)
+    check_device(built.device)
+    check_model_path(built.backbone.model_path)
     return built
-
-
-def _check_device(device: str) -> None:
-    """Refuse a device torch cannot use here, before any data is loaded."""
-    kind, _, index = device.partition(":")
-    if kind not in {"cpu", "cuda"} or (index and not index.isdigit()) or (kind == "cpu" and index):
-        raise UsageError(f"unknown device {device!r}", "--device", "give cpu, cuda or cuda:N")
-    if kind == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise PanosError(
-                "CUDA is not available on this machine", f"--device {device}", "use --device cpu"
-            )
 
 
 def train_command(
@@ -109,7 +96,11 @@ def train_command(
     from panos.train.checkpoint import prepare_run_dir
 
     cfg = build_config(config, variant, loss, epochs, backbone, model_path, device)
+    seen: set[str] = set()
     for dataset in datasets:
+        if os.path.realpath(dataset) in seen:  # the same rows twice would weigh them double, silently
+            raise UsageError("dataset given twice", dataset, "give each dataset once")
+        seen.add(os.path.realpath(dataset))
         if not (dataset / SCHEMA_FILE).is_file():
             raise PanosError(
                 "not a PANOS dataset" if dataset.exists() else "no such dataset",
@@ -221,13 +212,13 @@ def export_command(
     check_out_file(onnx, "--onnx", overwrite=True)  # an existing .onnx file is replaced atomically
     if not (tolerance >= 0.0):  # NaN too
         raise UsageError(f"tolerance must be >= 0, got {tolerance}", "--tolerance", "give e.g. 1e-4")
-    _check_run(run_dir)
+    check_run_dir(run_dir)
     from panos.train.export import export_onnx
 
     try:
         diff = export_onnx(run_dir, onnx)
     except Exception as exc:
-        error = _run_file_error(exc, run_dir)
+        error = run_file_error(exc, run_dir)
         if error is exc:
             raise
         raise error from exc
@@ -237,7 +228,7 @@ def export_command(
         raise typer.Exit(1)
 
 
-def _check_run(run_dir: Path) -> None:
+def check_run_dir(run_dir: Path) -> None:
     """Refuse, naming the file, a path that is not a trained run."""
     from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE
 
@@ -260,21 +251,22 @@ def _load_predictor(run_dir: Path) -> SpeedPredictor:
     """The run's predictor; a damaged model or config file is an error naming it."""
     from panos.model.predictor import SpeedPredictor
 
-    _check_run(run_dir)
+    check_run_dir(run_dir)
     try:
         return SpeedPredictor.from_run(run_dir)
     except Exception as exc:
-        raise _run_file_error(exc, run_dir) from exc
+        raise run_file_error(exc, run_dir) from exc
 
 
-def _run_file_error(exc: Exception, run_dir: Path) -> Exception:
+def run_file_error(exc: Exception, run_dir: Path) -> Exception:
     """A damaged ``model.safetensors`` or ``config.json`` as an error naming the file (else ``exc``)."""
     from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE
 
     if isinstance(exc, PanosError) or type(exc).__name__ == "SchemaMismatchError":
         return exc
     module = type(exc).__module__
-    if module.startswith("safetensors") or isinstance(exc, RuntimeError):
+    torch_load = isinstance(exc, RuntimeError) and ("state_dict" in str(exc) or "size mismatch" in str(exc))
+    if module.startswith("safetensors") or torch_load:
         return PanosError(
             f"unreadable model file ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})",
             run_dir / WEIGHTS_FILE,
