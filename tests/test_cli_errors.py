@@ -386,6 +386,9 @@ def test_resume_says_where_it_continues_and_overwrite_clears(ws: Path, tmp_path:
     rows = (out / "metrics.csv").read_text().splitlines()[1:]
     assert [float(r.split(",")[0]) for r in rows] == [1.0, 2.0, 3.0]
 
+    code, output = _train(ws, out, "--epochs", "2", "--resume")  # would not undo epoch 3
+    assert code == 1 and "epoch 3" in output and "--epochs 2" in output, output
+
     code, output = _train(ws, out, "--overwrite")  # 1 epoch: the old checkpoints and rows go
     assert code == 0, output
     assert [p.name for p in list_checkpoints(out / "checkpoints")] == ["ckpt-00001.safetensors"]

@@ -65,8 +65,12 @@ def _main(
     ),
 ) -> None:
     """Global options, read before any sub-command runs."""
+    # Through the environment: seen by guard() and by worker processes. Reset when not asked for,
+    # so that one `--debug` call does not leak into the next one in the same process (tests).
     if debug:
-        os.environ[_DEBUG_ENV] = "1"  # seen by guard() and by worker processes
+        os.environ[_DEBUG_ENV] = "1"
+    else:
+        os.environ.pop(_DEBUG_ENV, None)
 
 
 def debug_enabled() -> bool:

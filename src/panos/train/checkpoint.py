@@ -230,7 +230,15 @@ def prepare_run_dir(
             out / CHECKPOINT_DIR,
             "use --overwrite to start again (or --resume-or-start)",
         )
-    return ResumePoint(found[-1], checkpoint_epoch(found[-1]))
+    point = ResumePoint(found[-1], checkpoint_epoch(found[-1]))
+    wanted_epochs = settings.get("epochs")
+    if isinstance(wanted_epochs, int) and wanted_epochs < point.epoch:
+        raise PanosError(
+            f"the run is already at epoch {point.epoch}, past --epochs {wanted_epochs}",
+            point.path,
+            f"give --epochs {point.epoch} or more to continue it, or --overwrite to start again",
+        )
+    return point
 
 
 def clear_run_dir(out: Path) -> None:

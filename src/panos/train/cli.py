@@ -118,7 +118,13 @@ def train_command(
         main_rank=main_rank,
     )
     if main_rank:
-        if point is not None:
+        if point is not None and point.epoch >= cfg.epochs:
+            typer.echo(
+                f"{out} is already trained to epoch {point.epoch} ({point.path}); rewriting its model and "
+                f"report (give --epochs above {point.epoch} to train longer)",
+                err=True,
+            )
+        elif point is not None:
             typer.echo(f"resuming {out} from epoch {point.epoch} of {cfg.epochs}: {point.path}", err=True)
         elif resume_or_start:
             typer.echo(f"no checkpoint in {out}: starting a new run", err=True)
