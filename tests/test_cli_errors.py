@@ -238,6 +238,8 @@ CASES: tuple[Case, ...] = (
     ),
     c("sim-collect-duration-inf", "sim collect --out {ws}/b --course test --duration inf", 2, "--duration"),
     # data and metrics (their own checks; here through the common path)
+    c("ingest-out-file", "ingest {ws}/notds --preset sim --out {ws}/afile", 1, "--out", "afile"),
+    c("ingest-out-unwritable", "ingest {ws}/notds --preset sim --out /proc/panos-ds", 1, "/proc"),
     c("inspect-missing", "inspect {ws}/nowhere", 1, "nowhere"),
     c("inspect-file", "inspect {ws}/afile", 1, "afile"),
     c("metrics-compare-missing", "metrics compare {ws}/none.csv --method PANOS", 1, "none.csv"),

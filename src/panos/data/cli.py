@@ -47,6 +47,9 @@ def ingest_command(
     def err(line: str) -> None:  # plain lines: a rich console would wrap paths mid-word
         typer.echo(line, err=True)
 
+    from panos.errors import check_out_dir
+
+    check_out_dir(out)  # before any bag is read: a file there, or an unwritable parent, is refused
     try:
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
