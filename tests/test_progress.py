@@ -49,6 +49,17 @@ def test_plain_lines_every_interval_and_eta() -> None:
     assert not any(line.endswith("(done)") for line in lines)  # 4/4 was already said
 
 
+def test_a_resumed_count_starts_where_it_was() -> None:
+    sink = io.StringIO()
+    with progress(
+        "train", total=10, unit="epochs", mode="plain", interval_s=0.0, stream=sink, start=8
+    ) as bar:
+        bar.update(9)
+    lines = sink.getvalue().splitlines()
+    assert lines[0].startswith("[panos] train: 8/10 epochs (80%)") and lines[0].endswith("started")
+    assert "9/10" in lines[1] and "left" in lines[1]
+
+
 def test_heartbeat_repeats_the_last_line_when_nothing_happens() -> None:
     sink = io.StringIO()
     with progress("ingest 2 bag(s)", mode="plain", interval_s=0.05, stream=sink):

@@ -84,6 +84,7 @@ class Progress:
         interval_s: seconds between plain lines; default 10 (``PANOS_PROGRESS_INTERVAL``).
         stream: where to write (stderr).
         heartbeat: repeat the last plain line when no update came for ``interval_s``.
+        start: units already done (a resumed run).
     """
 
     def __init__(
@@ -96,6 +97,7 @@ class Progress:
         interval_s: float | None = None,
         stream: TextIO | None = None,
         heartbeat: bool = True,
+        start: int | float = 0,
     ) -> None:
         self.label = label
         """The current label (the last one given to :meth:`update`)."""
@@ -108,7 +110,8 @@ class Progress:
         self.interval_s = _interval() if interval_s is None else float(interval_s)
         """Seconds between plain lines."""
         self._heartbeat = heartbeat
-        self._state: dict[str, tuple[float, float | None, str]] = {label: (0.0, total, "")}
+        self._state: dict[str, tuple[float, float | None, str]] = {label: (float(start), total, "")}
+        self._base = {label: float(start)}  # units done before this process started (ETA)
         self._started: dict[str, float] = {}
         self._lock = threading.Lock()
         self._last_print = -math.inf
@@ -215,7 +218,7 @@ class Progress:
         with self._lock:
             done, total, note = self._state.get(name, (0.0, None, ""))
             line = self._describe(name, done, total, note)
-            self._write(f"{line}, started" if started and not done else line)
+            self._write(f"{line}, started" if started else line)
 
     def _describe(self, name: str, done: float, total: float | None, note: str, final: bool = False) -> str:
         elapsed = time.monotonic() - self._started.get(name, self._t0)
@@ -229,8 +232,9 @@ class Progress:
         if total:
             parts[0] += f" ({100.0 * min(done / total, 1.0):.0f}%)"
         parts.append(f"{_clock(elapsed)} elapsed")
-        if total and 0 < done < total and not final:
-            parts.append(f"~{_clock(elapsed * (total - done) / done)} left")
+        base = self._base.get(name, 0.0)
+        if total and base < done < total and not final:
+            parts.append(f"~{_clock(elapsed * (total - done) / (done - base))} left")
         if note:
             parts.append(note)
         return ", ".join(parts)
@@ -258,6 +262,7 @@ def progress(
     interval_s: float | None = None,
     stream: TextIO | None = None,
     heartbeat: bool = True,
+    start: int | float = 0,
 ) -> Iterator[Progress]:
     """A :class:`Progress` as a context manager; ``enabled=False`` gives one that prints nothing."""
     bar = Progress(
@@ -268,6 +273,7 @@ def progress(
         interval_s=interval_s,
         stream=stream,
         heartbeat=heartbeat,
+        start=start,
     )
     with bar:
         yield bar

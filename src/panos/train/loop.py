@@ -256,8 +256,9 @@ def train(
         else None
     )
     # A rich bar on a terminal; off it (a log file) a plain line every ~10 s (panos.progress).
-    with progress_bar("train", total=config.epochs, unit="epochs", enabled=progress and d.main) as bar:
-        bar.update(start_epoch, note=f"resumed after epoch {start_epoch}" if start_epoch else "")
+    with progress_bar(
+        "train", total=config.epochs, unit="epochs", enabled=progress and d.main, start=start_epoch
+    ) as bar:
         for epoch in range(start_epoch + 1, config.epochs + 1):
             t0 = time.perf_counter()
             sampler.set_epoch(epoch)
