@@ -17,12 +17,15 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` so that readers see either the old file or the whole new one.
 
     The bytes go to a temporary file in the same directory (same filesystem, so the final
-    ``os.replace`` is atomic), are fsynced, then renamed over the target.
+    ``os.replace`` is atomic), are fsynced, then renamed over the target. The file gets the mode a
+    plain ``open(path, "w")`` would give (``0o666 & ~umask``), not ``mkstemp``'s private 0600: a
+    lab's shared dataset stays readable to the colleagues the umask allows.
     """
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()
@@ -32,6 +35,24 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return target
+
+
+def current_umask() -> int:
+    """The process's umask.
+
+    Read from ``/proc/self/status`` where there is one (Linux): setting and restoring it, the only
+    portable way, would change it for every thread for a moment.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as status:
+            for line in status:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
@@ -65,11 +86,24 @@ def save_config(config: BaseModel, path: str | os.PathLike[str]) -> Path:
 
 
 def load_config(cls: type[ModelT], path: str | os.PathLike[str]) -> ModelT:
-    """Load and validate a config saved by :func:`save_config` (or hand-written JSON/YAML)."""
+    """Load and validate a config saved by :func:`save_config` (or hand-written JSON/YAML).
+
+    Raises:
+        OSError: the file cannot be read.
+        panos.errors.ConfigError: malformed YAML/JSON or invalid fields (named, with the file).
+    """
+    from panos.errors import ConfigError, describe
+
     source = Path(path)
     text = source.read_text(encoding="utf-8")
-    if source.suffix in {".yaml", ".yml"}:
-        import yaml
+    try:
+        if source.suffix in {".yaml", ".yml"}:
+            import yaml
 
-        return cls.model_validate(yaml.safe_load(text) or {})
-    return cls.model_validate_json(text)
+            return cls.model_validate(yaml.safe_load(text) or {})
+        return cls.model_validate_json(text)
+    except Exception as exc:  # pydantic's ValidationError, yaml's YAMLError
+        problem = describe(exc)
+        if problem is None:
+            raise
+        raise ConfigError(problem.what, f"{source}: {problem.where}", problem.hint) from exc
