@@ -607,3 +607,123 @@ def corrupt_middle(path: str | Path, nbytes: int = 64) -> None:
     mid = len(data) // 2
     data[mid : mid + nbytes] = b"\xff" * nbytes
     p.write_bytes(bytes(data))
+
+
+# --------------------------------------------------------------------------- trial bags (Table I)
+
+
+@dataclass
+class TrialTruth:
+    """Closed-form figures of a trial bag written by :func:`write_trial_bag`."""
+
+    path: Path
+    jerk: dict[str, float]
+    """IMU name → exact mean jerk magnitude ``A·ω`` (m/s³)."""
+    imu_topics: dict[str, str]
+    vibration_cost_cm: float
+    """Exact vibration cost: mean over legs of ``c_leg / √2`` (cm)."""
+    duration_s: float
+    speed_m_s: float
+
+
+#: Default IMUs of a trial bag: name → (amplitude m/s², angular frequency rad/s).
+TRIAL_IMUS: dict[str, tuple[float, float]] = {
+    "FR": (2.0, 2 * math.pi * 2.0),
+    "FL": (1.5, 2 * math.pi * 3.0),
+    "HR": (3.0, 2 * math.pi * 1.0),
+    "HL": (0.5, 2 * math.pi * 5.0),
+    "HC": (1.0, 2 * math.pi * 2.5),
+}
+
+
+def write_trial_bag(
+    path: str | Path,
+    preset: str = "spot_ros1",
+    seconds: float = 4.0,
+    *,
+    fmt: Fmt | None = None,
+    imus: dict[str, tuple[float, float]] | None = None,
+    imu_hz: float = 200.0,
+    joint_hz: float = 100.0,
+    speed_m_s: float = 0.8,
+    leg_amplitudes_m: tuple[float, float, float, float] = (0.01, 0.02, 0.015, 0.005),
+    imu_gap_s: tuple[str, float, float] | None = None,
+    seed: int = 0,
+) -> TrialTruth:
+    """Write a trial bag whose jerk and vibration cost are known in closed form.
+
+    IMU ``i`` reads ``a(t) = (A cos ωt, A sin ωt, 9.81)``, so ``‖da/dt‖ = A·ω`` at every instant;
+    its header stamps are exact while its log times jitter by up to 3 ms (the metric must use the
+    stamps). Each leg holds its thigh at a fixed angle and moves its knee so that its hip-to-foot
+    extension is exactly ``h0 + c·sin(2π t)``: over whole seconds its std is ``c/√2``. Odometry
+    reports a constant forward speed.
+
+    Args:
+        path: ``.bag`` (ros1) or a directory (mcap, sqlite3).
+        preset: ``spot_ros1``, ``spot_ros2`` or ``sim`` (joint-state robots).
+        seconds: length (whole seconds keep the vibration cost exact).
+        fmt: bag format; the preset's usual one by default.
+        imus: name → (amplitude, angular frequency); :data:`TRIAL_IMUS` by default.
+        imu_hz: IMU rate.
+        joint_hz: joint-state rate.
+        speed_m_s: odometry forward speed.
+        leg_amplitudes_m: extension amplitude ``c`` of each leg (m).
+        imu_gap_s: ``(imu name, start, end)``: that IMU writes nothing in the interval.
+        seed: log-time jitter.
+    """
+    path = Path(path)
+    fmt = fmt or DEFAULT_FMT[preset]
+    ros2 = fmt != "ros1"
+    flavour = "ros2" if preset == "spot_ros2" else "ros1"
+    ts = make_typestore(ros2, flavour)  # type: ignore[arg-type]
+    m = _Msgs(ts)
+    out = _Out(path, fmt, ts, 64 * 1024)
+    rng = np.random.default_rng(seed)
+    spec = imus or TRIAL_IMUS
+    prefix = "/sim" if preset == "sim" else "/spot"
+    topics = {name: f"{prefix}/imu/{name.lower()}" for name in spec}
+
+    def ticks(hz: float) -> list[tuple[int, float]]:
+        return [(T0_NS + round(k * 1e9 / hz), k / hz) for k in range(int(seconds * hz) + 1)]
+
+    for name, (amp, omega) in spec.items():
+        for ns, t in ticks(imu_hz):
+            if imu_gap_s and imu_gap_s[0] == name and imu_gap_s[1] <= t < imu_gap_s[2]:
+                continue
+            acc = (amp * math.cos(omega * t), amp * math.sin(omega * t), 9.81)
+            out.add(topics[name], "sensor_msgs/msg/Imu", ns + int(rng.integers(0, 3_000_000)), m.imu(ns, acc))
+
+    robot = "go2" if preset == "sim" else "spot"
+    l1, l2 = (0.213, 0.213) if robot == "go2" else (0.3205, 0.37)
+    thigh = 0.8
+    joints = GO2_JOINTS if preset == "sim" else SPOT_JOINTS
+    names = tuple(f"spot/{j}" for j in joints) if preset == "spot_ros2" else joints
+    h0 = l1 * math.cos(thigh) + l2 * math.cos(thigh - 1.5)
+    jt = f"{prefix}/joint_states"
+    for ns, t in ticks(joint_hz):
+        if t >= seconds:  # whole periods only
+            continue
+        pos = []
+        for leg in range(4):
+            h = h0 + leg_amplitudes_m[leg] * math.sin(2 * math.pi * t)
+            knee = -math.acos((h - l1 * math.cos(thigh)) / l2) - thigh
+            pos += [0.0, thigh, knee]
+        msg = ts.types["sensor_msgs/msg/JointState"](
+            header=m.header(ns),
+            name=list(names),
+            position=np.array(pos),
+            velocity=np.zeros(12),
+            effort=np.zeros(12),
+        )
+        out.add(jt, "sensor_msgs/msg/JointState", ns + 1_000_000, msg)
+    for ns, _t in ticks(50.0):
+        out.add(f"{prefix}/odometry", "nav_msgs/msg/Odometry", ns + 1_000_000, m.odometry(ns, speed_m_s))
+    out.close()
+    return TrialTruth(
+        path=path,
+        jerk={name: amp * omega for name, (amp, omega) in spec.items()},
+        imu_topics=topics,
+        vibration_cost_cm=100 * float(np.mean(leg_amplitudes_m)) / math.sqrt(2),
+        duration_s=seconds,
+        speed_m_s=speed_m_s,
+    )

@@ -65,3 +65,37 @@ def test_errors(tmp_path: Path) -> None:
         read_table(TABLE_I.replace("221.17", "abc"))
     result = runner.invoke(app, ["metrics", "compare", str(tmp_path / "none.csv"), "--method", "A"])
     assert result.exit_code == 1 and "none.csv" in result.output
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("221.17", "nan", "finite"),
+        ("221.17", "", "empty"),
+        ("221.17", "-221.17", "negative"),
+        ("0.93\nVAPOR", "inf\nVAPOR", "finite"),
+    ],
+)
+def test_bad_cells_are_refused_with_line_and_column(old: str, new: str, message: str) -> None:
+    with pytest.raises(CompareError, match=message) as info:
+        read_table(TABLE_I.replace(old, new, 1))
+    assert "line" in str(info.value)
+
+
+def test_trials_of_one_method_and_payload_are_averaged_with_their_spread() -> None:
+    text = TABLE_I + "PANOS,0,221.17,227.32,208.93,440.45,386.44,0.93\n".replace("221.17", "321.17")
+    res = compare(read_table(text), "PANOS")
+    row = _by(res, "Spot's Inbuilt", 0)
+    assert row["method_trials"] == 2 and row["baseline_trials"] == 1
+    assert row["method_jerk_std"] == pytest.approx(100 / 5 / 2**0.5)  # the two trials' means differ by 20
+    assert row["method_jerk_mean"] == pytest.approx((296.862 + 316.862) / 2)
+
+
+def test_duplicate_bag_rows_are_refused() -> None:
+    text = (
+        "method,payload_kg,jerk_mean,vibration_cost_cm,bag\nA,0,1,1,x.bag\nB,0,2,1,x.bag\nA,0,1.5,1,x.bag\n"
+    )
+    with pytest.raises(CompareError, match="line 4 repeats line 2"):
+        read_table(text)
+    rows = read_table(text.rsplit("A,0,1.5", 1)[0])
+    assert compare(rows, "A")[0]["jerk_improvement"] == pytest.approx(0.5)

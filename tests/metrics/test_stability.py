@@ -46,3 +46,23 @@ def test_vibration_cost_of_a_bobbing_leg() -> None:
         metrics.vibration_cost_cm(q, "cheetah")
     with pytest.raises(ValueError):
         metrics.leg_extension_m(np.zeros((3, 4)), "go2")
+
+
+def test_accumulators_equal_the_batch_definitions() -> None:
+    from panos.metrics.stability import JerkAccumulator, VibrationAccumulator, imu_jerk, vibration_cost_cm
+
+    rng = np.random.default_rng(1)
+    t = np.cumsum(rng.uniform(0.002, 0.01, 1000))
+    acc = rng.normal(size=(1000, 3))
+    jerk = JerkAccumulator()
+    for lo in range(0, 1000, 137):
+        jerk.add(t[lo : lo + 137], acc[lo : lo + 137])
+    assert jerk.value == pytest.approx(imu_jerk(t, acc))
+    q = rng.normal(0.8, 0.1, (500, 4, 3))
+    vib = VibrationAccumulator("spot")
+    for lo in range(0, 500, 77):
+        vib.add(q[lo : lo + 77])
+    assert vib.value == pytest.approx(vibration_cost_cm(q, "spot"))
+    gappy = JerkAccumulator(max_dt_s=0.05)
+    gappy.add(np.array([0.0, 0.01, 0.5, 0.51]), np.array([[0, 0, 0], [1, 0, 0], [5, 0, 0], [6, 0, 0]]))
+    assert gappy.value == pytest.approx(100.0) and len(gappy.gaps) == 1

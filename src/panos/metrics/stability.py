@@ -65,6 +65,52 @@ def imu_jerk(t_s: ArrayLike, acc_xyz: ArrayLike) -> float:
     return float(da.sum() / dt.sum()) if len(dt) else float("nan")
 
 
+class JerkAccumulator:
+    """:func:`imu_jerk` over a stream of samples fed in blocks, in constant memory.
+
+    The sample closing one block and opening the next is carried over, so feeding a series in any
+    split gives exactly :func:`imu_jerk` of the whole series. Intervals longer than ``max_dt_s`` are
+    gaps: they are counted and left out (a derivative is never taken across missing data).
+
+    Args:
+        max_dt_s: longest interval still treated as consecutive samples (``inf``: no gap rule).
+    """
+
+    def __init__(self, max_dt_s: float = float("inf")) -> None:
+        self.max_dt_s = max_dt_s
+        self.sum_da = 0.0
+        """Sum of ``‖Δa‖`` over the valid intervals (m/s²)."""
+        self.sum_dt = 0.0
+        """Sum of their lengths (s)."""
+        self.samples = 0
+        self.gaps: list[tuple[float, float]] = []
+        """``(start_s, length_s)`` of every interval longer than ``max_dt_s``."""
+        self._last: tuple[float, np.ndarray] | None = None
+
+    def add(self, t_s: ArrayLike, acc_xyz: ArrayLike) -> None:
+        """Feed samples (in time order); a block may be of any length."""
+        t = np.asarray(t_s, dtype=np.float64).reshape(-1)
+        if not len(t):
+            return
+        acc = np.asarray(acc_xyz, dtype=np.float64).reshape(len(t), -1)
+        self.samples += len(t)
+        if self._last is not None:
+            t = np.concatenate([[self._last[0]], t])
+            acc = np.concatenate([self._last[1][None, :], acc])
+        self._last = (float(t[-1]), acc[-1].copy())
+        t_mid, dt, da = _intervals(t, acc)
+        gap = dt > self.max_dt_s
+        for mid, length in zip(t_mid[gap], dt[gap], strict=True):
+            self.gaps.append((float(mid - length / 2), float(length)))
+        self.sum_da += float(da[~gap].sum())
+        self.sum_dt += float(dt[~gap].sum())
+
+    @property
+    def value(self) -> float:
+        """Time-averaged jerk magnitude (m/s³) so far; NaN without a valid interval."""
+        return self.sum_da / self.sum_dt if self.sum_dt > 0 else float("nan")
+
+
 def five_imu_jerk(samples: Mapping[str, tuple[ArrayLike, ArrayLike]]) -> dict[str, float]:
     """Per-IMU mean jerk for every IMU in ``samples`` (name -> (t_s, acc_xyz))."""
     return {name: imu_jerk(t, acc) for name, (t, acc) in samples.items()}
@@ -104,6 +150,48 @@ def vibration_cost_cm(joint_positions: ArrayLike, robot: str = "go2") -> float:
         return float("nan")
     ext = ext[np.isfinite(ext).all(axis=1)]
     return float(100.0 * ext.std(axis=0).mean()) if len(ext) >= 2 else float("nan")
+
+
+class VibrationAccumulator:
+    """:func:`vibration_cost_cm` over joint positions fed in blocks, in constant memory.
+
+    Keeps, per leg, the count, mean and sum of squared deviations of the leg extension (Chan et al.'s
+    pairwise update), so the result equals :func:`vibration_cost_cm` of the whole series.
+
+    Args:
+        robot: key of :data:`LEG_LENGTHS_M`.
+    """
+
+    def __init__(self, robot: str = "go2") -> None:
+        self.robot = robot
+        self.n = 0
+        self.mean: np.ndarray | None = None
+        self.m2: np.ndarray | None = None
+
+    def add(self, joint_positions: ArrayLike) -> None:
+        """Feed (T, n_legs, 3) joint positions; rows with a non-finite extension are skipped."""
+        ext = leg_extension_m(joint_positions, self.robot)
+        ext = ext[np.isfinite(ext).all(axis=1)]
+        if not len(ext):
+            return
+        n_b = len(ext)
+        mean_b = ext.mean(axis=0)
+        m2_b = ((ext - mean_b) ** 2).sum(axis=0)
+        if self.mean is None or self.m2 is None:
+            self.n, self.mean, self.m2 = n_b, mean_b, m2_b
+            return
+        n = self.n + n_b
+        delta = mean_b - self.mean
+        self.mean = self.mean + delta * n_b / n
+        self.m2 = self.m2 + m2_b + delta**2 * self.n * n_b / n
+        self.n = n
+
+    @property
+    def value(self) -> float:
+        """Vibration cost (cm) so far; NaN with fewer than two usable samples."""
+        if self.n < 2 or self.m2 is None:
+            return float("nan")
+        return float(100.0 * np.sqrt(self.m2 / self.n).mean())
 
 
 def improvement(baseline: float, method: float) -> float:
