@@ -56,7 +56,10 @@ def test_truncated_ros1_bag_yields_its_complete_chunks(ros1_bag: Path, tmp_path:
     assert result.exit_code == 0, result.output
     assert "walk.bag" in result.output and "lost the last" in result.output
     ds = Dataset(tmp_path / "ds")
-    assert 0 < len(ds) < 60 and ds.schema.complete
+    # read in part: recorded as incomplete, with what was lost
+    assert 0 < len(ds) < 60 and not ds.schema.complete
+    record = ds.schema.bags[0]
+    assert record.error and "lost the last" in record.error and record.sequences == len(ds)
     assert any("index unusable" in w for w in ds.schema.bags[0].warnings)
 
 
@@ -160,14 +163,14 @@ def test_one_bad_bag_among_good_ones_exits_zero(tmp_path: Path) -> None:
 
 def test_append_and_refuse_a_different_preset(tmp_path: Path) -> None:
     a = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0)
-    b = write_bag(tmp_path / "b.bag", "spot_ros1", 1.0)
+    b = write_bag(tmp_path / "b.bag", "spot_ros1", 1.0, image_wh=(64, 48))  # other content
     out = tmp_path / "ds"
     ingest([a.path], get_preset("spot_ros1"), out)
     ingest([b.path], get_preset("spot_ros1"), out)
     ds = Dataset(out)
     assert ds.bag_names() == ["a", "b"] and len(ds) == 30
-    again = ingest([a.path], get_preset("spot_ros1"), out)  # the same bag twice is refused, not doubled
-    assert again.bags[0].error and "already" in again.bags[0].error and len(Dataset(out)) == 30
+    again = ingest([a.path], get_preset("spot_ros1"), out)  # the same bag twice is skipped, not doubled
+    assert again.bags[0].skipped and "already" in again.bags[0].skipped and len(Dataset(out)) == 30
     go2 = write_bag(tmp_path / "g", "go2", 1.0)
     result = runner.invoke(app, ["ingest", str(go2.path), "--preset", "go2", "--out", str(out)])
     _no_traceback(result)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import bz2
 import functools
+import hashlib
 import struct
 from collections import Counter
 from collections.abc import Callable, Collection, Iterator
@@ -44,6 +45,47 @@ _NS = 1_000_000_000
 
 class BagError(ValueError):
     """A bag that cannot be read at all; the message names the file and the reason."""
+
+
+#: Bytes hashed at each end of every bag file for its fingerprint.
+FINGERPRINT_BYTES = 1 << 20
+_BAG_FILE_SUFFIXES = (".mcap", ".db3", ".bag")
+
+
+def bag_files(path: str | Path) -> list[Path]:
+    """The data files of a bag: the file itself, or a ROS 2 directory's ``.mcap`` / ``.db3`` files."""
+    p = Path(path)
+    if p.is_file():
+        return [p]
+    return (
+        sorted(f for f in p.iterdir() if f.is_file() and f.suffix in _BAG_FILE_SUFFIXES) if p.is_dir() else []
+    )
+
+
+def bag_fingerprint(path: str | Path) -> str:
+    """Identity of a bag by its content, not its name.
+
+    Hashes the size of every data file and its first and last :data:`FINGERPRINT_BYTES` (the ROS 1
+    bag header, connection records and first chunks at the start, the index and connection records
+    at the end; an MCAP's header, schemas and first chunks, and its summary). The directory name,
+    file names and ``metadata.yaml`` (which repeats the names) are left out, so a renamed copy has the
+    same fingerprint. Costs two reads of 1 MiB per file however long the bag.
+    """
+    digests = []
+    for file in bag_files(path):
+        h = hashlib.blake2b(digest_size=16)
+        size = file.stat().st_size
+        h.update(size.to_bytes(8, "little"))
+        with file.open("rb") as fh:
+            h.update(fh.read(FINGERPRINT_BYTES))
+            if size > FINGERPRINT_BYTES:
+                fh.seek(max(FINGERPRINT_BYTES, size - FINGERPRINT_BYTES))
+                h.update(fh.read(FINGERPRINT_BYTES))
+        digests.append(h.hexdigest())
+    whole = hashlib.blake2b(digest_size=16)
+    for digest in sorted(digests):  # file order must not matter either
+        whole.update(digest.encode())
+    return whole.hexdigest()
 
 
 @dataclass
@@ -205,11 +247,15 @@ class Ros1Scan:
                 if len(raw) < 4:
                     raise EOFError
                 (hlen,) = struct.unpack("<I", raw)
+                if start + 8 + hlen > self.size:
+                    raise EOFError
                 header = bio.read(hlen)
                 raw = bio.read(4)
                 if len(header) < hlen or len(raw) < 4:
                     raise EOFError
                 (dlen,) = struct.unpack("<I", raw)
+                if bio.tell() + dlen > self.size:
+                    raise EOFError
                 data = bio.read(dlen)
                 if len(data) < dlen:
                     raise EOFError
@@ -327,6 +373,7 @@ class McapScan:
     def _scan(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         # Counting (want None) streams the file once to learn its topics; reading streams it again.
         counting = want is None
+        size = self.path.stat().st_size
         with self.path.open("rb") as bio:
             if bio.read(8) != _MCAP_MAGIC:
                 raise BagError(f"{self.path}: not an MCAP file (bad magic)")
@@ -340,6 +387,9 @@ class McapScan:
                 op = head[0]
                 (n,) = struct.unpack_from("<Q", head, 1)
                 if op in (0x02, 0x0F):  # footer / data end: the data section is over
+                    return
+                if start + 9 + n > size:  # a damaged length: never allocate past the file
+                    self.problem = f"record at byte {start} runs past the end of the file"
                     return
                 body = bio.read(n)
                 if len(body) < n:
@@ -400,11 +450,19 @@ class BagSource:
     path: Path
     spot_flavour: str | None = None
     warnings: list[str] = field(default_factory=list)
+    damage: list[str] = field(default_factory=list)
+    """Problems that lost data (unreadable records, bytes past the last complete chunk, a read that
+    stopped early): a bag with any is only partly read. Also listed in :attr:`warnings`."""
 
     def __post_init__(self) -> None:
         self.path = Path(self.path)
         if not self.path.exists():
             raise BagError(f"{self.path}: no such file or directory")
+        if self.path.is_dir() and not (self.path / "metadata.yaml").is_file() and not bag_files(self.path):
+            raise BagError(
+                f"{self.path}: not a bag: the directory has no metadata.yaml and no .mcap/.db3 file "
+                "(expected a ROS 2 bag directory, a .mcap/.db3 file or a ROS 1 .bag file)"
+            )
         self.is_ros2 = self.path.is_dir() or self.path.suffix in {".mcap", ".db3"}
         if not self.is_ros2 and self.path.suffix != ".bag":
             raise BagError(
@@ -438,6 +496,11 @@ class BagSource:
         self.typestore = build_typestore(conns, fallback, self.warnings, embedded)
         self.topics = self._summaries()
 
+    @property
+    def indexed(self) -> bool:
+        """True when the bag was opened through its index or summary (its counts are what it holds)."""
+        return not self._scans
+
     def _storage_kind(self) -> str:
         if self.path.suffix == ".mcap" or (self.path.is_dir() and any(self.path.glob("*.mcap"))):
             return "mcap"
@@ -457,6 +520,11 @@ class BagSource:
                 f"by scanning"
                 + (f", lost the last {lost} bytes: {scan.problem}" if lost or scan.problem else "")
             )
+            if lost > 0 or scan.problem:
+                self.damage.append(
+                    f"{self.path.name}: lost the last {lost} bytes"
+                    + (f" ({scan.problem})" if scan.problem else "")
+                )
             self._scans = [scan]
             return [c for c in scan.conns.values()]
         files = [self.path] if self.path.suffix == ".mcap" else sorted(self.path.glob("*.mcap"))
@@ -473,6 +541,8 @@ class BagSource:
                 f"{file.name}: summary unusable ({reason}); scanned records"
                 + (f" up to the damage: {mscan.problem}" if mscan.problem else "")
             )
+            if mscan.problem:
+                self.damage.append(f"{file.name}: read up to the damage only: {mscan.problem}")
             self._scans.append(mscan)
             conns += [_Conn((index, c.key), c.topic, c.msgtype, c.msgdef) for c in mscan.conns.values()]
         return conns
@@ -533,14 +603,18 @@ class BagSource:
         except GeneratorExit:
             raise
         except Exception as exc:
-            self.warnings.append(
+            line = (
                 f"{self.path.name}: reading stopped after {count} message(s)"
                 + (f" at log time {last / _NS:.3f} s" if count else "")
                 + f": {type(exc).__name__}: {exc}"
             )
+            self.warnings.append(line)
+            self.damage.append(line)
         for scan in self._scans:
             if scan.problem and not any(scan.problem in w for w in self.warnings):
                 self.warnings.append(f"{scan.path.name}: {scan.problem}")
+            if scan.problem and not any(scan.problem in d for d in self.damage):
+                self.damage.append(f"{scan.path.name}: {scan.problem}")
 
     def _scan_iter(self, conns: list[_Conn], by_key: dict[Any, _Conn]) -> Iterator[tuple[_Conn, int, bytes]]:
         for index, scan in enumerate(self._scans):

@@ -41,7 +41,7 @@ def ingest_command(
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""
-    from panos.data.ingest import ingest
+    from panos.data.ingest import IngestError, check_payload, ingest
     from panos.data.presets import PresetError, get_preset, load_topics_yaml, with_overrides
     from panos.data.store import DatasetError
 
@@ -49,17 +49,21 @@ def ingest_command(
         typer.echo(line, err=True)
 
     try:
+        check_payload(payload_kg)
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
         report = ingest(bags, resolved, out, payload_kg=payload_kg, log=err)
-    except (PresetError, DatasetError, OSError) as exc:
+    except (PresetError, DatasetError, IngestError, OSError) as exc:
         err(f"error: {exc}")
         raise typer.Exit(1) from None
     if json_out:
         typer.echo(json.dumps(json_safe({"dataset": report.dataset, "bags": [vars(b) for b in report.bags]})))
     else:
         for b in report.bags:
-            status = "error" if b.error else "ok"
+            if b.skipped:
+                typer.echo(f"{b.name}: skipped (already in the dataset)")
+                continue
+            status = "error" if b.error else ("ok" if b.complete else "incomplete")
             dropped = ", ".join(f"{k}: {v}" for k, v in b.dropped.items()) or "none"
             typer.echo(
                 f"{b.name}: {status}, {b.sequences} sequences, {b.segments} segment(s), dropped {dropped}"
@@ -86,7 +90,8 @@ def inspect_command(
     if json_out:
         typer.echo(json.dumps(json_safe(info)))
     else:
-        render(info, Console())
+        # No emoji codes and no markup from the data: ``missing:feet:`` is a drop reason, not an emoji.
+        render(info, Console(emoji=False, highlight=False))
 
 
 def register(app: typer.Typer) -> None:

@@ -63,6 +63,16 @@ class BagResult:
     dropped: dict[str, int] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
+    skipped: str | None = None
+    """Why the bag was not ingested although nothing is wrong with it (already in the dataset)."""
+    complete: bool = False
+    """Every message of the bag was read (False for a damaged bag read in part)."""
+    frames_expected: int | None = None
+    frames_read: int = 0
+    frames_lost: int | None = None
+    replaced: str | None = None
+    """Name of the incomplete record this ingest replaced."""
+    fingerprint: str | None = None
 
 
 @dataclass
@@ -79,8 +89,24 @@ class IngestReport:
 
     @property
     def anything_read(self) -> bool:
-        """True when at least one bag could be read (the command then exits 0)."""
+        """True when at least one bag could be read or was already in (the command then exits 0)."""
         return any(b.error is None for b in self.bags)
+
+
+def check_payload(payload_kg: float | None, where: str = "--payload-kg") -> float | None:
+    """``payload_kg`` when it is a finite number >= 0 (or None: unknown).
+
+    Raises:
+        IngestError: NaN, infinite or negative.
+    """
+    if payload_kg is None:
+        return None
+    value = float(payload_kg)
+    if not math.isfinite(value) or value < 0:
+        raise IngestError(
+            f"{where} {payload_kg!r}: a payload must be a finite number of kg >= 0; leave it out when unknown"
+        )
+    return value
 
 
 def resolve_streams(preset: Preset, source: BagSource) -> tuple[Preset, list[str]]:
@@ -261,22 +287,53 @@ def ingest(
         DatasetError: the dataset exists with another preset or other feature names.
     """
     say = log or (lambda _msg: None)
+    payload_kg = check_payload(payload_kg)
     writer = DatasetWriter(out, schema_template(preset))
     report = IngestReport(dataset=str(out))
-    for bag in bags:
-        result = BagResult(path=str(bag), name=Path(bag).stem if Path(bag).is_file() else Path(bag).name)
-        report.bags.append(result)
-        try:
-            _ingest_one(Path(bag), preset, writer, payload_kg, shard_rows, result)
-        except (BagError, IngestError, DatasetError) as exc:
-            result.error = str(exc)
-        except Exception as exc:  # unforeseen damage in one bag must not stop the others
-            result.error = f"{bag}: unreadable ({type(exc).__name__}: {exc})"
-        for warning in result.warnings:
-            say(f"warning: {warning}")
-        if result.error:
-            say(f"error: {result.error}")
+    try:
+        for bag in bags:
+            result = BagResult(path=str(bag), name=Path(bag).stem if Path(bag).is_file() else Path(bag).name)
+            report.bags.append(result)
+            try:
+                _ingest_one(Path(bag), preset, writer, payload_kg, shard_rows, result)
+            except (BagError, IngestError, DatasetError) as exc:
+                result.error = str(exc)
+            except Exception as exc:  # unforeseen damage in one bag must not stop the others
+                result.error = f"{bag}: unreadable ({type(exc).__name__}: {exc})"
+            for warning in result.warnings:
+                say(f"warning: {warning}")
+            if result.skipped:
+                say(f"skipped: {result.skipped}")
+            if result.error:
+                say(f"error: {result.error}")
+    finally:
+        if writer.remove_if_empty():
+            say(f"note: nothing was written, so no dataset was left at {out}")
     return report
+
+
+def _identify(path: Path, writer: DatasetWriter, name: str, result: BagResult) -> tuple[str, str | None]:
+    """The record name to write the bag under, and the incomplete record it replaces.
+
+    Sets ``result.skipped`` (and returns ``("", None)``) when the same content is already in.
+    """
+    from panos.data.bagio import bag_fingerprint
+
+    try:
+        fingerprint = bag_fingerprint(path)
+    except OSError as exc:
+        raise BagError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    result.fingerprint = fingerprint
+    existing = writer.find_bag(fingerprint, name)
+    if existing is not None and existing.complete:
+        same = "the same bag" if existing.name == name else f"identical to bag {existing.name!r}"
+        result.skipped = (
+            f"{path}: {same} (same content, read from {existing.path}) is already in {writer.root}; skipped"
+        )
+        return "", None
+    if existing is not None:
+        return existing.name, existing.name
+    return writer.unique_name(name), None
 
 
 def _ingest_one(
@@ -288,23 +345,42 @@ def _ingest_one(
     result: BagResult,
 ) -> None:
     with BagSource(path, preset.spot_flavour) as source:
-        result.name = source.name
-        if writer.has_bag(source.name):
-            raise IngestError(f"{path}: bag {source.name!r} is already in {writer.root}; skipped")
+        name, replaces = _identify(path, writer, source.name, result)
+        if result.skipped:
+            result.name = source.name
+            return
+        result.name = name
         resolved, notes = resolve_streams(preset, source)
         result.warnings += [f"{source.name}: {n}" for n in notes]
         events = _read_events(source, resolved)
         payload = payload_arg
-        if payload is None and isinstance(events.metadata.get("payload_kg"), (int, float)):
-            payload = float(events.metadata["payload_kg"])
+        meta_payload = events.metadata.get("payload_kg")
+        if payload is None and isinstance(meta_payload, (int, float)):
+            if math.isfinite(meta_payload) and meta_payload >= 0:
+                payload = float(meta_payload)
+            else:
+                result.warnings.append(
+                    f"{source.name}: metadata payload_kg {meta_payload!r} ignored (not >= 0)"
+                )
+        if replaces is not None:
+            writer.drop_bag(replaces)
+            result.replaced = replaces
+            result.warnings.append(
+                f"{source.name}: replaces the incomplete record {replaces!r} of an earlier ingest"
+            )
+        camera_topic = resolved.streams["camera"].topic
+        summary = source.topics.get(camera_topic)
+        # The index (or summary) says how many frames there are; a scan only counts what it read.
+        result.frames_expected = summary.count if summary is not None and source.indexed else None
         record = writer.begin_bag(
             BagRecord(
-                name=source.name,
+                name=name,
                 path=str(path),
                 preset=preset.name,
                 robot=preset.robot,
                 payload_kg=payload,
                 topics={n: s.topic for n, s in resolved.streams.items()},
+                fingerprint=result.fingerprint,
             )
         )
         payload_value = math.nan if payload is None else payload
@@ -357,6 +433,7 @@ def _ingest_one(
                 last_t = t
                 sensors.push(topic, msg, t)
                 if topic == camera.topic:
+                    result.frames_read += 1
                     pending.append((sample_stamp_ns(msg, camera, t), msg))
                 while pending and pending[0][0] + latency_ns <= t:
                     frame(*pending.popleft())
@@ -382,12 +459,32 @@ def _ingest_one(
         result.dropped = dict(sorted(dropped.items()))
         if not result.sequences and not any(counts.values()):
             result.warnings.append(f"{source.name}: nothing readable")
+        if result.frames_expected is not None:
+            result.frames_lost = max(0, result.frames_expected - result.frames_read)
+        problems = list(dict.fromkeys(source.damage))
+        if result.frames_lost:
+            problems.append(
+                f"{result.frames_lost} of {result.frames_expected} camera frames in the index not read"
+            )
+        # Complete means every message was read; a damaged bag may be ingested again once repaired
+        # (its record and rows are then replaced).
+        result.complete = bool(first_t) and not problems
+        error = "; ".join(problems) if problems else None
         writer.finish_bag(
             record.name,
             dropped=result.dropped,
             warnings=result.warnings,
             duration_s=(last_t - first_t[0]) / _NS if first_t else None,
-            complete=bool(first_t),  # an unreadable bag may be retried once repaired
+            complete=result.complete,
+            frames_expected=result.frames_expected,
+            frames_read=result.frames_read,
+            frames_lost=result.frames_lost,
+            error=error,
         )
         if not first_t:
             raise BagError(f"{path}: no message could be read")
+        if error:
+            result.warnings.append(
+                f"{source.name}: read only in part ({error}); recorded as incomplete with "
+                f"{result.sequences} sequence(s) kept; ingest it again (repaired or not) to replace it"
+            )

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from panos.data.bagio import BagSource
-from panos.data.store import SCHEMA_FILE, Dataset
+from panos.data.bagio import BagSource, bag_files
+from panos.data.store import SCHEMA_FILE, Dataset, DatasetError
 
 #: "A fall follows within this many seconds" is the positive class of the reported AUCs.
 FALL_HORIZON_S = 2.0
@@ -88,6 +88,11 @@ def inspect_dataset(root: str | Path) -> dict[str, Any]:
                 else 0,
                 "dropped": dict(b.dropped),
                 "warnings": list(b.warnings),
+                "frames_expected": b.frames_expected,
+                "frames_read": b.frames_read,
+                "frames_lost": b.frames_lost,
+                "error": b.error,
+                "fingerprint": b.fingerprint,
             }
             for b in schema.bags
         ],
@@ -132,10 +137,20 @@ def inspect_bag(path: str | Path) -> dict[str, Any]:
 
 
 def inspect_path(path: str | Path) -> dict[str, Any]:
-    """A dataset directory (has ``schema.json``) or a bag."""
+    """A dataset directory (has ``schema.json``) or a bag.
+
+    Raises:
+        DatasetError: a directory that is neither a dataset nor a ROS 2 bag (the message says what
+            was expected).
+    """
     p = Path(path)
     if p.is_dir() and (p / SCHEMA_FILE).is_file():
         return inspect_dataset(p)
+    if p.is_dir() and not (p / "metadata.yaml").is_file() and not bag_files(p):
+        raise DatasetError(
+            f"{p}: neither a PANOS dataset (no {SCHEMA_FILE}) nor a ROS 2 bag (no metadata.yaml, .mcap "
+            "or .db3); expected a dataset directory written by `panos ingest`, or a bag"
+        )
     return inspect_bag(p)
 
 
@@ -149,18 +164,19 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 def render(info: dict[str, Any], console: Any) -> None:
     """Print ``info`` as rich tables."""
+    from rich.markup import escape
     from rich.table import Table
 
     if info["kind"] == "bag":
-        table = Table(title=f"{info['path']} ({info['format']}, {_fmt(info['duration_s'], 1)} s)")
+        table = Table(title=escape(f"{info['path']} ({info['format']}, {_fmt(info['duration_s'], 1)} s)"))
         for col in ("topic", "type", "count", "rate (Hz)"):
             table.add_column(col, justify="right" if col in ("count", "rate (Hz)") else "left")
         for t in info["topics"]:
-            table.add_row(t["topic"], t["msgtype"], str(t["count"]), _fmt(t["rate_hz"], 1))
+            table.add_row(escape(t["topic"]), escape(t["msgtype"]), str(t["count"]), _fmt(t["rate_hz"], 1))
         console.print(table)
     else:
         console.print(
-            f"[bold]{info['path']}[/bold]: {info['sequences']} sequences, preset {info['preset']} "
+            f"[bold]{escape(info['path'])}[/bold]: {info['sequences']} sequences, preset {info['preset']} "
             f"({info['robot']}), {len(info['proprio_features'])} proprio features, images "
             f"{info['image_size']}px" + ("" if info["complete"] else " [red](incomplete)[/red]")
         )
@@ -171,12 +187,22 @@ def render(info: dict[str, Any], console: Any) -> None:
             stats.add_row(name, *(_fmt(s[k]) for k in ("mean", "std", "min", "max")))
         console.print(stats)
         bags = Table(title="bags")
-        for col in ("bag", "sequences", "segments", "payload kg", "dropped"):
+        for col in ("bag", "sequences", "segments", "payload kg", "complete", "dropped"):
             bags.add_column(col)
         for b in info["bags"]:
             dropped = ", ".join(f"{k}: {v}" for k, v in b["dropped"].items()) or "-"
+            complete = (
+                "yes"
+                if b["complete"]
+                else "no" + (f" ({b['frames_lost']} frames lost)" if b.get("frames_lost") else "")
+            )
             bags.add_row(
-                b["name"], str(b["sequences"]), str(b["segments"]), _fmt(b["payload_kg"], 1), dropped
+                escape(b["name"]),
+                str(b["sequences"]),
+                str(b["segments"]),
+                _fmt(b["payload_kg"], 1),
+                complete,
+                escape(dropped),
             )
         console.print(bags)
         if "falls" in info:
@@ -188,4 +214,4 @@ def render(info: dict[str, Any], console: Any) -> None:
                 line += f", AUC stability_risk {_fmt(f['auc_stability_risk'])}"
             console.print(line)
     for warning in info.get("warnings", []):
-        console.print(f"[yellow]warning:[/yellow] {warning}")
+        console.print(f"[yellow]warning:[/yellow] {escape(warning)}")

@@ -9,6 +9,7 @@ killed writer leaves a readable dataset that says it is incomplete instead of on
 
 from __future__ import annotations
 
+import contextlib
 import io
 import math
 from collections.abc import Iterator, Mapping, Sequence
@@ -67,6 +68,17 @@ class BagRecord(BaseModel):
     """Problems found in the bag (truncation, gaps, clock jumps, missing streams)."""
     topics: dict[str, str] = Field(default_factory=dict)
     """Stream name -> topic actually read."""
+    fingerprint: str | None = None
+    """Identity of the bag by content (:func:`panos.data.bagio.bag_fingerprint`); None in datasets
+    written before fingerprints were recorded (those are identified by name)."""
+    frames_expected: int | None = None
+    """Camera frames the bag's index or summary lists (None when it had none usable)."""
+    frames_read: int = 0
+    """Camera frames actually read."""
+    frames_lost: int | None = None
+    """Frames listed but never read (``frames_expected - frames_read``) when the index said."""
+    error: str | None = None
+    """Why the bag was only partly read (``complete`` is then False)."""
 
 
 class ShardRecord(BaseModel):
@@ -156,48 +168,100 @@ class DatasetWriter:
 
     def __init__(self, root: str | Path, template: DatasetSchema) -> None:
         self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
-        (self.root / SHARD_DIR).mkdir(exist_ok=True)
+        if self.root.exists() and not self.root.is_dir():
+            raise DatasetError(f"{self.root}: exists and is not a directory; give a dataset directory")
+        self.created = False
+        """True once this writer has created the dataset (it did not exist before)."""
         if (self.root / SCHEMA_FILE).exists():
             self.schema = read_schema(self.root)
             self._check_compatible(template)
         else:
+            # Nothing is written before the first bag: a call that fails before reading anything
+            # must not leave an empty dataset stamped with what may be the wrong preset.
             self.schema = template.model_copy(deep=True)
             self.schema.bags = []
             self.schema.shards = []
-            self._flush_schema()
         self._arrow = arrow_schema(len(self.schema.proprio_features))
+
+    @property
+    def exists(self) -> bool:
+        """True when the dataset is on disk (created by an earlier call or by this writer)."""
+        return (self.root / SCHEMA_FILE).is_file()
+
+    def _create(self) -> None:
+        if not self.exists:
+            self.root.mkdir(parents=True, exist_ok=True)
+            self.created = True
+        (self.root / SHARD_DIR).mkdir(exist_ok=True)
 
     def _check_compatible(self, template: DatasetSchema) -> None:
         mine, theirs = self.schema, template
+        hint = (
+            f"; the dataset is empty (0 sequences, written with preset {mine.preset!r}): delete {self.root} "
+            "or give another --out"
+            if not mine.sequences
+            else f"; ingest into another --out, or use preset {mine.preset!r}"
+        )
         if mine.proprio_features != theirs.proprio_features:
             missing = sorted(set(mine.proprio_features) - set(theirs.proprio_features))
             extra = sorted(set(theirs.proprio_features) - set(mine.proprio_features))
             raise DatasetError(
                 f"{self.root}: cannot append: proprio features differ "
-                f"(dataset has {len(mine.proprio_features)}, new data {len(theirs.proprio_features)}; "
-                f"missing in new data: {missing[:8]}, new: {extra[:8]})"
+                f"(dataset has {len(mine.proprio_features)} from preset {mine.preset!r}, new data "
+                f"{len(theirs.proprio_features)} from preset {theirs.preset!r}; "
+                f"missing in new data: {missing[:8]}, new: {extra[:8]})" + hint
             )
         for key in ("preset", "robot", "image_size", "image_encoding"):
             if getattr(mine, key) != getattr(theirs, key):
                 raise DatasetError(
                     f"{self.root}: cannot append: {key} is {getattr(mine, key)!r} in the dataset "
-                    f"but {getattr(theirs, key)!r} in the new data"
+                    f"but {getattr(theirs, key)!r} in the new data" + hint
                 )
 
     def _flush_schema(self) -> None:
+        self._create()
         atomic_write_text(self.root / SCHEMA_FILE, self.schema.model_dump_json(indent=2) + "\n")
+
+    def find_bag(self, fingerprint: str | None, name: str) -> BagRecord | None:
+        """The record the bag ``(fingerprint, name)`` would replace or duplicate, if any.
+
+        A record with the same fingerprint is the same bag whatever its name. A record of the same
+        name is the same bag when it has no fingerprint (older datasets) or is incomplete (a damaged
+        copy ingested earlier, whose damage may have touched the fingerprinted bytes).
+        """
+        if fingerprint is not None:
+            for b in self.schema.bags:
+                if b.fingerprint == fingerprint:
+                    return b
+        for b in self.schema.bags:
+            if b.name == name and (b.fingerprint is None or fingerprint is None or not b.complete):
+                return b
+        return None
+
+    def unique_name(self, name: str) -> str:
+        """``name``, or ``name-2``, ``name-3``… when another bag of that name is already in."""
+        taken = {b.name for b in self.schema.bags}
+        if name not in taken:
+            return name
+        k = 2
+        while f"{name}-{k}" in taken:
+            k += 1
+        return f"{name}-{k}"
+
+    def drop_bag(self, name: str) -> None:
+        """Remove bag ``name``'s record and its shards (an incomplete record being replaced)."""
+        for shard in [s for s in self.schema.shards if s.bag == name]:
+            (self.root / shard.file).unlink(missing_ok=True)
+        self.schema.shards = [s for s in self.schema.shards if s.bag != name]
+        self.schema.bags = [b for b in self.schema.bags if b.name != name]
 
     def begin_bag(self, record: BagRecord) -> BagRecord:
         """Register a bag about to be written; a partial earlier attempt of it is discarded."""
         existing = [b for b in self.schema.bags if b.name == record.name]
         if existing and existing[0].complete:
             raise DatasetError(f"{self.root}: bag {record.name!r} is already in the dataset")
-        if existing:  # a killed earlier ingest of this bag: drop its shards and start again
-            for shard in [s for s in self.schema.shards if s.bag == record.name]:
-                (self.root / shard.file).unlink(missing_ok=True)
-            self.schema.shards = [s for s in self.schema.shards if s.bag != record.name]
-            self.schema.bags = [b for b in self.schema.bags if b.name != record.name]
+        if existing:  # a killed or partial earlier ingest of this bag: drop its shards and start again
+            self.drop_bag(record.name)
         record = record.model_copy(update={"complete": False, "sequences": 0})
         self.schema.bags.append(record)
         self._flush_schema()
@@ -206,6 +270,21 @@ class DatasetWriter:
     def has_bag(self, name: str) -> bool:
         """True when ``name`` was fully ingested before."""
         return any(b.name == name and b.complete for b in self.schema.bags)
+
+    def remove_if_empty(self) -> bool:
+        """Delete the dataset again when this writer created it and wrote no sequence.
+
+        Returns:
+            True when it was removed.
+        """
+        if not self.created or self.schema.sequences:
+            return False
+        (self.root / SCHEMA_FILE).unlink(missing_ok=True)
+        for sub in (self.root / SHARD_DIR, self.root):
+            with contextlib.suppress(OSError):  # not empty: someone else's files stay
+                sub.rmdir()
+        self.created = False
+        return True
 
     def write_shard(self, bag: str, rows: Mapping[str, Any]) -> int:
         """Write one shard of rows for ``bag`` (column -> sequence of values); returns its row count.
@@ -254,13 +333,25 @@ class DatasetWriter:
         warnings: Sequence[str] = (),
         duration_s: float | None = None,
         complete: bool = True,
+        **extra: Any,
     ) -> BagRecord:
-        """Record the bag's final provenance and mark it complete."""
+        """Record the bag's final provenance and whether it was read completely.
+
+        Args:
+            bag: the bag's record name.
+            dropped: frames dropped, by reason.
+            warnings: problems found in the bag.
+            duration_s: its log span.
+            complete: every message was read (no damage, no read that stopped early).
+            extra: other :class:`BagRecord` fields (``frames_expected``, ``frames_lost``, ``error``…).
+        """
         record = self.schema.bag(bag)
         record.dropped = dict(dropped or {})
         record.warnings = list(warnings)
         record.duration_s = duration_s
         record.complete = complete
+        for key, value in extra.items():
+            setattr(record, key, value)
         self._flush_schema()
         return record
 
