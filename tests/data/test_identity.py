@@ -116,7 +116,8 @@ def test_empty_directory_and_non_dataset_say_what_was_expected(tmp_path: Path) -
     assert result.exit_code == 1 and "not a bag" in result.output and "metadata.yaml" in result.output
     assert "Traceback" not in result.output
     shown = runner.invoke(app, ["inspect", str(empty)])
-    assert shown.exit_code == 1 and "neither a PANOS dataset" in shown.output and "schema.json" in shown.output
+    assert shown.exit_code == 1 and "neither a PANOS dataset" in shown.output
+    assert "schema.json" in shown.output
 
 
 def test_inspect_prints_drop_reasons_verbatim(tmp_path: Path) -> None:
