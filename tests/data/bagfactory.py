@@ -91,7 +91,7 @@ def frame_colour(i: int) -> tuple[int, int, int]:
 class _Out:
     """A bag writer of either generation behind one interface."""
 
-    def __init__(self, path: Path, fmt: Fmt, ts: Any, chunk_bytes: int) -> None:
+    def __init__(self, path: Path, fmt: Fmt, ts: Any, chunk_bytes: int, compress: bool = True) -> None:
         self.fmt, self.ts = fmt, ts
         self.conns: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
@@ -101,7 +101,7 @@ class _Out:
         else:
             plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
             self.w = Writer2(path, version=9, storage_plugin=plugin)
-            if fmt == "mcap":  # chunk compression, the ros2 MCAP plugin's default
+            if fmt == "mcap" and compress:  # chunk compression, the ros2 MCAP plugin's default
                 self.w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.w.open()
         self.buffer: list[tuple[int, int, str, str, Any]] = []
@@ -384,6 +384,7 @@ def write_bag(
     chunk_bytes: int = 64 * 1024,
     noise_images: bool = False,
     textured_images: bool = False,
+    compress: bool = True,
 ) -> BagTruth:
     """Write a bag for ``preset`` (``spot_ros1``, ``spot_ros2``, ``go2``, ``sim``); see the module doc.
 
@@ -406,6 +407,7 @@ def write_bag(
         chunk_bytes: ROS 1 chunk size threshold.
         noise_images: random pixels instead of solid colours (incompressible).
         textured_images: smooth random texture, compressing like a real camera frame (benchmarks).
+        compress: zstd chunk compression of MCAP bags (the plugin's default).
     """
     fmt = fmt or DEFAULT_FMT[preset]
     path = Path(path)
@@ -413,7 +415,7 @@ def write_bag(
     flavour = "ros2" if preset == "spot_ros2" else "ros1"
     ts = make_typestore(ros2, flavour)  # type: ignore[arg-type]
     m = _Msgs(ts)
-    out = _Out(path, fmt, ts, chunk_bytes)
+    out = _Out(path, fmt, ts, chunk_bytes, compress)
     truth = BagTruth(path, preset, fmt, payload_kg=payload_kg)
     rng = np.random.default_rng(0)
 

@@ -10,8 +10,10 @@ Damaged input never raises out of iteration:
 - a ROS 1 bag without a usable index (recording killed, file truncated) is read the way
   ``rosbag reindex`` would: its chunk records are scanned in file order and every complete chunk is
   used; the warning says how many bytes at the end were lost;
-- an MCAP file whose footer or summary is missing or corrupt is scanned record by record up to the
-  first unreadable one;
+- an MCAP file whose footer or summary is missing or corrupt is scanned record by record; a record
+  that cannot be read is skipped while the framing holds (a length past the end of the file ends it);
+- a damaged chunk of a scanned ROS 1 bag is skipped and the chunks after it are read;
+- whatever lost data is listed in :attr:`BagSource.damage`, so ingest records the bag incomplete;
 - any reader error in the middle of a bag ends it there, keeping what was read, with a warning.
 """
 
@@ -127,6 +129,7 @@ def build_typestore(
     fallback: Callable[[], Typestore],
     warnings: list[str],
     embedded: Typestore | None = None,
+    shipped_key: object = None,
 ) -> Typestore:
     """Types embedded in the bag first, then the shipped ones for every type still unknown.
 
@@ -136,7 +139,16 @@ def build_typestore(
             (building a typestore generates a class per type, which is most of opening a small bag).
         warnings: receives a line per unusable definition.
         embedded: a typestore already built from the bag's definitions (``AnyReader``'s).
+        shipped_key: identifies ``fallback``; when given, the store is cached by it and the bag's
+            definitions, and a later bag with the same definitions gets the same store.
     """
+    key = (shipped_key, tuple(sorted({(c.msgtype, str(c.msgdef.format), c.msgdef.data) for c in conns})))
+    cached = _STORES.get(key) if shipped_key is not None else None
+    if cached is not None:
+        # Same definitions as a bag read before: reuse its typestore, whose (de)serialisers are
+        # already generated (generating them is most of the cost of opening a small bag).
+        return cached
+    warned = len(warnings)
     if embedded is not None:
         store = embedded
     else:
@@ -168,7 +180,15 @@ def build_typestore(
     if any(c.msgtype not in store.fielddefs for c in conns):
         shipped = fallback()
         store.register({k: v for k, v in shipped.fielddefs.items() if k not in store.fielddefs})
+    if shipped_key is not None and len(warnings) == warned:  # only stores built without trouble
+        if len(_STORES) >= 16:
+            _STORES.pop(next(iter(_STORES)))
+        _STORES[key] = store
     return store
+
+
+#: Typestores by (shipped fallback, the definitions they were built from); see :func:`build_typestore`.
+_STORES: dict[tuple[object, tuple[tuple[str, str, str], ...]], Typestore] = {}
 
 
 @functools.lru_cache(maxsize=8)
@@ -194,28 +214,36 @@ def _fields(header: bytes) -> dict[str, bytes]:
 
 
 def _records(buf: bytes) -> Iterator[tuple[dict[str, bytes], bytes]]:
-    """ROS 1 records of an in-memory buffer (a decompressed chunk)."""
+    """ROS 1 records of an in-memory buffer (a decompressed chunk).
+
+    Raises:
+        ValueError: a record runs past the end of the buffer (the rest of the chunk is lost).
+    """
     pos = 0
     while pos + 4 <= len(buf):
         (hlen,) = struct.unpack_from("<I", buf, pos)
         header = buf[pos + 4 : pos + 4 + hlen]
         pos += 4 + hlen
         if pos + 4 > len(buf):
-            return
+            raise ValueError(f"record header at chunk offset {pos - 4 - hlen} runs past the chunk")
         (dlen,) = struct.unpack_from("<I", buf, pos)
         data = buf[pos + 4 : pos + 4 + dlen]
         pos += 4 + dlen
         if len(header) < hlen or len(data) < dlen:
-            return
+            raise ValueError(f"record at chunk offset {pos - 8 - hlen - dlen} runs past the chunk")
         yield _fields(header), data
+    if pos != len(buf):
+        raise ValueError(f"{len(buf) - pos} stray byte(s) at the end of the chunk")
 
 
 def _conn_from(fields: dict[str, bytes], data: bytes) -> _Conn:
     info = _fields(data)
     (cid,) = struct.unpack("<I", fields["conn"])
-    topic = (info.get("topic") or fields.get("topic", b"")).decode()
-    msgtype = normalize_msgtype(info.get("type", b"").decode())
+    topic = (info.get("topic") or fields.get("topic", b"")).decode("utf-8")
+    msgtype = normalize_msgtype(info.get("type", b"").decode("utf-8"))
     msgdef = info.get("message_definition", b"").decode("utf-8", "replace")
+    if not topic or not msgtype:
+        raise ValueError("connection record without topic or type")
     return _Conn(cid, topic, msgtype, MessageDefinition(MessageDefinitionFormat.MSG, msgdef))
 
 
@@ -228,13 +256,15 @@ class Ros1Scan:
         self.counts: Counter[int] = Counter()
         self.spans: dict[int, list[int]] = {}
         self.chunks = 0
+        self.damaged: list[str] = []
+        """Chunks whose records could not all be read."""
         self.good_bytes = 0
         self.size = path.stat().st_size
         self.problem: str | None = None
         for _ in self._scan(want=None):
             pass
 
-    def _chunks(self, bio: BinaryIO) -> Iterator[bytes]:
+    def _chunks(self, bio: BinaryIO, want: set[int] | None = None) -> Iterator[bytes]:
         magic = bio.readline()
         if not magic.startswith(b"#ROSBAG V2.0"):
             raise BagError(f"{self.path}: not a ROS 1 bag (magic {magic[:13]!r})")
@@ -265,7 +295,7 @@ class Ros1Scan:
             fields = _fields(header)
             op = fields.get("op", b"\x00")[:1]
             if op == b"\x05":
-                compression = fields.get("compression", b"none").decode()
+                compression = fields.get("compression", b"none").decode("ascii", "replace")
                 try:
                     if compression == "none":
                         chunk = data
@@ -274,42 +304,62 @@ class Ros1Scan:
                     elif compression == "lz4":
                         chunk = lz4.frame.decompress(data)
                     else:
-                        self.problem = f"unsupported chunk compression {compression!r} at byte {start}"
-                        return
-                except (OSError, ValueError, RuntimeError) as exc:
+                        raise ValueError(f"unsupported chunk compression {compression!r}")
+                except (OSError, ValueError, RuntimeError, EOFError) as exc:
+                    # The record's framing is intact: lose this chunk, read on from the next one.
                     self.problem = f"undecodable chunk at byte {start}: {exc}"
-                    return
+                    if want is None:
+                        self.damaged.append(self.problem)
+                    continue
                 self.good_bytes = bio.tell()
                 yield chunk
             elif op == b"\x07":
-                conn = _conn_from(fields, data)
+                try:
+                    conn = _conn_from(fields, data)
+                except (KeyError, ValueError, struct.error) as exc:
+                    self.problem = f"unreadable connection record at byte {start}: {exc}"
+                    continue
                 self.conns.setdefault(conn.key, conn)
-            elif op == b"\x03" and struct.unpack("<Q", fields.get("index_pos", b"\0" * 8)[:8])[0]:
-                pass  # bag header; its index position is what was unusable
+            elif op not in (b"\x03", b"\x04", b"\x06"):  # bag header, index data, chunk info
+                # A record of no known kind: its header is damaged, and it may have been a chunk.
+                self.problem = f"record of unknown kind {op!r} at byte {start} (damaged header)"
+                if want is None:
+                    self.damaged.append(self.problem)
             self.good_bytes = max(self.good_bytes, bio.tell())
 
     def _scan(self, want: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
         counting = want is None
         with self.path.open("rb") as bio:
-            for chunk in self._chunks(bio):
+            for chunk in self._chunks(bio, want):
                 if counting:
                     self.chunks += 1
                 msgs: list[tuple[int, int, bytes]] = []
-                for fields, data in _records(chunk):
-                    op = fields.get("op", b"\x00")[:1]
-                    if op == b"\x07":
-                        conn = _conn_from(fields, data)
-                        self.conns.setdefault(conn.key, conn)
-                    elif op == b"\x02":
-                        (cid,) = struct.unpack("<I", fields["conn"])
-                        sec, nsec = struct.unpack("<II", fields["time"])
-                        t = sec * _NS + nsec
-                        if counting:
-                            self.counts[cid] += 1
-                            span = self.spans.setdefault(cid, [t, t])
-                            span[0], span[1] = min(span[0], t), max(span[1], t)
-                        elif cid in want:  # type: ignore[operator]
-                            msgs.append((t, cid, data))
+                try:
+                    for fields, data in _records(chunk):
+                        op = fields.get("op", b"\x00")[:1]
+                        if op == b"\x07":
+                            conn = _conn_from(fields, data)
+                            self.conns.setdefault(conn.key, conn)
+                        elif op == b"\x02":
+                            (cid,) = struct.unpack("<I", fields["conn"])
+                            sec, nsec = struct.unpack("<II", fields["time"])
+                            t = sec * _NS + nsec
+                            if cid not in self.conns:
+                                raise ValueError(f"message on unknown connection {cid}")
+                            if counting:
+                                self.counts[cid] += 1
+                                span = self.spans.setdefault(cid, [t, t])
+                                span[0], span[1] = min(span[0], t), max(span[1], t)
+                            elif cid in want:  # type: ignore[operator]
+                                msgs.append((t, cid, data))
+                        else:
+                            raise ValueError(f"unexpected record op {op!r} inside a chunk")
+                except (ValueError, KeyError, struct.error, UnicodeDecodeError) as exc:
+                    # The chunk's remaining records are lost; the chunks after it are still read.
+                    problem = f"damaged chunk {self.chunks if counting else '?'}: {exc}"
+                    if counting:
+                        self.damaged.append(problem)
+                    self.problem = self.problem or problem
                 msgs.sort(key=lambda m: m[0])  # rosbag order is log time; a chunk may interleave
                 yield from msgs
 
@@ -329,7 +379,8 @@ def _mcap_str(buf: bytes, pos: int) -> tuple[str, int]:
 
 
 class McapScan:
-    """Sequential reader of an MCAP file up to its first unreadable record."""
+    """Sequential reader of an MCAP file whose summary is unusable: unreadable records are skipped
+    (and reported) as long as their framing holds; a length running past the file ends the scan."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -338,6 +389,8 @@ class McapScan:
         self.counts: Counter[int] = Counter()
         self.spans: dict[int, list[int]] = {}
         self.problem: str | None = None
+        self.damaged: list[str] = []
+        """Records that could not be read (each lost, the scan went on)."""
         for _ in self._scan(None):
             pass
 
@@ -418,9 +471,15 @@ class McapScan:
                         got = self._inner(op, body)
                         if got is not None:
                             out.append(got)
-                except Exception as exc:  # any unreadable record ends the usable part of the file
+                except Exception as exc:
+                    # The record's framing held (its length fit the file): lose it, read on.
                     self.problem = f"unreadable record at byte {start}: {exc}"
-                    return
+                    if counting:
+                        self.damaged.append(self.problem)
+                    continue
+                if not 0x01 <= op <= 0x0F and counting:
+                    self.problem = f"record of unknown kind 0x{op:02x} at byte {start} (damaged header)"
+                    self.damaged.append(self.problem)
                 out.sort(key=lambda m: m[0])
                 for t, cid, raw in out:
                     if counting:
@@ -493,7 +552,9 @@ class BagSource:
         except Exception as exc:
             conns = self._open_scan(exc)
         self._conns = conns
-        self.typestore = build_typestore(conns, fallback, self.warnings, embedded)
+        self.typestore = build_typestore(
+            conns, fallback, self.warnings, embedded, shipped_key=(self.is_ros2, self.spot_flavour)
+        )
         self.topics = self._summaries()
 
     @property

@@ -395,6 +395,7 @@ def _ingest_one(
         state = _Cursor()
         first_t: list[int] = []
         last_t = 0
+        uninterpretable: dict[str, tuple[int, str]] = {}
 
         def flush() -> None:
             nonlocal shard
@@ -431,7 +432,14 @@ def _ingest_one(
                 if not first_t:
                     first_t.append(t)
                 last_t = t
-                sensors.push(topic, msg, t)
+                try:
+                    sensors.push(topic, msg, t)
+                except (AttributeError, TypeError, ValueError, IndexError, KeyError) as exc:
+                    # A message that deserialised but does not have the fields its type should (a
+                    # damaged embedded definition): the bag is not read completely.
+                    count, reason = uninterpretable.get(topic, (0, f"{type(exc).__name__}: {exc}"))
+                    uninterpretable[topic] = (count + 1, reason)
+                    continue
                 if topic == camera.topic:
                     result.frames_read += 1
                     pending.append((sample_stamp_ns(msg, camera, t), msg))
@@ -462,6 +470,8 @@ def _ingest_one(
         if result.frames_expected is not None:
             result.frames_lost = max(0, result.frames_expected - result.frames_read)
         problems = list(dict.fromkeys(source.damage))
+        for topic, (count, reason) in uninterpretable.items():
+            problems.append(f"{count} message(s) on {topic} could not be interpreted ({reason})")
         if result.frames_lost:
             problems.append(
                 f"{result.frames_lost} of {result.frames_expected} camera frames in the index not read"
