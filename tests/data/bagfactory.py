@@ -352,12 +352,13 @@ def _image(i: int, wh: tuple[int, int]) -> np.ndarray:
     return img
 
 
-def _texture(rng: np.random.Generator, wh: tuple[int, int]) -> np.ndarray:
-    """Terrain-like frame: coarse random texture upsampled, plus fine grain (JPEG ~5–8% of raw)."""
+def _texture(rng: np.random.Generator, wh: tuple[int, int], grain: int = 4) -> np.ndarray:
+    """Terrain-like frame: coarse random texture upsampled, plus fine grain (JPEG ~5–8% of raw with
+    the default grain; a grain of 14 gives RealSense-like ~150 kB frames at 640×480)."""
     w, h = wh
     coarse = rng.integers(0, 255, (h // 8 + 1, w // 8 + 1, 3), dtype=np.uint8)
     img = np.repeat(np.repeat(coarse, 8, axis=0), 8, axis=1)[:h, :w].astype(np.int16)
-    img += rng.integers(-4, 4, img.shape, dtype=np.int16)
+    img += rng.integers(-grain, grain, img.shape, dtype=np.int16)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -385,6 +386,8 @@ def write_bag(
     noise_images: bool = False,
     textured_images: bool = False,
     compress: bool = True,
+    grain: int = 4,
+    image_pool: int | None = None,
 ) -> BagTruth:
     """Write a bag for ``preset`` (``spot_ros1``, ``spot_ros2``, ``go2``, ``sim``); see the module doc.
 
@@ -408,6 +411,8 @@ def write_bag(
         noise_images: random pixels instead of solid colours (incompressible).
         textured_images: smooth random texture, compressing like a real camera frame (benchmarks).
         compress: zstd chunk compression of MCAP bags (the plugin's default).
+        grain: amplitude of the fine grain of textured images (bigger: larger JPEGs).
+        image_pool: reuse this many distinct frames in turn (long benchmark bags write fast).
     """
     fmt = fmt or DEFAULT_FMT[preset]
     path = Path(path)
@@ -451,16 +456,23 @@ def write_bag(
         return [(T0_NS + round(k * 1e9 / hz), k / hz) for k in range(n)]
 
     # camera
+    pool: dict[int, Any] = {}
     for i, (ns, t) in enumerate(ticks(cam_hz)):
         if camera_gap_s and camera_gap_s[0] <= t < camera_gap_s[1]:
             continue
-        if noise_images:
-            img = rng.integers(0, 255, (image_wh[1], image_wh[0], 3), dtype=np.uint8)
-        elif textured_images:
-            img = _texture(rng, image_wh)
+        if image_pool and i % image_pool in pool:
+            msg = pool[i % image_pool]
+            msg = type(msg)(**{**msg.__dict__, "header": m.header(ns, "camera")})
         else:
-            img = _image(i, image_wh)
-        msg = m.compressed_image(ns, img) if compressed else m.raw_image(ns, img, enc)
+            if noise_images:
+                img = rng.integers(0, 255, (image_wh[1], image_wh[0], 3), dtype=np.uint8)
+            elif textured_images:
+                img = _texture(rng, image_wh, grain)
+            else:
+                img = _image(i, image_wh)
+            msg = m.compressed_image(ns, img) if compressed else m.raw_image(ns, img, enc)
+            if image_pool:
+                pool[i % image_pool] = msg
         add(
             cam_topic,
             "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image",

@@ -65,8 +65,11 @@ def test_identical_bag_under_another_name_is_skipped(good: Path, tmp_path: Path)
     out = tmp_path / "ds"
     result = runner.invoke(app, ["ingest", str(good), str(copy), "--preset", "spot_ros1", "--out", str(out)])
     assert result.exit_code == 0, result.output
-    assert "identical to bag 'walk'" in result.output and "skipped" in result.output
+    assert "identical to" in result.output and "skipped" in result.output
     assert len(Dataset(out)) == 60 and Dataset(out).bag_names() == ["walk"]
+    later = runner.invoke(app, ["ingest", str(copy), "--preset", "spot_ros1", "--out", str(out)])
+    assert later.exit_code == 0 and "identical to bag 'walk'" in later.output
+    assert len(Dataset(out)) == 60
 
 
 def test_another_bag_with_the_same_name_is_kept_under_a_unique_name(good: Path, tmp_path: Path) -> None:

@@ -368,6 +368,121 @@ class Ros1Scan:
         return self._scan(want)
 
 
+class Ros1Indexed:
+    """Chunk-by-chunk reader of an indexed ROS 1 bag, in memory that does not grow with the bag.
+
+    ``rosbags``' reader loads the index entry of every message when it opens a bag (tens of MB for
+    an hour of logs); this one reads only the connection and chunk-info records at the end of the
+    file (per-connection counts and time spans per chunk) and then streams the chunks in file
+    order, sorting each chunk's messages by log time. It refuses (``ValueError``) a bag whose
+    index does not add up or whose chunks overlap in time, which the ``rosbags`` reader then takes.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.size = path.stat().st_size
+        self.conns: dict[int, _Conn] = {}
+        self.counts: Counter[int] = Counter()
+        self.spans: dict[int, list[int]] = {}
+        #: ``(chunk record position, {conn: count})`` in file order.
+        self.chunks: list[tuple[int, dict[int, int]]] = []
+        with path.open("rb") as bio:
+            if not bio.readline().startswith(b"#ROSBAG V2.0"):
+                raise ValueError("not a ROS 1 bag")
+            fields, _ = self._record(bio)
+            if fields.get("op", b"")[:1] != b"\x03":
+                raise ValueError("no bag header record")
+            index_pos = struct.unpack("<Q", fields["index_pos"][:8])[0]
+            conn_count = struct.unpack("<I", fields["conn_count"][:4])[0]
+            chunk_count = struct.unpack("<I", fields["chunk_count"][:4])[0]
+            if not 0 < index_pos < self.size:
+                raise ValueError("no index")
+            bio.seek(index_pos)
+            infos: list[tuple[int, int, int, dict[int, int]]] = []
+            while bio.tell() < self.size:
+                fields, data = self._record(bio)
+                op = fields.get("op", b"")[:1]
+                if op == b"\x07":
+                    conn = _conn_from(fields, data)
+                    self.conns[conn.key] = conn
+                elif op == b"\x06":
+                    pos = struct.unpack("<Q", fields["chunk_pos"][:8])[0]
+                    sec, nsec = struct.unpack("<II", fields["start_time"][:8])
+                    esec, ensec = struct.unpack("<II", fields["end_time"][:8])
+                    count = struct.unpack("<I", fields["count"][:4])[0]
+                    if len(data) != 8 * count:
+                        raise ValueError("chunk info size mismatch")
+                    per = dict(struct.iter_unpack("<II", data))
+                    infos.append((pos, sec * _NS + nsec, esec * _NS + ensec, per))
+                else:
+                    raise ValueError(f"unexpected record op {op!r} in the index")
+        if len(self.conns) != conn_count or len(infos) != chunk_count:
+            raise ValueError("index counts do not match the bag header")
+        infos.sort()
+        last_end = -1
+        for pos, start, end, per in infos:
+            if start < last_end:
+                raise ValueError("chunks overlap in time")
+            last_end = end
+            for cid, n in per.items():
+                if cid not in self.conns:
+                    raise ValueError(f"chunk info names unknown connection {cid}")
+                self.counts[cid] += n
+                span = self.spans.setdefault(cid, [start, end])
+                span[0], span[1] = min(span[0], start), max(span[1], end)
+            self.chunks.append((pos, per))
+
+    def _record(self, bio: BinaryIO) -> tuple[dict[str, bytes], bytes]:
+        start = bio.tell()
+        raw = bio.read(4)
+        if len(raw) < 4:
+            raise ValueError(f"record at byte {start} cut short")
+        (hlen,) = struct.unpack("<I", raw)
+        if start + 8 + hlen > self.size:
+            raise ValueError(f"record at byte {start} runs past the file")
+        header = bio.read(hlen)
+        (dlen,) = struct.unpack("<I", bio.read(4))
+        if bio.tell() + dlen > self.size:
+            raise ValueError(f"record at byte {start} runs past the file")
+        return _fields(header), bio.read(dlen)
+
+    def messages(self, want: set[int]) -> Iterator[tuple[int, int, bytes]]:
+        """``(log_ns, conn_id, raw)`` of the wanted connections, chunk by chunk.
+
+        Raises:
+            ValueError: a chunk that cannot be read or holds other messages than its index says.
+        """
+        with self.path.open("rb") as bio:
+            for pos, per in self.chunks:
+                if not any(cid in want for cid in per):
+                    continue
+                bio.seek(pos)
+                fields, data = self._record(bio)
+                if fields.get("op", b"")[:1] != b"\x05":
+                    raise ValueError(f"no chunk at byte {pos}")
+                compression = fields.get("compression", b"none").decode("ascii", "replace")
+                if compression == "bz2":
+                    data = bz2.decompress(data)
+                elif compression == "lz4":
+                    data = lz4.frame.decompress(data)
+                elif compression != "none":
+                    raise ValueError(f"unsupported chunk compression {compression!r}")
+                msgs: list[tuple[int, int, bytes]] = []
+                seen: Counter[int] = Counter()
+                for rec, raw in _records(data):
+                    if rec.get("op", b"")[:1] != b"\x02":
+                        continue
+                    (cid,) = struct.unpack("<I", rec["conn"][:4])
+                    sec, nsec = struct.unpack("<II", rec["time"][:8])
+                    seen[cid] += 1
+                    if cid in want:
+                        msgs.append((sec * _NS + nsec, cid, raw))
+                if dict(seen) != {k: v for k, v in per.items() if v}:
+                    raise ValueError(f"chunk at byte {pos} holds other messages than its index lists")
+                msgs.sort(key=lambda m: m[0])
+                yield from msgs
+
+
 # --------------------------------------------------------------------------- MCAP scanning
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -534,8 +649,27 @@ class BagSource:
 
         self._reader: AnyReader | None = None
         self._scans: list[Ros1Scan | McapScan] = []
+        self._stream: Ros1Indexed | None = None
         conns: list[_Conn] = []
         embedded: Typestore | None = None
+        if not self.is_ros2:
+            try:
+                self._stream = Ros1Indexed(self.path)
+            except (ValueError, KeyError, OSError, struct.error, UnicodeDecodeError):
+                self._stream = None  # rosbags' reader (or the scanner) decides what is wrong
+        if self._stream is not None:
+            self.kind = "ros1"
+            conns = list(self._stream.conns.values())
+        else:
+            conns = self._open_readers(fallback)
+        self._conns = conns
+        self.typestore = build_typestore(
+            conns, fallback, self.warnings, embedded, shipped_key=(self.is_ros2, self.spot_flavour)
+        )
+        self.topics = self._summaries()
+
+    def _open_readers(self, fallback: Callable[[], Typestore]) -> list[_Conn]:
+        conns: list[_Conn] = []
         try:
             try:
                 reader = AnyReader([self.path])
@@ -546,16 +680,11 @@ class BagSource:
                 reader = AnyReader([self.path], default_typestore=fallback())
                 reader.open()
             self._reader = reader
-            embedded = reader.typestore
             conns = [_Conn(c, c.topic, c.msgtype, c.msgdef) for c in reader.connections]
             self.kind = "ros1" if not self.is_ros2 else self._storage_kind()
         except Exception as exc:
             conns = self._open_scan(exc)
-        self._conns = conns
-        self.typestore = build_typestore(
-            conns, fallback, self.warnings, embedded, shipped_key=(self.is_ros2, self.spot_flavour)
-        )
-        self.topics = self._summaries()
+        return conns
 
     @property
     def indexed(self) -> bool:
@@ -619,7 +748,7 @@ class BagSource:
             for summary in out.values():
                 summary.start_ns, summary.end_ns = start, end
             return out
-        for scan in self._scans:
+        for scan in [*self._scans, *([self._stream] if self._stream else [])]:
             for key, conn in scan.conns.items():
                 count = scan.counts.get(key, 0)
                 span = scan.spans.get(key)
@@ -654,6 +783,9 @@ class BagSource:
                     if conns
                     else iter(())
                 )
+            elif self._stream is not None:
+                stream = self._stream
+                raw_iter = ((by_key[cid], t, raw) for t, cid, raw in stream.messages({c.key for c in conns}))
             else:
                 raw_iter = self._scan_iter(conns, by_key)
             for conn, t, raw in raw_iter:

@@ -38,6 +38,14 @@ def ingest_command(
     ] = None,
     payload_kg: Annotated[float | None, typer.Option(help="Payload tag of these bags, kg.")] = None,
     image_size: Annotated[int, typer.Option(help="Stored image side, pixels.")] = 224,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            min=1,
+            help="Bags read in parallel, one process each (rows keep the order of the bags given).",
+        ),
+    ] = 1,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""
@@ -52,7 +60,7 @@ def ingest_command(
         check_payload(payload_kg)
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
-        report = ingest(bags, resolved, out, payload_kg=payload_kg, log=err)
+        report = ingest(bags, resolved, out, payload_kg=payload_kg, log=err, jobs=jobs)
     except (PresetError, DatasetError, IngestError, OSError) as exc:
         err(f"error: {exc}")
         raise typer.Exit(1) from None

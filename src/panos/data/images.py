@@ -91,3 +91,34 @@ def decode_jpeg(data: bytes) -> np.ndarray:
     """Stored image bytes → (H, W, 3) uint8 RGB (same decoder as :meth:`Dataset.decode_image`)."""
     with Image.open(io.BytesIO(data)) as image:
         return np.asarray(image.convert("RGB"))
+
+
+class _FrameFields:
+    """The fields of a camera message that decoding reads, as plain picklable values."""
+
+    def __init__(self, fields: dict[str, Any]) -> None:
+        self.__dict__.update(fields)
+
+
+def frame_payload(msg: Any) -> tuple[str, dict[str, Any]]:
+    """A camera message reduced to what :func:`payload_to_jpeg` needs (cheap to send to a process)."""
+    data = np.asarray(msg.data, dtype=np.uint8).tobytes()
+    if hasattr(msg, "format"):
+        return "compressed", {"format": str(msg.format), "data": data}
+    return "raw", {
+        "encoding": str(msg.encoding),
+        "height": int(msg.height),
+        "width": int(msg.width),
+        "step": int(msg.step),
+        "data": data,
+    }
+
+
+def payload_to_jpeg(payload: tuple[str, dict[str, Any]], size: int) -> bytes:
+    """:func:`frame_to_jpeg` of a :func:`frame_payload` (runs in a decode worker process)."""
+    kind, fields = payload
+    if kind not in ("compressed", "raw"):
+        raise ImageDecodeError(f"unknown frame payload {kind!r}")
+    fields = dict(fields)
+    fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
+    return frame_to_jpeg(_FrameFields(fields), size)

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import bisect
 import math
+import multiprocessing
 import os
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,14 +30,23 @@ import numpy as np
 
 from panos.data.bagio import BagError, BagSource
 from panos.data.extractors import parse_json_string, sample_stamp_ns
-from panos.data.images import ImageDecodeError, frame_to_jpeg
+from panos.data.images import ImageDecodeError, frame_payload, frame_to_jpeg, payload_to_jpeg
 from panos.data.online import FrameRow, OnlineSensors
 from panos.data.presets import Preset
-from panos.data.store import COLUMNS, BagRecord, DatasetError, DatasetSchema, DatasetWriter
+from panos.data.store import (
+    COLUMNS,
+    BagRecord,
+    DatasetError,
+    DatasetSchema,
+    DatasetWriter,
+    ShardRecord,
+    write_shard_file,
+)
 
 _NS = 1_000_000_000
-#: Rows per Parquet shard: ~256 × (JPEG ~10 kB + proprio) keeps a shard a few MB.
-DEFAULT_SHARD_ROWS = 256
+#: Rows per Parquet shard: ~128 × (JPEG ~10–20 kB + proprio) keeps a shard a few MB, and what is
+#: held in memory while one is written small (and the same for a short bag as for a long one).
+DEFAULT_SHARD_ROWS = 128
 
 
 def _image_workers() -> int:
@@ -265,6 +275,133 @@ def schema_template(preset: Preset) -> DatasetSchema:
     )
 
 
+class _Decoder:
+    """Turns camera messages into stored JPEG bytes, inline, on threads or on worker processes.
+
+    At most ``max_in_flight`` frames are decoding at once (submitting more waits for the oldest), so
+    memory does not depend on how far reading runs ahead of decoding, whatever the bag's length.
+    """
+
+    def __init__(self, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
+        self.size = size
+        self.mode = mode
+        self.max_in_flight = max_in_flight
+        self.workers = workers
+        self._flight: deque[Future[bytes]] = deque()
+        self._pool: Executor | None = None
+        if mode == "threads":
+            self._pool = ThreadPoolExecutor(max_workers=workers)
+        elif mode == "processes":
+            self._pool = _process_pool(workers)
+
+    def submit(self, msg: Any) -> Future[bytes]:
+        """Start decoding one frame; the future raises :class:`ImageDecodeError` for a bad one."""
+        if self._pool is None:
+            done: Future[bytes] = Future()
+            try:
+                done.set_result(frame_to_jpeg(msg, self.size))
+            except ImageDecodeError as exc:
+                done.set_exception(exc)
+            return done
+        while len(self._flight) >= self.max_in_flight:
+            wait([self._flight.popleft()])
+        if self.mode == "processes":
+            try:
+                future = self._pool.submit(payload_to_jpeg, frame_payload(msg), self.size)
+            except (RuntimeError, OSError):  # no processes here (e.g. an unguarded script): threads
+                self.mode, self._pool = "threads", ThreadPoolExecutor(max_workers=self.workers)
+                future = self._pool.submit(frame_to_jpeg, msg, self.size)
+        else:
+            future = self._pool.submit(frame_to_jpeg, msg, self.size)
+        self._flight.append(future)
+        return future
+
+    def close(self) -> None:
+        """Stop the threads (a process pool is shared by the call and closed by it)."""
+        if self.mode == "threads" and self._pool is not None:
+            self._pool.shutdown(wait=True)
+
+
+_POOLS: dict[int, ProcessPoolExecutor] = {}
+
+
+def _process_pool(workers: int) -> ProcessPoolExecutor:
+    """Decode processes, started once per :func:`ingest` call (forkserver: light, and safe with the
+    threads pyarrow and Pillow may have started in this process)."""
+    pool = _POOLS.get(workers)
+    if pool is None:
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(["panos.data.images"])
+        pool = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    return pool
+
+
+def _close_pools() -> None:
+    for pool in _POOLS.values():
+        pool.shutdown(wait=True, cancel_futures=True)
+    _POOLS.clear()
+
+
+#: Bags with at least this many camera frames are decoded on worker processes (below it, starting
+#: them costs more than it saves).
+PROCESS_DECODE_FRAMES = 300
+
+
+@dataclass
+class _Plan:
+    """A bag to ingest: where it goes in the dataset, decided before any reading."""
+
+    path: Path
+    result: BagResult
+    name: str
+    replaces: str | None = None
+
+
+@dataclass
+class _BagOutcome:
+    """What reading one bag produced (returned by a ``--jobs`` worker to the parent)."""
+
+    result: BagResult
+    record: BagRecord | None = None
+    shards: list[ShardRecord] = field(default_factory=list)
+    final: dict[str, Any] = field(default_factory=dict)
+
+
+class _Sink:
+    """Where a bag's record and shards go: straight into the dataset, or (``--jobs``) into shard
+    files the parent lists in the schema afterwards."""
+
+    def __init__(self, root: Path, arrow: Any, writer: DatasetWriter | None) -> None:
+        self.root = root
+        self.arrow = arrow
+        self.writer = writer
+        self.outcome: _BagOutcome | None = None
+
+    def begin(self, record: BagRecord, outcome: _BagOutcome) -> None:
+        self.outcome = outcome
+        outcome.record = record
+        if self.writer is not None:
+            self.writer.begin_bag(record)
+
+    def write_shard(self, bag: str, rows: dict[str, Any]) -> int:
+        assert self.outcome is not None and self.outcome.record is not None
+        if self.writer is not None:
+            return self.writer.write_shard(bag, rows)
+        shard = write_shard_file(
+            self.root, self.arrow, bag, len(self.outcome.shards), rows, self.outcome.record.payload_kg
+        )
+        if shard is None:
+            return 0
+        self.outcome.shards.append(shard)
+        return shard.rows
+
+    def finish(self, bag: str, **fields: Any) -> None:
+        assert self.outcome is not None
+        self.outcome.final = fields
+        if self.writer is not None:
+            self.writer.finish_bag(bag, **fields)
+
+
 def ingest(
     bags: Sequence[str | Path],
     preset: Preset,
@@ -272,6 +409,8 @@ def ingest(
     payload_kg: float | None = None,
     shard_rows: int = DEFAULT_SHARD_ROWS,
     log: Callable[[str], None] | None = None,
+    jobs: int = 1,
+    decode: str = "auto",
 ) -> IngestReport:
     """Ingest ``bags`` into the dataset at ``out`` (created, or appended to).
 
@@ -282,74 +421,182 @@ def ingest(
         payload_kg: payload tag for every bag; else the bag's metadata (sim) or unknown (NaN).
         shard_rows: rows per Parquet shard.
         log: receives one line per notable event (warnings, bag summaries).
+        jobs: bags read in parallel, each in its own process (1: one at a time, frames decoded on
+            the cores). Rows keep the order of ``bags`` whatever finishes first.
+        decode: where frames are decoded with ``jobs=1``: ``auto`` (worker processes for bags of at
+            least :data:`PROCESS_DECODE_FRAMES` frames, else threads), ``processes``, ``threads`` or
+            ``inline`` (benchmarks compare them).
 
     Raises:
         DatasetError: the dataset exists with another preset or other feature names.
+        IngestError: a payload that is not a finite number >= 0, or ``jobs`` < 1.
     """
     say = log or (lambda _msg: None)
     payload_kg = check_payload(payload_kg)
+    if jobs < 1:
+        raise IngestError(f"--jobs {jobs}: must be at least 1")
+    if decode not in ("auto", "processes", "threads", "inline"):
+        raise IngestError(f"decode {decode!r}: one of auto, processes, threads, inline")
     writer = DatasetWriter(out, schema_template(preset))
     report = IngestReport(dataset=str(out))
+    plans: list[_Plan] = []
+    for bag in bags:
+        path = Path(bag)
+        result = BagResult(path=str(bag), name=path.stem if path.is_file() else path.name)
+        report.bags.append(result)
+        try:
+            plan = _plan(path, writer, result, plans)
+        except (BagError, IngestError, DatasetError) as exc:
+            result.error = str(exc)
+            plan = None
+        if plan is not None:
+            plans.append(plan)
+
+    def told(result: BagResult) -> None:
+        for warning in result.warnings:
+            say(f"warning: {warning}")
+        if result.skipped:
+            say(f"skipped: {result.skipped}")
+        if result.error:
+            say(f"error: {result.error}")
+
     try:
-        for bag in bags:
-            result = BagResult(path=str(bag), name=Path(bag).stem if Path(bag).is_file() else Path(bag).name)
-            report.bags.append(result)
-            try:
-                _ingest_one(Path(bag), preset, writer, payload_kg, shard_rows, result)
-            except (BagError, IngestError, DatasetError) as exc:
-                result.error = str(exc)
-            except Exception as exc:  # unforeseen damage in one bag must not stop the others
-                result.error = f"{bag}: unreadable ({type(exc).__name__}: {exc})"
-            for warning in result.warnings:
-                say(f"warning: {warning}")
-            if result.skipped:
-                say(f"skipped: {result.skipped}")
-            if result.error:
-                say(f"error: {result.error}")
+        if jobs == 1 or len(plans) <= 1:
+            for plan in plans:
+                sink = _Sink(writer.root, writer.arrow, writer)
+                _run_plan(plan, preset, sink, payload_kg, shard_rows, decode=decode)
+            for result in report.bags:
+                told(result)
+        else:
+            ctx = multiprocessing.get_context("forkserver")
+            with ProcessPoolExecutor(max_workers=min(jobs, len(plans)), mp_context=ctx) as pool:
+                futures = [
+                    pool.submit(_bag_worker, plan, preset, writer.root, writer.arrow, payload_kg, shard_rows)
+                    for plan in plans
+                ]
+                done = {id(p.result): f for p, f in zip(plans, futures, strict=True)}
+                for result in report.bags:  # in the order given: the dataset's row order is stable
+                    future = done.get(id(result))
+                    if future is not None:
+                        _register(writer, result, future)
+                    told(result)
     finally:
+        _close_pools()
         if writer.remove_if_empty():
             say(f"note: nothing was written, so no dataset was left at {out}")
     return report
 
 
-def _identify(path: Path, writer: DatasetWriter, name: str, result: BagResult) -> tuple[str, str | None]:
-    """The record name to write the bag under, and the incomplete record it replaces.
+def _register(writer: DatasetWriter, result: BagResult, future: Future[_BagOutcome]) -> None:
+    """List a ``--jobs`` worker's bag in the dataset (record, shards, final provenance)."""
+    try:
+        outcome = future.result()
+    except Exception as exc:  # a worker that died: the bag is reported, the others go on
+        result.error = f"{result.path}: unreadable ({type(exc).__name__}: {exc})"
+        return
+    vars(result).update(vars(outcome.result))
+    if outcome.record is None:
+        return
+    writer.begin_bag(outcome.record)
+    if outcome.shards:
+        writer.add_shards(outcome.record.name, outcome.shards)
+    if outcome.final:
+        writer.finish_bag(outcome.record.name, **outcome.final)
 
-    Sets ``result.skipped`` (and returns ``("", None)``) when the same content is already in.
+
+def _bag_worker(
+    plan: _Plan,
+    preset: Preset,
+    root: Path,
+    arrow: Any,
+    payload_kg: float | None,
+    shard_rows: int,
+) -> _BagOutcome:
+    """One bag of a ``--jobs`` ingest, in a worker process: shards written, nothing listed."""
+    sink = _Sink(root, arrow, None)
+    return _run_plan(plan, preset, sink, payload_kg, shard_rows, decode="inline")
+
+
+def _run_plan(
+    plan: _Plan,
+    preset: Preset,
+    sink: _Sink,
+    payload_kg: float | None,
+    shard_rows: int,
+    decode: str,
+) -> _BagOutcome:
+    result = plan.result
+    outcome = _BagOutcome(result=result)
+    try:
+        _ingest_one(plan, preset, sink, payload_kg, shard_rows, outcome, decode)
+    except (BagError, IngestError, DatasetError) as exc:
+        result.error = str(exc)
+    except Exception as exc:  # unforeseen damage in one bag must not stop the others
+        result.error = f"{plan.path}: unreadable ({type(exc).__name__}: {exc})"
+    return outcome
+
+
+def _plan(path: Path, writer: DatasetWriter, result: BagResult, planned: Sequence[_Plan]) -> _Plan | None:
+    """Where the bag goes: its record name, the incomplete record it replaces; None when skipped.
+
+    Bags are identified by content (:func:`~panos.data.bagio.bag_fingerprint`), also among the bags
+    of this call. A record this bag replaces is dropped (with its shards) before reading starts.
     """
-    from panos.data.bagio import bag_fingerprint
+    from panos.data.bagio import bag_files, bag_fingerprint
 
+    if not path.exists():
+        raise BagError(f"{path}: no such file or directory")
+    if path.is_dir() and not (path / "metadata.yaml").is_file() and not bag_files(path):
+        raise BagError(
+            f"{path}: not a bag: the directory has no metadata.yaml and no .mcap/.db3 file "
+            "(expected a ROS 2 bag directory, a .mcap/.db3 file or a ROS 1 .bag file)"
+        )
     try:
         fingerprint = bag_fingerprint(path)
     except OSError as exc:
         raise BagError(f"{path}: cannot read: {exc.strerror or exc}") from None
     result.fingerprint = fingerprint
+    name = result.name
+    for other in planned:
+        if other.result.fingerprint == fingerprint:
+            result.skipped = f"{path}: identical to {other.path} (same content) given in this call; skipped"
+            return None
     existing = writer.find_bag(fingerprint, name)
     if existing is not None and existing.complete:
         same = "the same bag" if existing.name == name else f"identical to bag {existing.name!r}"
         result.skipped = (
             f"{path}: {same} (same content, read from {existing.path}) is already in {writer.root}; skipped"
         )
-        return "", None
+        return None
+    taken = {p.name for p in planned}
     if existing is not None:
-        return existing.name, existing.name
-    return writer.unique_name(name), None
+        writer.drop_bag(existing.name)
+        result.replaced = existing.name
+        result.warnings.append(
+            f"{path}: replaces the incomplete record {existing.name!r} of an earlier ingest"
+        )
+        name = existing.name
+    else:
+        name = writer.unique_name(name)
+    base, k = name, 2
+    while name in taken:
+        name = f"{base}-{k}"
+        k += 1
+    result.name = name
+    return _Plan(path=path, result=result, name=name, replaces=existing.name if existing else None)
 
 
 def _ingest_one(
-    path: Path,
+    plan: _Plan,
     preset: Preset,
-    writer: DatasetWriter,
+    sink: _Sink,
     payload_arg: float | None,
     shard_rows: int,
-    result: BagResult,
+    outcome: _BagOutcome,
+    decode: str,
 ) -> None:
+    path, result, name = plan.path, plan.result, plan.name
     with BagSource(path, preset.spot_flavour) as source:
-        name, replaces = _identify(path, writer, source.name, result)
-        if result.skipped:
-            result.name = source.name
-            return
-        result.name = name
         resolved, notes = resolve_streams(preset, source)
         result.warnings += [f"{source.name}: {n}" for n in notes]
         events = _read_events(source, resolved)
@@ -362,27 +609,25 @@ def _ingest_one(
                 result.warnings.append(
                     f"{source.name}: metadata payload_kg {meta_payload!r} ignored (not >= 0)"
                 )
-        if replaces is not None:
-            writer.drop_bag(replaces)
-            result.replaced = replaces
-            result.warnings.append(
-                f"{source.name}: replaces the incomplete record {replaces!r} of an earlier ingest"
-            )
         camera_topic = resolved.streams["camera"].topic
         summary = source.topics.get(camera_topic)
         # The index (or summary) says how many frames there are; a scan only counts what it read.
         result.frames_expected = summary.count if summary is not None and source.indexed else None
-        record = writer.begin_bag(
-            BagRecord(
-                name=name,
-                path=str(path),
-                preset=preset.name,
-                robot=preset.robot,
-                payload_kg=payload,
-                topics={n: s.topic for n, s in resolved.streams.items()},
-                fingerprint=result.fingerprint,
-            )
+        record = BagRecord(
+            name=name,
+            path=str(path),
+            preset=preset.name,
+            robot=preset.robot,
+            payload_kg=payload,
+            topics={n: s.topic for n, s in resolved.streams.items()},
+            fingerprint=result.fingerprint,
         )
+        sink.begin(record, outcome)
+        frames_hint = summary.count if summary is not None else 0
+        if decode == "auto":
+            cores = _image_workers()
+            decode = "processes" if cores > 1 and frames_hint >= PROCESS_DECODE_FRAMES else "threads"
+        decoder = _Decoder(resolved.image_size, decode, workers=_image_workers())
         payload_value = math.nan if payload is None else payload
         sensors = OnlineSensors(resolved)
         camera = resolved.streams["camera"]
@@ -400,7 +645,7 @@ def _ingest_one(
         def flush() -> None:
             nonlocal shard
             if len(shard):
-                result.sequences += writer.write_shard(record.name, shard.columns(width, dropped))
+                result.sequences += sink.write_shard(record.name, shard.columns(width, dropped))
                 shard = _Shard()
 
         def frame(stamp: int, msg: Any) -> None:
@@ -411,9 +656,9 @@ def _ingest_one(
             if isinstance(row, str):
                 dropped[row] += 1
                 return
-            # Decoding, resizing and re-encoding the frame is most of ingest's work; Pillow releases
-            # the GIL for it, so it runs on worker threads while this one reads and aligns.
-            jpeg = pool.submit(frame_to_jpeg, msg, resolved.image_size)
+            # Decoding, resizing and re-encoding the frame is most of ingest's work: it runs on the
+            # other cores (worker processes for long bags) while this thread reads and aligns.
+            jpeg = decoder.submit(msg)
             last = state.last
             if last is not None:
                 jumped = len(sensors.clock_events) != state.events_seen
@@ -427,7 +672,7 @@ def _ingest_one(
             if len(shard) >= shard_rows:
                 flush()
 
-        with ThreadPoolExecutor(max_workers=_image_workers()) as pool:
+        try:
             for topic, t, msg in source.messages(sensors.topics):
                 if not first_t:
                     first_t.append(t)
@@ -448,6 +693,8 @@ def _ingest_one(
             while pending:
                 frame(*pending.popleft())
             flush()
+        finally:
+            decoder.close()
 
         result.segments = state.segment + 1 if result.sequences else 0
         for ev in sensors.clock_events:
@@ -480,7 +727,7 @@ def _ingest_one(
         # (its record and rows are then replaced).
         result.complete = bool(first_t) and not problems
         error = "; ".join(problems) if problems else None
-        writer.finish_bag(
+        sink.finish(
             record.name,
             dropped=result.dropped,
             warnings=result.warnings,

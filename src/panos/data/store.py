@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import io
 import math
+import os
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,7 +22,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydantic import BaseModel, Field
 
-from panos.config import atomic_write_bytes, atomic_write_text
+from panos.config import atomic_write_text
 
 SCHEMA_FILE = "schema.json"
 SHARD_DIR = "shards"
@@ -184,6 +185,11 @@ class DatasetWriter:
         self._arrow = arrow_schema(len(self.schema.proprio_features))
 
     @property
+    def arrow(self) -> pa.Schema:
+        """The Arrow schema of this dataset's shards."""
+        return self._arrow
+
+    @property
     def exists(self) -> bool:
         """True when the dataset is on disk (created by an earlier call or by this writer)."""
         return (self.root / SCHEMA_FILE).is_file()
@@ -291,40 +297,23 @@ class DatasetWriter:
 
         ``proprio`` is (n, d_P); ``image`` a list of encoded bytes; scalar columns sequences of n.
         """
-        n = len(rows["stamp_ns"])
-        if n == 0:
-            return 0
         record = self.schema.bag(bag)
-        proprio = np.asarray(rows["proprio"], dtype=np.float32).reshape(n, -1)
-        if proprio.shape[1] != len(self.schema.proprio_features):
-            raise DatasetError(
-                f"{bag}: proprio width {proprio.shape[1]} != {len(self.schema.proprio_features)} features"
-            )
-        arrays: dict[str, pa.Array] = {
-            "bag": pa.array([bag] * n, pa.string()),
-            "image": pa.array(list(rows["image"]), pa.binary()),
-            "proprio": pa.FixedSizeListArray.from_arrays(
-                pa.array(proprio.reshape(-1), pa.float32()), proprio.shape[1]
-            ),
-        }
-        for name, typ in list(SCALAR_COLUMNS.items())[1:]:
-            if name in rows:
-                values = np.asarray(rows[name])
-            elif name == "payload_kg":
-                values = np.full(n, np.nan if record.payload_kg is None else record.payload_kg)
-            else:
-                values = np.full(n, np.nan) if pa.types.is_floating(typ) else np.zeros(n)
-            arrays[name] = pa.array(values.astype(typ.to_pandas_dtype()), typ)
-        table = pa.table([arrays[f.name] for f in self._arrow], schema=self._arrow)
         index = sum(1 for s in self.schema.shards if s.bag == bag)
-        rel = f"{SHARD_DIR}/{_safe(bag)}-{index:05d}.parquet"
-        sink = io.BytesIO()
-        pq.write_table(table, sink, compression="zstd")
-        atomic_write_bytes(self.root / rel, sink.getvalue())
-        self.schema.shards.append(ShardRecord(file=rel, bag=bag, rows=n))
-        record.sequences += n
+        shard = write_shard_file(self.root, self._arrow, bag, index, rows, record.payload_kg)
+        if shard is None:
+            return 0
+        self.add_shards(bag, [shard])
+        return shard.rows
+
+    def add_shards(self, bag: str, shards: Sequence[ShardRecord]) -> None:
+        """List shard files already written (by :func:`write_shard_file`) for ``bag``, in order."""
+        record = self.schema.bag(bag)
+        for shard in shards:
+            if shard.bag != bag or not (self.root / shard.file).is_file():
+                raise DatasetError(f"{self.root}: shard {shard.file} of bag {bag!r} is missing")
+            self.schema.shards.append(shard)
+            record.sequences += shard.rows
         self._flush_schema()
-        return n
 
     def finish_bag(
         self,
@@ -354,6 +343,69 @@ class DatasetWriter:
             setattr(record, key, value)
         self._flush_schema()
         return record
+
+
+def write_shard_file(
+    root: str | Path,
+    arrow: pa.Schema,
+    bag: str,
+    index: int,
+    rows: Mapping[str, Any],
+    payload_kg: float | None = None,
+) -> ShardRecord | None:
+    """Write shard ``index`` of ``bag`` atomically under ``root/shards``; None for zero rows.
+
+    The shard is not part of the dataset until it is listed in the schema
+    (:meth:`DatasetWriter.add_shards`), so parallel writers can produce shards while one process
+    owns ``schema.json``.
+
+    Args:
+        root: dataset directory.
+        arrow: the dataset's :func:`arrow_schema`.
+        bag: the bag's record name.
+        index: the shard's number within the bag (names are ``<bag>-<index>.parquet``).
+        rows: column -> values (``proprio`` (n, d_P), ``image`` encoded bytes, scalars of n).
+        payload_kg: fills ``payload_kg`` when ``rows`` has no such column.
+    """
+    n = len(rows["stamp_ns"])
+    if n == 0:
+        return None
+    width = arrow.field("proprio").type.list_size
+    proprio = np.asarray(rows["proprio"], dtype=np.float32).reshape(n, -1)
+    if proprio.shape[1] != width:
+        raise DatasetError(f"{bag}: proprio width {proprio.shape[1]} != {width} features")
+    arrays: dict[str, pa.Array] = {
+        "bag": pa.array([bag] * n, pa.string()),
+        "image": pa.array(list(rows["image"]), pa.binary()),
+        "proprio": pa.FixedSizeListArray.from_arrays(pa.array(proprio.reshape(-1), pa.float32()), width),
+    }
+    for name, typ in list(SCALAR_COLUMNS.items())[1:]:
+        if name in rows:
+            values = np.asarray(rows[name])
+        elif name == "payload_kg":
+            values = np.full(n, np.nan if payload_kg is None else payload_kg)
+        else:
+            values = np.full(n, np.nan) if pa.types.is_floating(typ) else np.zeros(n)
+        arrays[name] = pa.array(values.astype(typ.to_pandas_dtype()), typ)
+    table = pa.table([arrays[f.name] for f in arrow], schema=arrow)
+    rel = f"{SHARD_DIR}/{_safe(bag)}-{index:05d}.parquet"
+    target = Path(root) / rel
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # Written straight to a temporary file beside the target (not through an in-memory copy of the
+    # whole shard), fsynced, then renamed: readers see the old file or the whole new one. Created
+    # with mode 0666 & ~umask, so a lab's shared dataset stays readable.
+    tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o666)
+        with os.fdopen(fd, "wb") as handle:
+            pq.write_table(table, handle, compression="zstd")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return ShardRecord(file=rel, bag=bag, rows=n)
 
 
 def _safe(name: str) -> str:
