@@ -19,6 +19,10 @@ Each measurement runs in its own subprocess (imports are not timed; peak memory 
   ran before), for the 1× bag;
 - ``jobs``: two 4× bags into one dataset with ``--jobs 1`` and ``--jobs 2``.
 
+CPU seconds are recorded too (the ingest process, its decode workers, the plain read), and from them
+the ratio two idle cores would give (``ratio_vs_plain_cpu_2cores``: plain CPU over max(ingest main
+CPU, total ingest CPU / 2)), since on a shared machine wall times mostly measure the neighbours.
+
 Targets (issue 12): ingest ≥ 0.2 × the plain read's speed (same bag, same run); peak RSS of the 16×
 bag ≤ 1.1 × that of the 1× bag and ≤ 200 MB; ``--jobs 2`` ≥ 1.7 × faster than one bag after the
 other on 2 cores. The machine's load average is recorded with every run: on a shared machine the
@@ -87,18 +91,32 @@ def _pss_kb(pid: int | str) -> int:
     return _status_kb(pid, "VmRSS")
 
 
+def _cpu_s(pid: int | str) -> float:
+    """User + system CPU seconds of a process so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 class _TreeRss:
-    """Peak of (this process + its descendants)' summed PSS, sampled in a thread."""
+    """Peak of (this process + its descendants)' summed PSS, and each descendant's CPU seconds,
+    sampled in a thread (decode workers are children of the forkserver, not of this process)."""
 
     def __init__(self, period_s: float = 0.1) -> None:
         self.peak_kb = 0
+        self.child_cpu: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(period_s,), daemon=True)
 
     def _run(self, period_s: float) -> None:
         me = os.getpid()
         while not self._stop.is_set():
-            total = _pss_kb(me) + sum(_pss_kb(p) for p in _descendants(me))
+            kids = _descendants(me)
+            total = _pss_kb(me) + sum(_pss_kb(p) for p in kids)
+            for p in kids:
+                self.child_cpu[p] = max(self.child_cpu.get(p, 0.0), _cpu_s(p))
             self.peak_kb = max(self.peak_kb, total)
             self._stop.wait(period_s)
 
@@ -126,6 +144,7 @@ def _worker(mode: str, bags: list[Path], out: Path, jobs: int) -> dict[str, Any]
 
         typestore = make_typestore(False, "ros1")
     t0 = time.perf_counter()
+    cpu0 = _cpu_s("self")
     with _TreeRss() as tree:
         if mode == "plain":
             n = 0
@@ -143,6 +162,8 @@ def _worker(mode: str, bags: list[Path], out: Path, jobs: int) -> dict[str, Any]
                 "complete": all(b.complete for b in report.bags),
             }
     result["seconds"] = time.perf_counter() - t0
+    result["cpu_self_s"] = _cpu_s("self") - cpu0
+    result["cpu_workers_s"] = sum(tree.child_cpu.values())
     result["maxrss_mb"] = _status_kb("self", "VmHWM") / 1024
     result["tree_peak_rss_mb"] = tree.peak_kb / 1024
     result["import_s"] = import_s
@@ -224,6 +245,13 @@ def main() -> None:
                 "ingest_maxrss_mb": ing["maxrss_mb"],
                 "ingest_tree_peak_rss_mb": ing["tree_peak_rss_mb"],
                 "ratio_vs_plain": plain["seconds"] / ing["seconds"],
+                "plain_cpu_s": plain["cpu_self_s"],
+                "ingest_cpu_main_s": ing["cpu_self_s"],
+                "ingest_cpu_workers_s": ing["cpu_workers_s"],
+                # What 2 idle cores would take: the main process cannot go faster than its own CPU
+                # time, and all the work shares two cores. Comparable across loads, unlike wall time.
+                "ratio_vs_plain_cpu_2cores": plain["cpu_self_s"]
+                / max(ing["cpu_self_s"], (ing["cpu_self_s"] + ing["cpu_workers_s"]) / 2),
                 "import_s": ing["import_s"],
                 "heavy_modules_imported": ing["heavy_modules_imported"],
             }
@@ -277,6 +305,7 @@ def main() -> None:
     summary = {
         "throughput_ratio_vs_plain": {k: r["ratio_vs_plain"] for k, r in rows.items()},
         "throughput_ratio_vs_plain_threads_1x": rows["1x"]["ratio_vs_plain_threads"],
+        "throughput_ratio_vs_plain_cpu_2cores": {k: r["ratio_vs_plain_cpu_2cores"] for k, r in rows.items()},
         "throughput_target": 0.2,
         "throughput_ok": min(r["ratio_vs_plain"] for r in rows.values()) >= 0.2,
         "rss_growth_16x": growth,

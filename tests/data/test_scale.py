@@ -95,7 +95,8 @@ def test_auto_decode_uses_processes_for_long_bags(tmp_path: Path, monkeypatch: p
 
 def test_the_ingest_path_imports_nothing_heavy() -> None:
     code = (
-        "import sys; import panos.data.ingest, panos.data.inspect, panos.metrics.trial, panos.data.cli; "
+        "import sys; import panos.data.ingest, panos.data.inspect, panos.data.coverage, "
+        "panos.metrics.trial, panos.data.cli; "
         "print(sorted(m for m in ('torch', 'transformers', 'matplotlib') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

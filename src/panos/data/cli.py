@@ -84,12 +84,44 @@ def ingest_command(
 def inspect_command(
     path: Annotated[Path, typer.Argument(help="A bag, or a dataset directory.")],
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+    coverage: Annotated[
+        bool,
+        typer.Option(
+            "--coverage",
+            help="Dataset only: cells of terrain context x commanded speed x payload, where data is thin "
+            "and what to collect next (coverage.json, coverage.png).",
+        ),
+    ] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="With --coverage: output directory (default DATASET/coverage)."),
+    ] = None,
+    clusters: Annotated[int, typer.Option(min=1, help="With --coverage: terrain contexts (k-means).")] = 6,
 ) -> None:
     """Show a bag's topics (type, count, rate) or a dataset's contents and statistics."""
     from panos.data.bagio import BagError
     from panos.data.inspect import inspect_path, render
-    from panos.data.store import DatasetError
+    from panos.data.store import SCHEMA_FILE, DatasetError
 
+    if coverage:
+        from panos.data.coverage import CoverageConfig, render_coverage, write_coverage
+        from panos.data.coverage import coverage as build_coverage
+
+        try:
+            if not (path / SCHEMA_FILE).is_file():
+                raise DatasetError(f"{path}: --coverage needs a PANOS dataset directory (no {SCHEMA_FILE})")
+            report = build_coverage(path, CoverageConfig(clusters=clusters))
+            files = write_coverage(report, out or path / "coverage")
+        except (DatasetError, OSError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        if json_out:
+            public = {k: v for k, v in report.items() if not k.startswith("_")}
+            typer.echo(json.dumps(json_safe({**public, "files": files})))
+        else:
+            render_coverage(report, Console(emoji=False, highlight=False))
+            typer.echo(f"wrote {files['json']} and {files['png']}")
+        return
     try:
         info = inspect_path(path)
     except (BagError, DatasetError, OSError, ValueError) as exc:
