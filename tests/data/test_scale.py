@@ -101,3 +101,24 @@ def test_the_ingest_path_imports_nothing_heavy() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_decode_workers_do_not_import_the_callers_main_module(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
+    marker = tmp_path / "imported"
+    script = tmp_path / "unguarded.py"  # no `if __name__ == "__main__"`: a child importing it re-runs it
+    script.write_text(
+        "import panos.data.ingest as m\n"
+        "from panos.data.presets import get_preset\n"
+        f"if __name__ != '__main__':\n    open({str(marker)!r}, 'a').write(__name__)\n"
+        "m.PROCESS_DECODE_FRAMES = 1\n"
+        "m._image_workers = lambda: 2\n"
+        f"r = m.ingest([{str(bag)!r}], get_preset('spot_ros1'), {str(tmp_path / 'ds')!r},\n"
+        "             decode='processes')\n"
+        "print(r.bags[0].sequences, r.bags[0].error)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.split() == ["15", "None"]
+    assert not marker.exists()

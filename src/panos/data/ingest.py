@@ -18,11 +18,13 @@ from __future__ import annotations
 import bisect
 import math
 import multiprocessing
+import multiprocessing.context
 import os
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
 from dataclasses import dataclass, field
+from multiprocessing import popen_forkserver, spawn
 from pathlib import Path
 from typing import Any
 
@@ -325,14 +327,54 @@ class _Decoder:
 _POOLS: dict[int, ProcessPoolExecutor] = {}
 
 
+class _NoMainPopen(popen_forkserver.Popen):
+    """Starts a forkserver child without importing the parent's ``__main__`` in it.
+
+    A child normally re-imports the main module (``panos.cli``, which may import torch for other
+    commands, or the user's script): seconds and hundreds of MB per worker that decoding frames
+    never needs. The workers only run functions of importable ``panos.data`` modules.
+    """
+
+    def _launch(self, process_obj: Any) -> None:
+        original = spawn.get_preparation_data
+
+        def without_main(name: str) -> dict[str, Any]:
+            data: dict[str, Any] = original(name)
+            data.pop("init_main_from_name", None)
+            data.pop("init_main_from_path", None)
+            return data
+
+        spawn.get_preparation_data = without_main  # type: ignore[assignment]
+        try:
+            super()._launch(process_obj)  # type: ignore[misc]
+        finally:
+            spawn.get_preparation_data = original  # type: ignore[assignment]
+
+
+class _NoMainProcess(multiprocessing.context.ForkServerProcess):
+    @staticmethod
+    def _Popen(process_obj: Any) -> Any:
+        return _NoMainPopen(process_obj)
+
+
+class _NoMainContext(multiprocessing.context.ForkServerContext):
+    """Forkserver context whose children skip the parent's ``__main__`` (see :class:`_NoMainPopen`)."""
+
+    Process = _NoMainProcess  # type: ignore[assignment]
+
+
+def _mp_context() -> multiprocessing.context.BaseContext:
+    ctx = _NoMainContext()
+    ctx.set_forkserver_preload(["panos.data.images"])
+    return ctx
+
+
 def _process_pool(workers: int) -> ProcessPoolExecutor:
     """Decode processes, started once per :func:`ingest` call (forkserver: light, and safe with the
     threads pyarrow and Pillow may have started in this process)."""
     pool = _POOLS.get(workers)
     if pool is None:
-        ctx = multiprocessing.get_context("forkserver")
-        ctx.set_forkserver_preload(["panos.data.images"])
-        pool = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+        pool = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=_mp_context())
     return pool
 
 
@@ -468,8 +510,7 @@ def ingest(
             for result in report.bags:
                 told(result)
         else:
-            ctx = multiprocessing.get_context("forkserver")
-            with ProcessPoolExecutor(max_workers=min(jobs, len(plans)), mp_context=ctx) as pool:
+            with ProcessPoolExecutor(max_workers=min(jobs, len(plans)), mp_context=_mp_context()) as pool:
                 futures = [
                     pool.submit(_bag_worker, plan, preset, writer.root, writer.arrow, payload_kg, shard_rows)
                     for plan in plans
