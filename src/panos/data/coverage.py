@@ -307,14 +307,15 @@ def coverage(root: str | Path, config: CoverageConfig | None = None) -> dict[str
                 n_pass, n_seq = (int(passes[c, b, p]), int(seqs[c, b, p])) if b < shape[1] else (0, 0)
                 n_fall, n_miss = (int(falls[c, b, p]), int(misses[c, b, p])) if b < shape[1] else (0, 0)
                 if n_pass < cfg.min_passes or n_seq < cfg.min_sequences:
-                    why = (
-                        f"{n_pass} pass(es), {n_seq} sequence(s) "
-                        f"(needs {cfg.min_passes} and {cfg.min_sequences})"
-                        + (f", {n_fall} fall(s)" if n_fall else "")
-                        + (f", {n_miss} near miss(es)" if n_miss else "")
-                        + ("; just above the target speed" if target is not None and b > target else "")
-                        + ("; no speed held safely here yet" if target is None else "")
-                    )
+                    reasons = [
+                        "never driven"
+                        if not n_seq
+                        else f"< {cfg.min_passes} passes or {cfg.min_sequences} seq",
+                        *(["above the target"] if target is not None and b > target else []),
+                        *(["target bin"] if target is not None and b == target else []),
+                        *(["no safe speed yet"] if target is None else []),
+                    ]
+                    why = "; ".join(reasons)
                     collect.append(
                         {
                             "context": c,
@@ -322,6 +323,7 @@ def coverage(root: str | Path, config: CoverageConfig | None = None) -> dict[str
                             "speed_mps": speed_range(b),
                             "payload": pay_names[p],
                             "passes": n_pass,
+                            "sequences": n_seq,
                             "falls": n_fall,
                             "near_misses": n_miss,
                             "why": why,
@@ -396,7 +398,8 @@ def _heatmap(
     passes, falls, misses = grid["passes"], grid["falls"], grid["near_misses"]
     k, nb, npay = passes.shape
     thin = {(c["context"], c["speed_bin"], c["payload"]) for c in report["collect_next"]}
-    fig = plt.figure(figsize=(1.6 + 0.55 * nb * npay + 0.6 * npay, 1.2 + 0.75 * k), dpi=110)
+    height = 1.2 + 0.75 * k
+    fig = plt.figure(figsize=(1.6 + 0.55 * nb * npay + 0.6 * npay, height), dpi=110)
     width = [0.9] + [nb] * npay
     gs = fig.add_gridspec(k, 1 + npay, width_ratios=width, wspace=0.25, hspace=0.08)
     for c in range(k):
@@ -413,16 +416,16 @@ def _heatmap(
         for c in range(k):
             for b in range(nb):
                 n = int(passes[c, b, p])
+                if (c, b, report["payloads"][p]) in thin:
+                    ax.add_patch(
+                        plt.Rectangle((b - 0.5, c - 0.5), 1, 1, fill=False, edgecolor="red", linewidth=1.8)
+                    )
                 if not n and not falls[c, b, p]:
                     continue
                 text = str(n) + (f"\n{falls[c, b, p]}F" if falls[c, b, p] else "")
                 text += f" {misses[c, b, p]}m" if misses[c, b, p] else ""
                 colour = "white" if n < 0.6 * vmax else "black"
                 ax.text(b, c, text, ha="center", va="center", fontsize=7, color=colour)
-                if (c, b, report["payloads"][p]) in thin:
-                    ax.add_patch(
-                        plt.Rectangle((b - 0.5, c - 0.5), 1, 1, fill=False, edgecolor="red", linewidth=1.8)
-                    )
         step = report["speed_bin_mps"]
         ax.set_xticks(range(nb))
         first = report["first_speed_mps"]
@@ -436,6 +439,7 @@ def _heatmap(
         f"coverage of {Path(report['dataset']).name}: contexts from "
         f"{report['context_source'].split(' (')[0]}; red boxes: collect next",
         fontsize=9,
+        y=1.0 + 0.45 / height,
     )
     sink = io.BytesIO()
     fig.savefig(sink, format="png", bbox_inches="tight")
@@ -454,8 +458,8 @@ def render_coverage(report: dict[str, Any], console: Any) -> None:
         f"{report['thin_cells']} thin cell(s) near the safe-speed targets"
     )
     table = Table(title="collect next (fewest crossings first)")
-    for col in ("context", "speed m/s", "payload kg", "passes", "falls", "near misses", "why"):
-        table.add_column(col)
+    for col in ("ctx", "speed m/s", "kg", "passes", "seq", "falls", "misses", "why"):
+        table.add_column(col, overflow="fold")
     for r in report["collect_next"]:
         lo, hi = r["speed_mps"]
         table.add_row(
@@ -463,6 +467,7 @@ def render_coverage(report: dict[str, Any], console: Any) -> None:
             f"{lo:.1f}-{hi:.1f}",
             escape(str(r["payload"])),
             str(r["passes"]),
+            str(r["sequences"]),
             str(r["falls"]),
             str(r["near_misses"]),
             escape(r["why"]),
