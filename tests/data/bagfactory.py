@@ -91,7 +91,7 @@ def frame_colour(i: int) -> tuple[int, int, int]:
 class _Out:
     """A bag writer of either generation behind one interface."""
 
-    def __init__(self, path: Path, fmt: Fmt, ts: Any, chunk_bytes: int) -> None:
+    def __init__(self, path: Path, fmt: Fmt, ts: Any, chunk_bytes: int, compress: bool = True) -> None:
         self.fmt, self.ts = fmt, ts
         self.conns: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
@@ -101,7 +101,7 @@ class _Out:
         else:
             plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
             self.w = Writer2(path, version=9, storage_plugin=plugin)
-            if fmt == "mcap":  # chunk compression, the ros2 MCAP plugin's default
+            if fmt == "mcap" and compress:  # chunk compression, the ros2 MCAP plugin's default
                 self.w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.w.open()
         self.buffer: list[tuple[int, int, str, str, Any]] = []
@@ -352,12 +352,13 @@ def _image(i: int, wh: tuple[int, int]) -> np.ndarray:
     return img
 
 
-def _texture(rng: np.random.Generator, wh: tuple[int, int]) -> np.ndarray:
-    """Terrain-like frame: coarse random texture upsampled, plus fine grain (JPEG ~5–8% of raw)."""
+def _texture(rng: np.random.Generator, wh: tuple[int, int], grain: int = 4) -> np.ndarray:
+    """Terrain-like frame: coarse random texture upsampled, plus fine grain (JPEG ~5–8% of raw with
+    the default grain; a grain of 14 gives RealSense-like ~150 kB frames at 640×480)."""
     w, h = wh
     coarse = rng.integers(0, 255, (h // 8 + 1, w // 8 + 1, 3), dtype=np.uint8)
     img = np.repeat(np.repeat(coarse, 8, axis=0), 8, axis=1)[:h, :w].astype(np.int16)
-    img += rng.integers(-4, 4, img.shape, dtype=np.int16)
+    img += rng.integers(-grain, grain, img.shape, dtype=np.int16)
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
@@ -384,6 +385,9 @@ def write_bag(
     chunk_bytes: int = 64 * 1024,
     noise_images: bool = False,
     textured_images: bool = False,
+    compress: bool = True,
+    grain: int = 4,
+    image_pool: int | None = None,
 ) -> BagTruth:
     """Write a bag for ``preset`` (``spot_ros1``, ``spot_ros2``, ``go2``, ``sim``); see the module doc.
 
@@ -406,6 +410,9 @@ def write_bag(
         chunk_bytes: ROS 1 chunk size threshold.
         noise_images: random pixels instead of solid colours (incompressible).
         textured_images: smooth random texture, compressing like a real camera frame (benchmarks).
+        compress: zstd chunk compression of MCAP bags (the plugin's default).
+        grain: amplitude of the fine grain of textured images (bigger: larger JPEGs).
+        image_pool: reuse this many distinct frames in turn (long benchmark bags write fast).
     """
     fmt = fmt or DEFAULT_FMT[preset]
     path = Path(path)
@@ -413,7 +420,7 @@ def write_bag(
     flavour = "ros2" if preset == "spot_ros2" else "ros1"
     ts = make_typestore(ros2, flavour)  # type: ignore[arg-type]
     m = _Msgs(ts)
-    out = _Out(path, fmt, ts, chunk_bytes)
+    out = _Out(path, fmt, ts, chunk_bytes, compress)
     truth = BagTruth(path, preset, fmt, payload_kg=payload_kg)
     rng = np.random.default_rng(0)
 
@@ -449,16 +456,23 @@ def write_bag(
         return [(T0_NS + round(k * 1e9 / hz), k / hz) for k in range(n)]
 
     # camera
+    pool: dict[int, Any] = {}
     for i, (ns, t) in enumerate(ticks(cam_hz)):
         if camera_gap_s and camera_gap_s[0] <= t < camera_gap_s[1]:
             continue
-        if noise_images:
-            img = rng.integers(0, 255, (image_wh[1], image_wh[0], 3), dtype=np.uint8)
-        elif textured_images:
-            img = _texture(rng, image_wh)
+        if image_pool and i % image_pool in pool:
+            msg = pool[i % image_pool]
+            msg = type(msg)(**{**msg.__dict__, "header": m.header(ns, "camera")})
         else:
-            img = _image(i, image_wh)
-        msg = m.compressed_image(ns, img) if compressed else m.raw_image(ns, img, enc)
+            if noise_images:
+                img = rng.integers(0, 255, (image_wh[1], image_wh[0], 3), dtype=np.uint8)
+            elif textured_images:
+                img = _texture(rng, image_wh, grain)
+            else:
+                img = _image(i, image_wh)
+            msg = m.compressed_image(ns, img) if compressed else m.raw_image(ns, img, enc)
+            if image_pool:
+                pool[i % image_pool] = msg
         add(
             cam_topic,
             "sensor_msgs/msg/CompressedImage" if compressed else "sensor_msgs/msg/Image",
@@ -607,3 +621,123 @@ def corrupt_middle(path: str | Path, nbytes: int = 64) -> None:
     mid = len(data) // 2
     data[mid : mid + nbytes] = b"\xff" * nbytes
     p.write_bytes(bytes(data))
+
+
+# --------------------------------------------------------------------------- trial bags (Table I)
+
+
+@dataclass
+class TrialTruth:
+    """Closed-form figures of a trial bag written by :func:`write_trial_bag`."""
+
+    path: Path
+    jerk: dict[str, float]
+    """IMU name → exact mean jerk magnitude ``A·ω`` (m/s³)."""
+    imu_topics: dict[str, str]
+    vibration_cost_cm: float
+    """Exact vibration cost: mean over legs of ``c_leg / √2`` (cm)."""
+    duration_s: float
+    speed_m_s: float
+
+
+#: Default IMUs of a trial bag: name → (amplitude m/s², angular frequency rad/s).
+TRIAL_IMUS: dict[str, tuple[float, float]] = {
+    "FR": (2.0, 2 * math.pi * 2.0),
+    "FL": (1.5, 2 * math.pi * 3.0),
+    "HR": (3.0, 2 * math.pi * 1.0),
+    "HL": (0.5, 2 * math.pi * 5.0),
+    "HC": (1.0, 2 * math.pi * 2.5),
+}
+
+
+def write_trial_bag(
+    path: str | Path,
+    preset: str = "spot_ros1",
+    seconds: float = 4.0,
+    *,
+    fmt: Fmt | None = None,
+    imus: dict[str, tuple[float, float]] | None = None,
+    imu_hz: float = 200.0,
+    joint_hz: float = 100.0,
+    speed_m_s: float = 0.8,
+    leg_amplitudes_m: tuple[float, float, float, float] = (0.01, 0.02, 0.015, 0.005),
+    imu_gap_s: tuple[str, float, float] | None = None,
+    seed: int = 0,
+) -> TrialTruth:
+    """Write a trial bag whose jerk and vibration cost are known in closed form.
+
+    IMU ``i`` reads ``a(t) = (A cos ωt, A sin ωt, 9.81)``, so ``‖da/dt‖ = A·ω`` at every instant;
+    its header stamps are exact while its log times jitter by up to 3 ms (the metric must use the
+    stamps). Each leg holds its thigh at a fixed angle and moves its knee so that its hip-to-foot
+    extension is exactly ``h0 + c·sin(2π t)``: over whole seconds its std is ``c/√2``. Odometry
+    reports a constant forward speed.
+
+    Args:
+        path: ``.bag`` (ros1) or a directory (mcap, sqlite3).
+        preset: ``spot_ros1``, ``spot_ros2`` or ``sim`` (joint-state robots).
+        seconds: length (whole seconds keep the vibration cost exact).
+        fmt: bag format; the preset's usual one by default.
+        imus: name → (amplitude, angular frequency); :data:`TRIAL_IMUS` by default.
+        imu_hz: IMU rate.
+        joint_hz: joint-state rate.
+        speed_m_s: odometry forward speed.
+        leg_amplitudes_m: extension amplitude ``c`` of each leg (m).
+        imu_gap_s: ``(imu name, start, end)``: that IMU writes nothing in the interval.
+        seed: log-time jitter.
+    """
+    path = Path(path)
+    fmt = fmt or DEFAULT_FMT[preset]
+    ros2 = fmt != "ros1"
+    flavour = "ros2" if preset == "spot_ros2" else "ros1"
+    ts = make_typestore(ros2, flavour)  # type: ignore[arg-type]
+    m = _Msgs(ts)
+    out = _Out(path, fmt, ts, 64 * 1024)
+    rng = np.random.default_rng(seed)
+    spec = imus or TRIAL_IMUS
+    prefix = "/sim" if preset == "sim" else "/spot"
+    topics = {name: f"{prefix}/imu/{name.lower()}" for name in spec}
+
+    def ticks(hz: float) -> list[tuple[int, float]]:
+        return [(T0_NS + round(k * 1e9 / hz), k / hz) for k in range(int(seconds * hz) + 1)]
+
+    for name, (amp, omega) in spec.items():
+        for ns, t in ticks(imu_hz):
+            if imu_gap_s and imu_gap_s[0] == name and imu_gap_s[1] <= t < imu_gap_s[2]:
+                continue
+            acc = (amp * math.cos(omega * t), amp * math.sin(omega * t), 9.81)
+            out.add(topics[name], "sensor_msgs/msg/Imu", ns + int(rng.integers(0, 3_000_000)), m.imu(ns, acc))
+
+    robot = "go2" if preset == "sim" else "spot"
+    l1, l2 = (0.213, 0.213) if robot == "go2" else (0.3205, 0.37)
+    thigh = 0.8
+    joints = GO2_JOINTS if preset == "sim" else SPOT_JOINTS
+    names = tuple(f"spot/{j}" for j in joints) if preset == "spot_ros2" else joints
+    h0 = l1 * math.cos(thigh) + l2 * math.cos(thigh - 1.5)
+    jt = f"{prefix}/joint_states"
+    for ns, t in ticks(joint_hz):
+        if t >= seconds:  # whole periods only
+            continue
+        pos = []
+        for leg in range(4):
+            h = h0 + leg_amplitudes_m[leg] * math.sin(2 * math.pi * t)
+            knee = -math.acos((h - l1 * math.cos(thigh)) / l2) - thigh
+            pos += [0.0, thigh, knee]
+        msg = ts.types["sensor_msgs/msg/JointState"](
+            header=m.header(ns),
+            name=list(names),
+            position=np.array(pos),
+            velocity=np.zeros(12),
+            effort=np.zeros(12),
+        )
+        out.add(jt, "sensor_msgs/msg/JointState", ns + 1_000_000, msg)
+    for ns, _t in ticks(50.0):
+        out.add(f"{prefix}/odometry", "nav_msgs/msg/Odometry", ns + 1_000_000, m.odometry(ns, speed_m_s))
+    out.close()
+    return TrialTruth(
+        path=path,
+        jerk={name: amp * omega for name, (amp, omega) in spec.items()},
+        imu_topics=topics,
+        vibration_cost_cm=100 * float(np.mean(leg_amplitudes_m)) / math.sqrt(2),
+        duration_s=seconds,
+        speed_m_s=speed_m_s,
+    )

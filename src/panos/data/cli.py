@@ -35,11 +35,19 @@ def ingest_command(
     ] = None,
     payload_kg: Annotated[float | None, typer.Option(help="Payload tag of these bags, kg.")] = None,
     image_size: Annotated[int, typer.Option(help="Stored image side, pixels.")] = 224,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs",
+            min=1,
+            help="Bags read in parallel, one process each (rows keep the order of the bags given).",
+        ),
+    ] = 1,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""
     from panos.config import json_safe
-    from panos.data.ingest import ingest
+    from panos.data.ingest import IngestError, check_payload, ingest
     from panos.data.presets import PresetError, get_preset, load_topics_yaml, with_overrides
     from panos.data.store import DatasetError
     from panos.progress import progress
@@ -51,19 +59,23 @@ def ingest_command(
 
     check_out_dir(out)  # before any bag is read: a file there, or an unwritable parent, is refused
     try:
+        check_payload(payload_kg)
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
         # Off a terminal a plain "still ingesting" line every ~10 s; on one, a spinner-like bar.
         with progress(f"ingest {len(bags)} bag(s)") as bar:
-            report = ingest(bags, resolved, out, payload_kg=payload_kg, log=bar.log)
-    except (PresetError, DatasetError, OSError) as exc:
+            report = ingest(bags, resolved, out, payload_kg=payload_kg, log=bar.log, jobs=jobs)
+    except (PresetError, DatasetError, IngestError, OSError) as exc:
         err(f"error: {exc}")
         raise typer.Exit(1) from None
     if json_out:
         typer.echo(json.dumps(json_safe({"dataset": report.dataset, "bags": [vars(b) for b in report.bags]})))
     else:
         for b in report.bags:
-            status = "error" if b.error else "ok"
+            if b.skipped:
+                typer.echo(f"{b.name}: skipped (already in the dataset)")
+                continue
+            status = "error" if b.error else ("ok" if b.complete else "incomplete")
             dropped = ", ".join(f"{k}: {v}" for k, v in b.dropped.items()) or "none"
             typer.echo(
                 f"{b.name}: {status}, {b.sequences} sequences, {b.segments} segment(s), dropped {dropped}"
@@ -76,6 +88,19 @@ def ingest_command(
 def inspect_command(
     path: Annotated[Path, typer.Argument(help="A bag, or a dataset directory.")],
     json_out: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+    coverage: Annotated[
+        bool,
+        typer.Option(
+            "--coverage",
+            help="Dataset only: cells of terrain context x commanded speed x payload, where data is thin "
+            "and what to collect next (coverage.json, coverage.png).",
+        ),
+    ] = False,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="With --coverage: output directory (default DATASET/coverage)."),
+    ] = None,
+    clusters: Annotated[int, typer.Option(min=1, help="With --coverage: terrain contexts (k-means).")] = 6,
 ) -> None:
     """Show a bag's topics (type, count, rate) or a dataset's contents and statistics."""
     from rich.console import Console
@@ -83,8 +108,27 @@ def inspect_command(
     from panos.config import json_safe
     from panos.data.bagio import BagError
     from panos.data.inspect import inspect_path, render
-    from panos.data.store import DatasetError
+    from panos.data.store import SCHEMA_FILE, DatasetError
 
+    if coverage:
+        from panos.data.coverage import CoverageConfig, render_coverage, write_coverage
+        from panos.data.coverage import coverage as build_coverage
+
+        try:
+            if not (path / SCHEMA_FILE).is_file():
+                raise DatasetError(f"{path}: --coverage needs a PANOS dataset directory (no {SCHEMA_FILE})")
+            report = build_coverage(path, CoverageConfig(clusters=clusters))
+            files = write_coverage(report, out or path / "coverage")
+        except (DatasetError, OSError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+            raise typer.Exit(1) from None
+        if json_out:
+            public = {k: v for k, v in report.items() if not k.startswith("_")}
+            typer.echo(json.dumps(json_safe({**public, "files": files})))
+        else:
+            render_coverage(report, Console(emoji=False, highlight=False))
+            typer.echo(f"wrote {files['json']} and {files['png']}")
+        return
     try:
         info = inspect_path(path)
     except (BagError, DatasetError, OSError, ValueError) as exc:
@@ -93,7 +137,8 @@ def inspect_command(
     if json_out:
         typer.echo(json.dumps(json_safe(info)))
     else:
-        render(info, Console())
+        # No emoji codes and no markup from the data: ``missing:feet:`` is a drop reason, not an emoji.
+        render(info, Console(emoji=False, highlight=False))
 
 
 def register(app: typer.Typer) -> None:
