@@ -303,6 +303,9 @@ OTHER_HELPERS_CASES: tuple[tuple[Case, str], ...] = (
     ),
 )
 
+#: Areas whose fixes have not landed on this branch yet (their cases are skipped, not dropped).
+PENDING_OWNERS: frozenset[str] = frozenset({"robot"})
+
 runner = CliRunner()
 
 
@@ -344,6 +347,8 @@ def test_bad_input_is_refused(case: Case, ws: Path) -> None:
     "case",
     [
         pytest.param(case, marks=pytest.mark.skip(reason=f"lands with {owner}"))
+        if owner in PENDING_OWNERS
+        else case
         for case, owner in OTHER_HELPERS_CASES
     ],
     ids=[case.id for case, _ in OTHER_HELPERS_CASES],

@@ -60,6 +60,11 @@ def ingest_command(
     check_out_dir(out)  # before any bag is read: a file there, or an unwritable parent, is refused
     try:
         check_payload(payload_kg)
+    except IngestError as exc:  # a bad option value is a usage error (exit 2), like click's own
+        from panos.errors import UsageError
+
+        raise UsageError(str(exc), "--payload-kg", "give a finite payload in kg >= 0, or none") from None
+    try:
         overrides = load_topics_yaml(topics) if topics else None
         resolved = with_overrides(get_preset(preset.value), camera_topic, overrides, image_size)
         # Off a terminal a plain "still ingesting" line every ~10 s; on one, a spinner-like bar.
