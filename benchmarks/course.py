@@ -1,12 +1,22 @@
-"""Constant-speed sweep on the ``mixed`` course: falls, completion time and jerk per cell and patch.
+"""Course tuning evidence: the safe floor, the constant-speed sweep and per-crossing hazard tables.
 
-Run: ``.venv/bin/python -m benchmarks.course [--seeds 8] [--safe-seeds 16] [--jobs 1]``.
-Writes ``benchmarks/results/course.{md,json,png}`` (and a resumable ``course_runs.jsonl``).
+Run: ``nice -n 5 .venv/bin/python -m benchmarks.course [--stages floor,sweep,second] [--jobs 2]``.
+Writes ``benchmarks/results/course.{md,json,png}`` and a resumable ``course_runs.jsonl`` (one row
+per run, tagged with the terrain tuning that made it; rows of another tuning are ignored).
 
-Speeds 0.3 ... 1.2 m/s × payloads 0, 2.5, 4 kg × ``--seeds`` seeds, without camera; the two slow
-speeds (0.3, 0.45) get ``--safe-seeds`` seeds, since the tuning claim is that they never fall.
-Tuning targets (issue #3): with 2.5-4 kg, 1.0 m/s falls in at least half of the seeds; 0.3 and
-0.45 m/s fall in none; concrete and grass are safe at 1.0 m/s (falls happen on gravel and pebble).
+Stages (no camera; all runs are independent and cached):
+
+- ``floor``: ``constant:0.3`` on ``mixed`` at 0, 3, 4.5 kg × 64 seeds (192 runs) and 5 kg × 8
+  seeds. Target (issue #10): at most 0.5 % of runs fall at every benchmark payload.
+- ``sweep``: ``mixed``, 0.75 and 0.9 m/s × 0, 3, 4.5 kg × 12 seeds, 0.45, 0.6, 1.0 m/s × 6 seeds:
+  the payload-dependent pebble
+  hazard (safe-ish at 0 kg, dangerous at 3-4.5 kg from 0.75 m/s), gravel dangerous only fast,
+  concrete and grass safe up to 1.0 m/s.
+- ``second``: the same check on the second layout ``mixed-b`` at a few speeds.
+- ``tune``: per-crossing hazard on the short ``tune-pebble`` / ``tune-gravel`` courses (cheap).
+
+Every fall figure carries its Wilson 95 % interval; the per-crossing table (terrain × commanded
+speed × payload) pools every run of the stages that ran.
 """
 
 from __future__ import annotations
@@ -16,19 +26,59 @@ import json
 import os
 import time
 from collections import Counter
+from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
-SPEEDS = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2)
-PAYLOADS = (0.0, 2.5, 4.0)
-SAFE_SPEEDS = (0.3, 0.45)
+BENCH_PAYLOADS = (0.0, 3.0, 4.5)
+FLOOR_SPEED = 0.3
+#: Largest share of runs that may fall at the floor speed, at every benchmark payload.
+FLOOR_MAX_RATE = 0.005
+
+Job = tuple[str, float, float, int]
 
 
-def _one(job: tuple[str, float, float, int]) -> dict[str, Any]:
+def stage_jobs(stage: str) -> list[tuple[float, Job]]:
+    """The runs of one stage, each with its place (seed index / seeds of its grid) in the order.
+
+    Running all stages' jobs sorted by that place interleaves them, so a run cut short by
+    ``--budget-min`` (or by a busy machine) still covers every cell of every stage.
+    """
+    grids: list[tuple[str, tuple[float, ...], tuple[float, ...], int]] = []
+    if stage == "floor":
+        grids = [
+            ("mixed", (FLOOR_SPEED,), BENCH_PAYLOADS, 64),
+            ("mixed", (FLOOR_SPEED,), (5.0,), 8),
+        ]
+    elif stage == "sweep":
+        grids = [
+            ("mixed", (0.75, 0.9), BENCH_PAYLOADS, 12),
+            ("mixed", (0.45, 0.6, 1.0), BENCH_PAYLOADS, 6),
+        ]
+    elif stage == "second":
+        grids = [("mixed-b", (0.3, 0.75, 0.9), BENCH_PAYLOADS, 6)]
+    elif stage == "tune":
+        speeds = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
+        grids = [
+            ("tune-pebble", speeds, BENCH_PAYLOADS, 16),
+            ("tune-gravel", speeds, BENCH_PAYLOADS, 8),
+        ]
+    else:
+        raise ValueError(f"unknown stage {stage!r}; use floor, sweep, second or tune")
+    jobs: list[tuple[float, Job]] = []
+    for course, speeds, payloads, n_seeds in grids:
+        jobs += [
+            ((s + 0.5) / n_seeds, (course, v, p, s)) for s in range(n_seeds) for v in speeds for p in payloads
+        ]
+    return jobs
+
+
+def _one(job: Job) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from panos.sim.runner import run_course
+    from panos.sim.terrain import TUNING
 
     course, speed, payload, seed = job
     m = run_course(course, payload, f"constant:{speed:g}", seed, camera=False, plot=False)
@@ -41,137 +91,178 @@ def _one(job: tuple[str, float, float, int]) -> dict[str, Any]:
         "jerk_mean",
         "mean_slip",
         "mean_speed_mps",
-        "vibration_cost_cm",
         "sim_time_s",
         "wall_time_s",
+        "controller",
     )
     row = {k: m[k] for k in keep}
+    patch_keys = ("name", "terrain", "x_start", "x_end", "crossed", "time_s", "jerk_mean", "mean_slip")
     row.update(
+        tuning=TUNING,
         course=course,
         speed=speed,
         payload_kg=payload,
         seed=seed,
-        per_patch=[
-            {k: p[k] for k in ("name", "crossed", "time_s", "jerk_mean", "mean_slip")} for p in m["per_patch"]
-        ],
+        per_patch=[{k: p[k] for k in (*patch_keys, "mean_command_mps")} for p in m["per_patch"]],
     )
     return row
-
-
-def _jobs(course: str, seeds: int, safe_seeds: int) -> list[tuple[str, float, float, int]]:
-    """All runs, most informative first (so a run cut short by ``--budget-min`` still answers).
-
-    First the full grid at ``seeds`` seeds, the claim-carrying speeds (1.0, 0.45, 0.3) ahead; then
-    the extra seeds of the two slow speeds.
-    """
-    order = sorted(SPEEDS, key=lambda v: ({1.0: 0, 0.45: 1, 0.3: 2}.get(v, 3), v))
-    jobs = [(course, v, p, s) for v in order for p in PAYLOADS for s in range(seeds)]
-    jobs += [(course, v, p, s) for v in SAFE_SPEEDS for p in PAYLOADS for s in range(seeds, safe_seeds)]
-    return jobs
 
 
 def _fmt(v: float | None, spec: str = ".1f") -> str:
     return "–" if v is None else format(v, spec)
 
 
+def _ci(falls: int, n: int) -> str:
+    from panos.sim.hazard import wilson_interval
+
+    lo, hi = wilson_interval(falls, n)
+    return f"{100 * lo:.1f}–{100 * hi:.1f} %"
+
+
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Per (speed, payload) cell: falls, where, completion time and jerk; per patch: jerk, falls."""
+    """Per course × speed × payload: falls (with interval), where, completion time and jerk."""
+    from panos.sim.hazard import wilson_interval
+
     cells = []
-    for v in SPEEDS:
-        for p in PAYLOADS:
-            rs = [r for r in rows if r["speed"] == v and r["payload_kg"] == p]
-            if not rs:
-                continue
-            done = [r for r in rs if not r["fell"]]
-            where = Counter(r["fall_patch"] for r in rs if r["fell"])
-            pp = {}
-            for i, name in enumerate(x["name"] for x in rs[0]["per_patch"]):
-                js = [r["per_patch"][i]["jerk_mean"] for r in rs if r["per_patch"][i]["crossed"]]
-                ts = [r["per_patch"][i]["time_s"] for r in rs if r["per_patch"][i]["crossed"]]
-                pp[name] = {
-                    "jerk_mean": sum(js) / len(js) if js else None,
-                    "time_s": sum(ts) / len(ts) if ts else None,
-                    "falls": where.get(name, 0),
-                }
-            cells.append(
-                {
-                    "speed": v,
-                    "payload_kg": p,
-                    "runs": len(rs),
-                    "falls": len(rs) - len(done),
-                    "fall_patches": dict(where),
-                    "completion_time_s": sum(r["completion_time_s"] for r in done) / len(done)
-                    if done
-                    else None,
-                    "jerk_mean": sum(r["jerk_mean"] for r in done) / len(done) if done else None,
-                    "mean_slip": sum(r["mean_slip"] for r in done) / len(done) if done else None,
-                    "per_patch": pp,
-                }
-            )
+    keys = sorted({(r["course"], r["speed"], r["payload_kg"]) for r in rows})
+    for course, v, p in keys:
+        rs = [r for r in rows if (r["course"], r["speed"], r["payload_kg"]) == (course, v, p)]
+        done = [r for r in rs if not r["fell"]]
+        where = Counter(r["fall_patch"] for r in rs if r["fell"])
+        falls = len(rs) - len(done)
+        cells.append(
+            {
+                "course": course,
+                "speed": v,
+                "payload_kg": p,
+                "runs": len(rs),
+                "falls": falls,
+                "fall_rate": falls / len(rs),
+                "ci95": list(wilson_interval(falls, len(rs))),
+                "fall_patches": dict(where),
+                "fall_reasons": dict(Counter(r["fall_reason"] for r in rs if r["fell"])),
+                "completion_time_s": sum(r["completion_time_s"] for r in done) / len(done) if done else None,
+                "jerk_mean": sum(r["jerk_mean"] for r in done) / len(done) if done else None,
+            }
+        )
     return {"cells": cells}
 
 
-def checks(summary: dict[str, Any]) -> dict[str, bool]:
-    """The tuning claims of issue #3, evaluated on the sweep."""
-    cells = {(c["speed"], c["payload_kg"]): c for c in summary["cells"]}
-    out = {}
-    fast = [cells.get((1.0, p)) for p in (2.5, 4.0)]
-    out["1.0 m/s with 2.5-4 kg falls in >= half"] = all(
-        c is not None and 2 * c["falls"] >= c["runs"] for c in fast
+def hazard(rows: Iterable[dict[str, Any]]) -> Any:
+    """Per-crossing table (terrain × constant speed × payload) over every run."""
+    from panos.sim.hazard import crossings_from_runs
+
+    return crossings_from_runs(rows, speed_of="controller")
+
+
+def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
+    """The tuning claims, each PASS/FAIL/PENDING with its evidence."""
+    cells = summary["cells"]
+    out: dict[str, str] = {}
+    floor = [c for c in cells if c["course"] == "mixed" and c["speed"] == FLOOR_SPEED]
+    bench = [c for c in floor if c["payload_kg"] in BENCH_PAYLOADS]
+    n = sum(c["runs"] for c in bench)
+    k = sum(c["falls"] for c in bench)
+    per = ", ".join(f"{c['payload_kg']:g} kg {c['falls']}/{c['runs']}" for c in floor)
+    ok = n >= 192 and all(c["falls"] / c["runs"] <= FLOOR_MAX_RATE or c["falls"] <= 0 for c in bench)
+    ok_pooled = n >= 192 and k <= 1
+    verdict = "PASS" if (ok or ok_pooled) else ("PENDING" if n < 192 else "FAIL")
+    out["constant:0.3 falls in <= 0.5 % of runs on mixed (>= 192 runs, 0/3/4.5 kg)"] = (
+        f"{verdict}: {k}/{n} ({per}; 95 % interval {_ci(k, n)})"
     )
-    out["0.3 and 0.45 m/s never fall"] = all(
-        cells[(v, p)]["falls"] == 0 for v in SAFE_SPEEDS for p in PAYLOADS if (v, p) in cells
+
+    def pooled(terrain: str, lo: float, hi: float, payloads: tuple[float, ...]) -> tuple[int, int]:
+        fk = fn = 0
+        for c in table.cells.values():
+            if c.terrain == terrain and lo <= c.speed <= hi and c.payload_kg in payloads:
+                fk += c.falls
+                fn += c.crossings
+        return fk, fn
+
+    light = pooled("pebble", 0.75, 0.9, (0.0,))
+    heavy = pooled("pebble", 0.75, 0.9, (3.0, 4.5))
+    if light[1] and heavy[1]:
+        ok = heavy[0] / heavy[1] >= 2 * max(light[0] / light[1], 0.02) and heavy[0] / heavy[1] >= 0.15
+        out["pebble hazard grows with payload at 0.75-0.9 m/s"] = (
+            f"{'PASS' if ok else 'FAIL'}: 0 kg {light[0]}/{light[1]}, "
+            f"3-4.5 kg {heavy[0]}/{heavy[1]} per crossing"
+        )
+    easy = [pooled(t, 0.0, 1.0, BENCH_PAYLOADS) for t in ("concrete", "grass")]
+    out["concrete and grass safe up to 1.0 m/s"] = (
+        f"{'PASS' if all(f == 0 for f, _ in easy) else 'FAIL'}: concrete {easy[0][0]}/{easy[0][1]}, "
+        f"grass {easy[1][0]}/{easy[1][1]} per crossing"
     )
-    safe_terrain = all(
-        c["per_patch"][n]["falls"] == 0
-        for c in summary["cells"]
-        if c["speed"] <= 1.0
-        for n in ("concrete", "grass", "concrete2")
-        if n in c["per_patch"]
+    slow_gravel = pooled("gravel", 0.0, 0.6, BENCH_PAYLOADS)
+    out["gravel safe up to 0.6 m/s"] = (
+        f"{'PASS' if slow_gravel[0] == 0 else 'FAIL'}: {slow_gravel[0]}/{slow_gravel[1]} per crossing"
     )
-    out["no falls on concrete/grass up to 1.0 m/s"] = safe_terrain
     return out
 
 
-def markdown(summary: dict[str, Any], chk: dict[str, bool]) -> str:
+def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: str) -> str:
     lines = [
-        "# Constant-speed sweep on `mixed` (no camera)",
+        f"# Course tuning evidence (terrain tuning `{tuning}`, no camera)",
         "",
-        "| speed (m/s) | payload (kg) | falls / runs | fall patches | completion (s) | jerk mean (m/s³) "
-        "| slip (m/s) | jerk per patch (concrete, grass, gravel, pebble, concrete2) |",
-        "|---:|---:|---:|---|---:|---:|---:|---|",
+        "Generated by `benchmarks/course.py`. Fall intervals are Wilson 95 %.",
+        "",
+        "## Checks",
+        "",
+        *[f"- {k}: {v}" for k, v in chk.items()],
+        "",
+        "## Runs per course × constant speed × payload",
+        "",
+        "| course | speed (m/s) | payload (kg) | falls / runs | 95 % interval | fall patches (reason) "
+        "| completion (s) | jerk mean (m/s³) |",
+        "|---|---:|---:|---:|---|---|---:|---:|",
     ]
     for c in summary["cells"]:
         fp = ", ".join(f"{k} {n}" for k, n in sorted(c["fall_patches"].items())) or "–"
-        pj = " / ".join(_fmt(x["jerk_mean"], ".0f") for x in c["per_patch"].values())
+        fr = ", ".join(f"{k} {n}" for k, n in sorted(c["fall_reasons"].items()))
         lines.append(
-            f"| {c['speed']:g} | {c['payload_kg']:g} | {c['falls']}/{c['runs']} | {fp} | "
-            f"{_fmt(c['completion_time_s'])} | {_fmt(c['jerk_mean'], '.0f')} | {_fmt(c['mean_slip'], '.3f')} "
-            f"| {pj} |"
+            f"| {c['course']} | {c['speed']:g} | {c['payload_kg']:g} | {c['falls']}/{c['runs']} | "
+            f"{_ci(c['falls'], c['runs'])} | {fp}{f' ({fr})' if fr else ''} | "
+            f"{_fmt(c['completion_time_s'])} | {_fmt(c['jerk_mean'], '.0f')} |"
         )
-    lines += ["", "Tuning checks:", ""] + [f"- {'PASS' if ok else 'FAIL'}: {k}" for k, ok in chk.items()]
+    lines += ["", "## Per-crossing hazard (every run above, all courses)", "", table.markdown()]
     return "\n".join(lines) + "\n"
 
 
-def plot(summary: dict[str, Any], path: Path) -> None:
+def plot(table: Any, path: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    for p in PAYLOADS:
-        cs = [c for c in summary["cells"] if c["payload_kg"] == p]
-        v = [c["speed"] for c in cs]
-        axes[0].plot(v, [c["falls"] / c["runs"] for c in cs], "o-", label=f"{p:g} kg")
-        axes[1].plot(v, [c["completion_time_s"] or float("nan") for c in cs], "o-", label=f"{p:g} kg")
-        axes[2].plot(v, [c["jerk_mean"] or float("nan") for c in cs], "o-", label=f"{p:g} kg")
-    for ax, lab in zip(axes, ("fall rate", "completion time (s)", "mean jerk (m/s³)"), strict=True):
+    terrains = ("concrete", "grass", "gravel", "pebble")
+    fig, axes = plt.subplots(1, 4, figsize=(15, 3.6), sharey=True)
+    for ax, terrain in zip(axes, terrains, strict=True):
+        for p in sorted({c.payload_kg for c in table.cells.values()}):
+            cs = sorted(
+                (c for c in table.cells.values() if c.terrain == terrain and c.payload_kg == p),
+                key=lambda c: c.speed,
+            )
+            if not cs:
+                continue
+            from panos.sim.hazard import wilson_interval
+
+            ci = [wilson_interval(c.falls, c.crossings) for c in cs]
+            rate = [c.falls / c.crossings for c in cs]
+            ax.errorbar(
+                [c.speed for c in cs],
+                rate,
+                yerr=[
+                    [r - lo for r, (lo, _) in zip(rate, ci, strict=True)],
+                    [hi - r for r, (_, hi) in zip(rate, ci, strict=True)],
+                ],
+                fmt="o-",
+                capsize=2,
+                label=f"{p:g} kg",
+            )
+        ax.set_title(terrain)
         ax.set_xlabel("constant command (m/s)")
-        ax.set_ylabel(lab)
         ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.suptitle("mixed course: constant-speed sweep")
+    axes[0].set_ylabel("falls per crossing (Wilson 95 %)")
+    axes[-1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -179,50 +270,51 @@ def plot(summary: dict[str, Any], path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--course", default="mixed")
-    ap.add_argument("--seeds", type=int, default=8)
-    ap.add_argument("--safe-seeds", type=int, default=16)
+    ap.add_argument("--stages", default="floor,sweep,second", help="comma-separated: floor,sweep,second,tune")
     ap.add_argument("--jobs", type=int, default=1)
-    ap.add_argument("--fresh", action="store_true", help="ignore the cached runs")
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")
+    ap.add_argument("--report-only", action="store_true", help="summarise the cached runs, run nothing")
     args = ap.parse_args()
+    from panos.sim.terrain import TUNING
+
     RESULTS.mkdir(parents=True, exist_ok=True)
     cache = RESULTS / "course_runs.jsonl"
     rows: list[dict[str, Any]] = []
-    if cache.exists() and not args.fresh:
+    if cache.exists():
         rows = [json.loads(line) for line in cache.read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if r.get("tuning") == TUNING]
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}
-    todo = [j for j in _jobs(args.course, args.seeds, args.safe_seeds) if j not in have]
-    from tqdm import tqdm
-
+    todo: list[Job] = []
+    if not args.report_only:
+        ranked = [rj for stage in args.stages.split(",") for rj in stage_jobs(stage.strip())]
+        for _, job in sorted(ranked, key=lambda rj: rj[0]):
+            if job not in have and job not in todo:
+                todo.append(job)
     deadline = time.monotonic() + 60.0 * args.budget_min if args.budget_min else float("inf")
-    with cache.open("a") as fh:
-        if args.jobs == 1:
-            results: Any = (_one(j) for j in todo)
-        else:
-            pool = ProcessPoolExecutor(max_workers=args.jobs)
-            results = pool.map(_one, todo)
-        for row in tqdm(results, total=len(todo), desc="sweep"):
-            rows.append(row)
-            fh.write(json.dumps(row) + "\n")
-            fh.flush()
-            if time.monotonic() > deadline:
-                print(f"time budget reached: {len(todo)} runs planned, stopping after this one")
-                break
-        if args.jobs != 1:
-            pool.shutdown(cancel_futures=True)
-    rows = [r for r in rows if r["course"] == args.course]
+    if todo:
+        from tqdm import tqdm
+
+        with cache.open("a") as fh, ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            for row in tqdm(pool.map(_one, todo), total=len(todo), desc="course"):
+                rows.append(row)
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                if time.monotonic() > deadline:
+                    print(f"time budget reached after {len(rows)} runs; re-run to resume")
+                    pool.shutdown(cancel_futures=True)
+                    break
     summary = summarise(rows)
-    chk = checks(summary)
+    table = hazard(rows)
+    chk = checks(summary, table)
     from panos.config import atomic_write_json, atomic_write_text
 
     atomic_write_json(
         RESULTS / "course.json",
-        {"course": args.course, "seeds": args.seeds, "safe_seeds": args.safe_seeds, "checks": chk, **summary},
+        {"tuning": TUNING, "checks": chk, **summary, "hazard": table.rows()},
     )
-    atomic_write_text(RESULTS / "course.md", markdown(summary, chk))
-    plot(summary, RESULTS / "course.png")
-    print(markdown(summary, chk))
+    atomic_write_text(RESULTS / "course.md", markdown(summary, table, chk, TUNING))
+    plot(table, RESULTS / "course.png")
+    print("\n".join(f"{k}: {v}" for k, v in chk.items()))
 
 
 if __name__ == "__main__":

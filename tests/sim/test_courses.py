@@ -63,3 +63,51 @@ def test_payload_mass_and_limits() -> None:
     assert loaded.model.body("payload").pos[0] == pytest.approx(0.05)
     with pytest.raises(ValueError):
         build_world(WorldConfig(course="test", payload_kg=6.0))
+
+
+def test_second_layout_reorders_the_same_terrains() -> None:
+    a, b = get_course("mixed"), get_course("mixed-b")
+    assert sorted(p.terrain for p in a.patches) == sorted(p.terrain for p in b.patches)
+    assert [p.terrain for p in a.patches] != [p.terrain for p in b.patches]
+    assert [p.length_m for p in a.patches] != [p.length_m for p in b.patches]
+    assert b.length_m == 30.0 and b.patches[-1].terrain != "pebble"
+    assert len({p.name for p in b.patches}) == len(b.patches)
+    teleop = get_course("teleop")
+    hard = [p for p in teleop.patches if p.terrain in ("gravel", "pebble")]
+    assert len(hard) == 4 and all(p.length_m == 6.0 for p in hard)
+
+
+def test_cap_height_ratio_clips_without_redrawing() -> None:
+    from dataclasses import replace
+
+    from panos.sim.terrain import make_stones
+
+    spec = replace(TERRAINS["pebble"].stones, max_height_ratio=None)
+    assert spec is not None and TERRAINS["pebble"].stones is not None
+    free = make_stones(spec, 0.0, 6.0, 0.7, np.random.default_rng(0))
+    clipped = make_stones(TERRAINS["pebble"].stones, 0.0, 6.0, 0.7, np.random.default_rng(0))
+    ratio = TERRAINS["pebble"].stones.max_height_ratio
+    assert ratio is not None
+    np.testing.assert_array_equal(free.x, clipped.x)
+    np.testing.assert_array_equal(free.a, clipped.a)
+    assert (clipped.h <= ratio * clipped.a + 1e-12).all() and (clipped.h < free.h).any()
+    assert (clipped.r >= clipped.h).all()  # no cap is more than a hemisphere
+
+
+def test_visual_world_draws_caps_as_meshes_without_changing_physics() -> None:
+    from panos.sim.session import SessionConfig, SimSession
+
+    world = build_world(WorldConfig(course="test", seed=2, visual=True))
+    m = world.model
+    assert len(world.cap_geoms) >= 3 and world.cap_x.shape == (len(world.cap_geoms), 2)
+    assert (m.geom_contype[world.cap_geoms] == 0).all() and (m.geom_conaffinity[world.cap_geoms] == 0).all()
+    assert (m.geom_group[world.stone_geoms] == 3).all()
+    qpos = []
+    for visual in (False, True):
+        s = SimSession(SessionConfig(world=WorldConfig(course="test", payload_kg=1.0, seed=2, visual=visual)))
+        s.reset(-1.0, 0.0, 0.0, np.random.default_rng(0))
+        for _ in range(100):
+            s.tick(0.8, 0.0, s.steering())
+        qpos.append(s.robot.data.qpos.copy())
+        s.close()
+    np.testing.assert_array_equal(qpos[0], qpos[1])

@@ -80,6 +80,8 @@ def test_same_seed_same_metrics(tmp_path) -> None:
     assert [p["terrain"] for p in saved["per_patch"]] == ["concrete", "grass", "gravel", "pebble"]
     if not saved["fell"]:
         assert saved["completion_time_s"] > 0 and all(p["crossed"] for p in saved["per_patch"])
+    entered = [p for p in saved["per_patch"] if p["mean_command_mps"] is not None]
+    assert entered and all(p["mean_command_mps"] == pytest.approx(0.8, abs=0.01) for p in entered)
     header = (tmp_path / "a" / "timeseries.csv").read_text().splitlines()[0]
     assert header.startswith("t_s,x_m")
 

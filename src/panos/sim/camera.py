@@ -13,7 +13,7 @@ import os
 import mujoco
 import numpy as np
 
-from panos.sim.world import World
+from panos.sim.world import STONE_COLLISION_GROUP, World
 
 _HIDDEN_GROUP = 5
 _CULL_BEHIND_M = 1.0
@@ -40,11 +40,20 @@ class FrontCamera:
         # The robot's own visual meshes (group 2) are out of view of a camera at the front of the
         # head, yet drawing them cost ~40% of a frame on llvmpipe: leave them out.
         self._opt.geomgroup[2] = 0
-        # Stones outside [x - behind, x + ahead] of the robot are moved to a hidden group before
-        # each frame (geom_group is only read by the renderer): beyond ~10 m a stone is sub-pixel.
+        # The stones are drawn as one cap mesh per metre (world.cap_geoms; the colliding spheres
+        # sit in a hidden group). Meshes outside [x - behind, x + ahead] of the robot are moved to
+        # a hidden group before each frame (geom_group is only read by the renderer): beyond
+        # ~10 m a stone is sub-pixel. A world without cap meshes culls its stone spheres instead.
         self._opt.geomgroup[_HIDDEN_GROUP] = 0
-        self._stones = world.stone_geoms
-        self._stone_x = world.model.geom_pos[self._stones, 0].copy()
+        self._opt.geomgroup[STONE_COLLISION_GROUP] = 0
+        if len(world.cap_geoms):
+            self._stones = world.cap_geoms
+            self._x0 = world.cap_x[:, 0].copy()
+            self._x1 = world.cap_x[:, 1].copy()
+        else:
+            self._stones = world.stone_geoms
+            self._x0 = world.model.geom_pos[self._stones, 0].copy()
+            self._x1 = self._x0
         self._stone_group = world.model.geom_group[self._stones].copy()
         self._model = world.model
         self._trunk = world.trunk_body
@@ -62,7 +71,7 @@ class FrontCamera:
         """(H, W, 3) uint8 frame of the current state."""
         if len(self._stones):
             x = float(data.xpos[self._trunk, 0])
-            near = (self._stone_x > x - _CULL_BEHIND_M) & (self._stone_x < x + _CULL_AHEAD_M)
+            near = (self._x1 > x - _CULL_BEHIND_M) & (self._x0 < x + _CULL_AHEAD_M)
             self._model.geom_group[self._stones] = np.where(near, self._stone_group, _HIDDEN_GROUP)
         self.renderer.update_scene(data, camera=self.camera_id, scene_option=self._opt)
         return self.renderer.render()

@@ -70,11 +70,45 @@ def collect_cmd(
         (0.2, 1.2), "--speed-range", help="Forward speeds LO HI (m/s)."
     ),
     camera: bool = typer.Option(True, "--camera/--no-camera"),
+    operator: str = typer.Option(
+        "random", "--operator", help="random (held random speeds) | per-patch (one speed per patch crossing)."
+    ),
+    speed_grid: str | None = typer.Option(
+        None,
+        "--speed-grid",
+        help="per-patch: speeds V1,V2,... for all terrains (default: a grid per terrain).",
+    ),
+    plan: Path | None = typer.Option(
+        None, "--plan", help="Collection plan (YAML/JSON CollectPlan): record its bags into the --out folder."
+    ),
+    jobs: int = typer.Option(1, "--jobs", min=1, help="--plan: bags recorded in parallel."),
 ) -> None:
-    """Teleop-style driving with random held speeds, written as a ROS 2 MCAP bag."""
+    """Teleop-style driving (random held speeds, or one speed per patch), written as ROS 2 MCAP bags."""
+    if plan is not None:
+        _collect_plan(plan, out, jobs)
+        return
     from panos.sim.collect import collect
 
-    summary = collect(course, payload_kg, duration, seed, out, speed_range=speed_range, camera=camera)
+    grid = None
+    if speed_grid is not None:
+        try:
+            grid = [float(v) for v in speed_grid.split(",")]
+        except ValueError as exc:
+            raise typer.BadParameter(f"not a comma-separated list of speeds: {speed_grid!r}") from exc
+    try:
+        summary = collect(
+            course,
+            payload_kg,
+            duration,
+            seed,
+            out,
+            speed_range=speed_range,
+            camera=camera,
+            operator=operator,
+            speed_grid=grid,
+        )
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc)) from exc
     typer.echo(
         json.dumps(
             {
@@ -82,6 +116,44 @@ def collect_cmd(
                 "falls": summary["falls"],
                 "laps": summary["laps"],
                 "counts": summary["counts"],
+            },
+            indent=2,
+        )
+    )
+
+
+def _collect_plan(plan_path: Path, out: Path, jobs: int) -> None:
+    """Record a plan's missing bags into ``out`` and write its report (``plan.json``, ``plan.md``)."""
+    from pydantic import ValidationError
+
+    from panos.config import load_config
+    from panos.sim.plan import CollectPlan, plan_report, run_plan
+
+    if not plan_path.exists():
+        raise typer.BadParameter(f"plan file not found: {plan_path}", param_hint="--plan")
+    try:
+        plan = load_config(CollectPlan, plan_path)
+    except (ValidationError, ValueError) as exc:
+        raise typer.BadParameter(f"{plan_path}: {exc}", param_hint="--plan") from exc
+
+    def progress(done: int, total: int, name: str) -> None:
+        typer.echo(f"[{done}/{total}] {name or 'resuming'}", err=True)
+
+    try:
+        run_plan(plan, out, jobs=jobs, progress=progress)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    report = plan_report(plan, out)
+    typer.echo(
+        json.dumps(
+            {
+                "out": str(out),
+                "bags_done": report["bags_done"],
+                "bags_planned": report["bags_planned"],
+                "recorded_hours": round(report["recorded_hours"], 3),
+                "falls": report["falls"],
+                "cells_reached": sum(c["reached"] for c in report["coverage"]),
+                "cells": len(report["coverage"]),
             },
             indent=2,
         )

@@ -99,6 +99,53 @@ COURSES: dict[str, Course] = {
             )
         ),
     ),
+    "mixed-b": Course(
+        name="mixed-b",
+        description=(
+            "second benchmark layout (never collected on): grass 5, pebble 7, concrete 8, gravel 5, "
+            "concrete 5 m, 30 m"
+        ),
+        patches=_strip(
+            (
+                ("grass", "grass", 5.0),
+                ("pebble", "pebble", 7.0),
+                ("concrete", "concrete", 8.0),
+                ("gravel", "gravel", 5.0),
+                ("concrete2", "concrete", 5.0),
+            )
+        ),
+    ),
+    "teleop": Course(
+        name="teleop",
+        description=(
+            "training course (not benchmarked): 4 hazardous 6 m patches per 36 m lap, pebble after "
+            "gravel and after grass, short easy patches between"
+        ),
+        patches=_strip(
+            (
+                ("concrete", "concrete", 3.0),
+                ("gravel", "gravel", 6.0),
+                ("pebble", "pebble", 6.0),
+                ("grass", "grass", 3.0),
+                ("pebble2", "pebble", 6.0),
+                ("concrete2", "concrete", 3.0),
+                ("gravel2", "gravel", 6.0),
+                ("grass2", "grass", 3.0),
+            )
+        ),
+    ),
+    "tune-pebble": Course(
+        name="tune-pebble",
+        description="tuning: 2 m concrete, one 6 m pebble patch, 1 m concrete (per-crossing hazard)",
+        patches=_strip((("concrete", "concrete", 2.0), ("pebble", "pebble", 6.0), ("exit", "concrete", 1.0))),
+        start_x_m=-0.5,
+    ),
+    "tune-gravel": Course(
+        name="tune-gravel",
+        description="tuning: 2 m concrete, one 6 m gravel patch, 1 m concrete (per-crossing hazard)",
+        patches=_strip((("concrete", "concrete", 2.0), ("gravel", "gravel", 6.0), ("exit", "concrete", 1.0))),
+        start_x_m=-0.5,
+    ),
     "test": Course(
         name="test",
         description="short course for tests: concrete, grass, gravel, pebble, 1.5 m each",

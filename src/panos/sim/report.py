@@ -113,7 +113,8 @@ def compute_metrics(trace: RunTrace, course: Course, fall: str | None, wall_time
     ``mean_speed_mps`` (progress / time over the window), ``jerk`` (per IMU, m/s³), ``jerk_mean``,
     ``vibration_cost_cm``, ``mean_slip`` (m/s), ``sim_time_s``, ``wall_time_s``,
     ``real_time_factor``, ``per_patch`` (name, terrain, x_start, x_end, crossed, time_s,
-    jerk_mean, mean_slip, mean_speed). A fallen run's figures cover the time until the fall.
+    jerk_mean, mean_slip, mean_speed, mean_command_mps: the mean of the slewed forward command sent
+    to the robot while on the patch). A fallen run's figures cover the time until the fall.
     """
     arr = trace.arrays()
     t, x = arr["t"], arr["x"]
@@ -152,14 +153,19 @@ def compute_metrics(trace: RunTrace, course: Course, fall: str | None, wall_time
             "jerk_mean": None,
             "mean_slip": None,
             "mean_speed": None,
+            "mean_command_mps": None,
         }
         if t_in is not None:
             t1 = t_out if t_out is not None else t_last
             if t1 > t_in:
                 ws = _window_stats(trace, arr, imu_t, imu_acc, t_in, t1)
                 progress = min(x_final, patch.x_end) - patch.x_start if t_out is None else patch.length_m
+                on_patch = (t >= t_in) & (t <= t1)
                 entry.update(
-                    jerk_mean=ws["jerk_mean"], mean_slip=ws["mean_slip"], mean_speed=progress / (t1 - t_in)
+                    jerk_mean=ws["jerk_mean"],
+                    mean_slip=ws["mean_slip"],
+                    mean_speed=progress / (t1 - t_in),
+                    mean_command_mps=float(arr["cmd"][on_patch].mean()),
                 )
         per_patch.append(entry)
     fall_x = x_final if fell else None

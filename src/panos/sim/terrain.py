@@ -29,6 +29,8 @@ FOOT_ROLLING_FRICTION = 0.01
 FOOT_SOLIMP = (0.015, 1.0, 0.022, 0.5, 2.0)
 #: condim 6 (sliding, torsional and rolling friction), as the Go2 feet declare.
 GROUND_CONDIM = 6
+#: Name of the terrain tuning below; benchmark caches tag their runs with it (docs/course.md).
+TUNING = "r4"
 
 
 @dataclass(frozen=True)
@@ -39,11 +41,16 @@ class StoneSpec:
         height_m: (min, max) cap height, uniform.
         radius_m: (min, max) footprint radius, uniform.
         density_per_m2: mean number of caps per square metre (Poisson).
+        max_height_ratio: if set, a cap's height is clipped to this multiple of its footprint
+            radius (``h <= ratio * a``): a cap taller than its footprint is more than a hemisphere,
+            an overhanging ball that wedges a slow foot. Clipping draws nothing extra, so the
+            random layout of every other cap stays the same.
     """
 
     height_m: tuple[float, float]
     radius_m: tuple[float, float]
     density_per_m2: float
+    max_height_ratio: float | None = None
 
 
 @dataclass(frozen=True)
@@ -85,6 +92,11 @@ class Terrain:
 # with speed, so low friction hurts fast walking far more than slow walking. Measured before the
 # sweep: 1.0 m/s fell 5/8 with 2.5 kg and 5/8 with 4 kg; lower caps alone (μ 0.45/0.35) kept 0.45
 # m/s safe (0/32) but 1.0 m/s fell only 2-4/8. benchmarks/course.py holds the full sweep.
+# Tuning "r4" (issue #10, docs/course.md): on "r3" even 0.3-0.45 m/s fell on pebble (2 of 112
+# crossings; on the short tune-pebble course 0.45 m/s at 4.5 kg fell 2/6). A pebble cap with a height
+# above its footprint radius is more than a hemisphere, an overhanging ball that wedges a slow foot;
+# the caps are now at most 0.8 x their footprint radius high (same draws, clipped), which kept 0.3-0.6
+# m/s clean on tune-pebble while 1.0 m/s still fell 5-8/12.
 TERRAINS: dict[str, Terrain] = {
     "concrete": Terrain(
         name="concrete",
@@ -131,7 +143,9 @@ TERRAINS: dict[str, Terrain] = {
         name="pebble",
         friction=0.3,
         solref=(0.02, 1.0),
-        stones=StoneSpec(height_m=(0.048, 0.070), radius_m=(0.05, 0.09), density_per_m2=60.0),
+        stones=StoneSpec(
+            height_m=(0.048, 0.070), radius_m=(0.05, 0.09), density_per_m2=60.0, max_height_ratio=0.8
+        ),
         look=TerrainLook(
             rgb1=(0.40, 0.36, 0.33),
             rgb2=(0.33, 0.30, 0.28),
@@ -178,6 +192,8 @@ def make_stones(
     n = int(rng.poisson(spec.density_per_m2 * length * 2.0 * half_width))
     a = rng.uniform(*spec.radius_m, n)
     h = rng.uniform(*spec.height_m, n)
+    if spec.max_height_ratio is not None:
+        h = np.minimum(h, spec.max_height_ratio * a)
     x = x_start + a + rng.uniform(0.0, 1.0, n) * (length - 2.0 * a)
     y = rng.uniform(-half_width, half_width, n)
     r = (a * a + h * h) / (2.0 * h)

@@ -21,6 +21,7 @@ from panos.sim.terrain import (
     GROUND_CONDIM,
     GROUND_PRIORITY,
     HeightMap,
+    Stones,
     Terrain,
     get_terrain,
     height_map,
@@ -114,7 +115,11 @@ class World:
         imu_adr: (5,) sensordata address of each accelerometer, :data:`IMU_SITES` order.
         camera_id: camera id, or -1 without visuals.
         n_stones: stones per patch name.
-        stone_geoms: geom ids of all stones (the camera culls far ones).
+        stone_geoms: geom ids of all stones (collision; in a visual world drawn through
+            ``cap_geoms`` instead).
+        cap_geoms: visual worlds: geom ids of the cap meshes (each holds the caps of one
+            :data:`CAP_CHUNK_M` stretch of a patch; the camera culls far ones); empty otherwise.
+        cap_x: (len(cap_geoms), 2) x range of each cap mesh's stretch.
     """
 
     model: mujoco.MjModel
@@ -134,6 +139,8 @@ class World:
     camera_id: int
     n_stones: dict[str, int]
     stone_geoms: np.ndarray
+    cap_geoms: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    cap_x: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     def ground_height(self, x: float, y: float) -> float:
         """Height of the ground (stone caps included) under (x, y)."""
@@ -275,12 +282,88 @@ def _ground_geom_params(geom: mujoco.MjsGeom, terrain: Terrain) -> None:
     geom.solimp = list(FOOT_SOLIMP)
 
 
+#: Visual worlds draw the stones of each stretch of this length as one mesh of caps.
+CAP_CHUNK_M = 1.0
+#: Stone geoms of a visual world are moved to this (hidden) group: their cap meshes are drawn.
+STONE_COLLISION_GROUP = 3
+#: Tessellation of a cap: (slices, stacks) for caps under / over :data:`_LOW_CAP_M` high.
+_LOW_CAP_M = 0.015
+_CAP_TESSELLATION = {True: (6, 1), False: (8, 2)}
+
+
+def _cap_mesh(stones: Stones, idx: np.ndarray) -> tuple[list[float], list[int]]:
+    """Vertices and faces of the above-ground caps of ``stones[idx]`` (an open, outward surface).
+
+    Why: the stone spheres were drawn whole (the buried part too: a 0.5 cm grass cap is a 40 cm
+    sphere), and llvmpipe's cost grows with the triangles it rasterises. A cap is drawn from its
+    top down to the ground circle only, 8 slices × 2 stacks (6 × 1 for the low grass caps), with
+    no bottom (it sits on the ground), in one mesh per metre.
+    """
+    verts: list[float] = []
+    faces: list[int] = []
+    for j in idx:
+        cx, cy, h, big_r = float(stones.x[j]), float(stones.y[j]), float(stones.h[j]), float(stones.r[j])
+        n, stacks = _CAP_TESSELLATION[h < _LOW_CAP_M]
+        phi = 2.0 * math.pi * np.arange(n) / n
+        cz = h - big_r
+        theta_max = math.acos(float(np.clip((big_r - h) / big_r, -1.0, 1.0)))
+        base = len(verts) // 3
+        verts += [cx, cy, h]
+        for k in range(1, stacks + 1):
+            th = theta_max * k / stacks
+            rho = big_r * math.sin(th)
+            z = 0.0 if k == stacks else cz + big_r * math.cos(th)
+            for ph in phi:
+                verts += [cx + rho * math.cos(ph), cy + rho * math.sin(ph), z]
+        for m in range(n):
+            m1 = (m + 1) % n
+            faces += [base, base + 1 + m, base + 1 + m1]
+            for k in range(stacks - 1):
+                up, lo = base + 1 + k * n, base + 1 + (k + 1) * n
+                faces += [up + m, lo + m, lo + m1, up + m, lo + m1, up + m1]
+    return verts, faces
+
+
+def _add_cap_meshes(
+    spec: mujoco.MjSpec, course: Course, patch_stones: dict[int, Stones]
+) -> list[tuple[str, float, float]]:
+    """One visual (non-colliding) mesh geom per :data:`CAP_CHUNK_M` of each stony patch."""
+    out = []
+    for i, stones in patch_stones.items():
+        patch = course.patches[i]
+        rgba = list(patch.spec.look.stone_rgba)
+        n_chunks = max(1, math.ceil(patch.length_m / CAP_CHUNK_M - 1e-9))
+        chunk = np.clip(((stones.x - patch.x_start) / CAP_CHUNK_M).astype(int), 0, n_chunks - 1)
+        for c in range(n_chunks):
+            idx = np.nonzero(chunk == c)[0]
+            if not len(idx):
+                continue
+            verts, faces = _cap_mesh(stones, idx)
+            name = f"caps_{i}_{c}"
+            mesh = spec.add_mesh(name=f"mesh_{name}", uservert=verts, userface=faces)
+            mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+            spec.worldbody.add_geom(
+                name=name,
+                type=mujoco.mjtGeom.mjGEOM_MESH,
+                meshname=f"mesh_{name}",
+                contype=0,
+                conaffinity=0,
+                group=0,
+                rgba=rgba,
+                mass=0.0,
+            )
+            x0 = patch.x_start + c * CAP_CHUNK_M
+            out.append((name, x0 - 0.1, min(patch.x_end, x0 + CAP_CHUNK_M) + 0.1))
+    return out
+
+
 def _add_course(
     spec: mujoco.MjSpec, course: Course, rng: np.random.Generator, visual: bool
-) -> tuple[dict[int, HeightMap], dict[str, int], list[tuple[str, int]]]:
+) -> tuple[dict[int, HeightMap], dict[str, int], list[tuple[str, int]], list[tuple[str, float, float]]]:
     """Ground boxes (one per patch, plus concrete run-up and run-out) and stones.
 
-    Returns height maps, stone counts, and (geom name prefix, patch index) to map geoms back.
+    Returns height maps, stone counts, (geom name prefix, patch index) to map geoms back and, in
+    a visual world, the cap meshes (name, x range) that draw the stones.
     """
     wb = spec.worldbody
     half_w = course.ground_half_width_m
@@ -317,6 +400,7 @@ def _add_course(
         tags.append((name, patch_idx))
     heights: dict[int, HeightMap] = {}
     counts: dict[str, int] = {}
+    patch_stones: dict[int, Stones] = {}
     hw = course.stone_half_width_m
     for i, patch in enumerate(course.patches):
         terrain = patch.spec
@@ -324,6 +408,7 @@ def _add_course(
             continue
         stones = make_stones(terrain.stones, patch.x_start, patch.x_end, hw, rng)
         counts[patch.name] = len(stones)
+        patch_stones[i] = stones
         heights[i] = height_map(stones, patch.x_start, patch.x_end, hw)
         # Stones are geoms of the world body: MuJoCo's midphase then tests a robot body against
         # them through the world body's static BVH. (Static bodies of 1 m of stones each were twice
@@ -335,9 +420,13 @@ def _add_course(
                 size=[float(stones.r[j]), 0.0, 0.0],
                 pos=[float(stones.x[j]), float(stones.y[j]), float(stones.h[j] - stones.r[j])],
                 rgba=list(terrain.look.stone_rgba),
+                group=STONE_COLLISION_GROUP if visual else 0,
             )
             _ground_geom_params(geom, terrain)
-    return heights, counts, tags
+    # Appended after every colliding geom, so their ids (and the physics) are those of a world
+    # without the meshes.
+    caps = _add_cap_meshes(spec, course, patch_stones) if visual else []
+    return heights, counts, tags, caps
 
 
 def build_world(cfg: WorldConfig) -> World:
@@ -378,9 +467,9 @@ def build_world(cfg: WorldConfig) -> World:
         spec.visual.headlight.diffuse = [0.5, 0.5, 0.5]
         spec.visual.global_.offwidth = max(cfg.camera.width, 64)
         spec.visual.global_.offheight = max(cfg.camera.height, 64)
-    heights, counts, tags = _add_course(spec, course, rng, cfg.visual)
+    heights, counts, tags, caps = _add_course(spec, course, rng, cfg.visual)
     model = spec.compile()
-    return _index(model, cfg, course, heights, counts, tags)
+    return _index(model, cfg, course, heights, counts, tags, caps)
 
 
 def _index(
@@ -390,6 +479,7 @@ def _index(
     heights: dict[int, HeightMap],
     counts: dict[str, int],
     tags: list[tuple[str, int]],
+    caps: list[tuple[str, float, float]],
 ) -> World:
     ngeom = model.ngeom
     geom_patch = np.full(ngeom, -1, dtype=np.int64)
@@ -433,4 +523,6 @@ def _index(
         camera_id=camera_id,
         n_stones=counts,
         stone_geoms=np.array(stone_ids, dtype=np.int64),
+        cap_geoms=np.array([model.geom(name).id for name, _, _ in caps], dtype=np.int64),
+        cap_x=np.array([[x0, x1] for _, x0, x1 in caps], dtype=float).reshape(-1, 2),
     )
