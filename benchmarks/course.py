@@ -1,6 +1,6 @@
 """Course tuning evidence: the safe floor, the constant-speed sweep and per-crossing hazard tables.
 
-Run: ``nice -n 5 .venv/bin/python -m benchmarks.course [--stages floor,sweep,second] [--jobs 2]``.
+Run: ``nice -n 5 .venv/bin/python -m benchmarks.course [--stages sweep,floor,second] [--jobs 2]``.
 Writes ``benchmarks/results/course.{md,json,png}`` and a resumable ``course_runs.jsonl`` (one row
 per run, tagged with the terrain tuning that made it; rows of another tuning are ignored).
 
@@ -43,8 +43,8 @@ Job = tuple[str, float, float, int]
 def stage_jobs(stage: str) -> list[tuple[float, Job]]:
     """The runs of one stage, each with its place (seed index / seeds of its grid) in the order.
 
-    Running all stages' jobs sorted by that place interleaves them, so a run cut short by
-    ``--budget-min`` (or by a busy machine) still covers every cell of every stage.
+    A stage's jobs sorted by that place interleave its grids, so a stage cut short by
+    ``--budget-min`` (or by a busy machine) still covers every cell.
     """
     grids: list[tuple[str, tuple[float, ...], tuple[float, ...], int]] = []
     if stage == "floor":
@@ -270,7 +270,11 @@ def plot(table: Any, path: Path) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--stages", default="floor,sweep,second", help="comma-separated: floor,sweep,second,tune")
+    ap.add_argument(
+        "--stages",
+        default="sweep,floor,second",
+        help="comma-separated, run in this order: floor,sweep,second,tune",
+    )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")
     ap.add_argument("--report-only", action="store_true", help="summarise the cached runs, run nothing")
@@ -286,8 +290,13 @@ def main() -> None:
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}
     todo: list[Job] = []
     if not args.report_only:
-        ranked = [rj for stage in args.stages.split(",") for rj in stage_jobs(stage.strip())]
-        for _, job in sorted(ranked, key=lambda rj: rj[0]):
+        # stages in the order given (the most urgent evidence first); inside a stage, by seed
+        ranked = [
+            (k, place, job)
+            for k, stage in enumerate(args.stages.split(","))
+            for place, job in stage_jobs(stage.strip())
+        ]
+        for _, _, job in sorted(ranked, key=lambda r: (r[0], r[1])):
             if job not in have and job not in todo:
                 todo.append(job)
     deadline = time.monotonic() + 60.0 * args.budget_min if args.budget_min else float("inf")

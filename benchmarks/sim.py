@@ -62,7 +62,7 @@ def _walk(session: Any, seconds: float, serialize: bool = False) -> tuple[float,
 
 
 def _physics_split(seconds: float) -> dict[str, float]:
-    """mj_step cost with and without the sensor stage (the five accelerometers)."""
+    """mj_step CPU cost with and without the sensor stage (the five accelerometers)."""
     import mujoco
 
     s = _session(camera=False, messages=False)
@@ -75,18 +75,19 @@ def _physics_split(seconds: float) -> dict[str, float]:
         snap = mujoco.MjData(m)
         mujoco.mj_copyData(snap, m, d)
         m.opt.disableflags = flag
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(n):
             mujoco.mj_step(m, snap)
-        out[label] = (time.perf_counter() - t0) / seconds
+        out[label] = (time.process_time() - t0) / seconds
     m.opt.disableflags = 0
     return out
 
 
 def _profile(seconds: float) -> dict[str, float]:
-    """ms of wall time per simulated second for each component (camera + messages + serialisation)."""
+    """CPU ms per simulated second for each component (camera + messages + serialisation)."""
     s = _session(camera=True, messages=True)
-    prof = cProfile.Profile()
+    # CPU time, not wall time: on a shared machine wall time counts other users' load
+    prof = cProfile.Profile(time.process_time)
     prof.enable()
     _walk(s, seconds, serialize=True)
     prof.disable()
@@ -130,10 +131,32 @@ def _profile(seconds: float) -> dict[str, float]:
     return out
 
 
+def _frame_cost(frames: int = 40) -> dict[str, float]:
+    """CPU ms per front-camera frame (render, JPEG encode) with the stony patches in view."""
+    s = _session(camera=True, messages=False)
+    s.reset(10.0, 0.0, 0.0, np.random.default_rng(0))
+    for _ in range(20):
+        s.tick(0.6, 0.0, 0.0)
+    cam, d = s.camera, s.robot.data
+    assert cam is not None
+    c0 = time.process_time()
+    for _ in range(frames):
+        img = cam.render(d)
+    c1 = time.process_time()
+    for _ in range(frames):
+        cam.encode(img)
+    c2 = time.process_time()
+    s.close()
+    return {"render": 1000 * (c1 - c0) / frames, "jpeg": 1000 * (c2 - c1) / frames}
+
+
 def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument(
+        "--tag", default="", help="write sim_TAG.{json,md} (e.g. 'before', run with another source tree)"
+    )
     args = ap.parse_args()
     sec = args.seconds
     load = os.getloadavg()[0]
@@ -153,11 +176,13 @@ def main() -> None:
     phys = _physics_split(min(sec, 10.0))
     costs = _profile(min(sec, 10.0))
     costs["accelerometers (sensor stage of mj_step)"] = 1000.0 * (phys["with_sensors"] - phys["no_sensors"])
+    frame = _frame_cost()
     result = {
         "seconds": sec,
         "real_time_factor": rtf,
         "ms_per_sim_second": costs,
         "physics_ms_per_sim_second": {k: 1000 * v for k, v in phys.items()},
+        "camera_frame_ms": frame,
         "lp_num_threads": os.environ.get("LP_NUM_THREADS"),
         "load_average": load,
         "cpu_count": os.cpu_count(),
@@ -171,14 +196,20 @@ def main() -> None:
         "|---|---:|---:|",
     ]
     lines += [f"| {k} | {c:.1f}× | {w:.1f}× |" for k, (c, w) in rtf.items()]
+    lines += [
+        "",
+        "Camera frame on `mixed` from the grass looking at gravel and pebble (CPU ms, all threads): "
+        + ", ".join(f"{k} {v:.1f}" for k, v in frame.items()),
+    ]
     lines += ["", "| component | ms per simulated second | share of 1 s budget |", "|---|---:|---:|"]
     lines += [f"| {k} | {v:.1f} | {v / 10:.1f}% |" for k, v in costs.items()]
     text = "\n".join(lines) + "\n"
     from panos.config import atomic_write_json, atomic_write_text
 
     RESULTS.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(RESULTS / "sim.json", result)
-    atomic_write_text(RESULTS / "sim.md", text)
+    stem = f"sim_{args.tag}" if args.tag else "sim"
+    atomic_write_json(RESULTS / f"{stem}.json", result)
+    atomic_write_text(RESULTS / f"{stem}.md", text)
     print(text)
 
 

@@ -41,6 +41,11 @@ def test_collect_rejects_bad_operator_arguments(tmp_path: Path) -> None:
         collect("test", 0.0, 1.0, 0, tmp_path / "a", operator="drunk", camera=False, progress=False)
     with pytest.raises(ValueError, match="per-patch"):
         collect("test", 0.0, 1.0, 0, tmp_path / "b", speed_grid=[0.5], camera=False, progress=False)
+    with pytest.raises(ValueError, match="hold_s"):
+        collect(
+            "test", 0.0, 1.0, 0, tmp_path / "c", operator_options={"grid": 1}, camera=False, progress=False
+        )
+    assert make_operator(None, {"speed_grid": [0.6]}).grid("pebble") == [0.6]
 
 
 def test_per_patch_operator_holds_one_speed_per_crossing(tmp_path: Path) -> None:

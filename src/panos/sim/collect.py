@@ -110,12 +110,16 @@ def make_operator(
     """The ``per-patch`` operator from ``collect``'s keyword arguments.
 
     ``speed_grid`` is one grid for every terrain (a sequence) or grids per terrain (a mapping; the
-    others keep their defaults); ``operator_options`` are :class:`PerPatchOperator` fields.
+    others keep their defaults); ``operator_options`` are :class:`PerPatchOperator` fields, and may
+    carry the grid as ``speed_grid`` too (a benchmark config passes one options dict through).
 
     Raises:
         pydantic.ValidationError: an unknown option or an invalid grid.
     """
     options = dict(operator_options or {})
+    if "speed_grid" in options:
+        grid_option = options.pop("speed_grid")
+        speed_grid = grid_option if speed_grid is None else speed_grid
     op = PerPatchOperator.model_validate(options)
     if speed_grid is None:
         return op
@@ -199,7 +203,8 @@ def collect(
         world: extra world settings (``course``, ``payload_kg``, ``seed`` override its fields).
         operator: ``random`` (today's operator) or ``per-patch`` (see :class:`PerPatchOperator`).
         speed_grid: ``per-patch`` only: one grid for all terrains or a grid per terrain.
-        operator_options: ``per-patch`` only: :class:`PerPatchOperator` fields.
+        operator_options: ``per-patch``: :class:`PerPatchOperator` fields (and ``speed_grid``);
+            ``random``: ``hold_s`` and ``reset_back_m`` of :class:`TeleopConfig`.
 
     Returns:
         A summary: metadata, message counts per topic, number of falls and laps, and the crossings
@@ -218,9 +223,24 @@ def collect(
     if operator not in OPERATORS:
         raise ValueError(f"unknown operator {operator!r}; use one of {', '.join(OPERATORS)}")
     per_patch = make_operator(speed_grid, operator_options) if operator == "per-patch" else None
-    if per_patch is None and (speed_grid is not None or operator_options):
-        raise ValueError("speed_grid and operator_options apply to operator='per-patch' only")
     teleop = TeleopConfig(speed_range_mps=(lo, hi))
+    if per_patch is None:
+        if speed_grid is not None:
+            raise ValueError("speed_grid applies to operator='per-patch' only")
+        options = dict(operator_options or {})
+        unknown = sorted(set(options) - {"hold_s", "reset_back_m"})
+        if unknown:
+            raise ValueError(f"operator 'random' takes the options hold_s, reset_back_m; got {unknown}")
+        hold = tuple(float(v) for v in options.get("hold_s", teleop.hold_s))
+        if len(hold) != 2 or not 0.0 < hold[0] <= hold[1]:
+            raise ValueError(f"hold_s must be (lo, hi) with 0 < lo <= hi, got {options.get('hold_s')}")
+        teleop = replace(
+            teleop,
+            hold_s=(hold[0], hold[1]),
+            reset_back_m=float(options.get("reset_back_m", teleop.reset_back_m)),
+        )
+    elif operator_options and "reset_back_m" in operator_options:
+        raise ValueError("reset_back_m is an option of operator 'random'; per-patch restarts 3 m back")
     wcfg = replace(world or WorldConfig(), course=course, payload_kg=float(payload_kg), seed=int(seed))
     session = SimSession(SessionConfig(world=wcfg, camera=camera, messages=True))
     crs = get_course(course)
