@@ -145,12 +145,64 @@ class CollectConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
 
 
+_IMU_TYPE = "sensor_msgs/msg/Imu"
+#: Bytes of an Imu message after its linear acceleration: the 3 × 3 covariance (float64).
+_IMU_TAIL = 9 * 8
+
+
+class ImuSerializer:
+    """CDR bytes of the simulator's ``sensor_msgs/Imu`` messages without the generic serializer.
+
+    Why: 1,000 accelerometer messages per simulated second went through rosbags' generic CDR
+    serializer, a third of a collection's CPU time. Only the stamp and the linear acceleration
+    change between the messages of one topic: the first message of each topic is serialized the
+    generic way and kept as a template; later ones are the template with those fields packed in,
+    as long as every other field is the very object the template had (the factory shares them),
+    else they fall back to the generic serializer. The bytes are identical (tested).
+    """
+
+    def __init__(self, typestore: Any) -> None:
+        self.typestore = typestore
+        self._templates: dict[str, tuple[bytes, tuple[Any, ...], int]] = {}
+
+    @staticmethod
+    def _fixed(msg: Any) -> tuple[Any, ...]:
+        return (
+            msg.header.frame_id,
+            msg.orientation,
+            msg.orientation_covariance,
+            msg.angular_velocity,
+            msg.angular_velocity_covariance,
+            msg.linear_acceleration_covariance,
+        )
+
+    def serialize(self, topic: str, msg: Any) -> bytes:
+        """CDR bytes of ``msg`` (an Imu) published on ``topic``."""
+        import struct
+
+        fixed = self._fixed(msg)
+        entry = self._templates.get(topic)
+        if entry is not None:
+            template, ref, offset = entry
+            if fixed[0] == ref[0] and all(a is b for a, b in zip(fixed[1:], ref[1:], strict=True)):
+                buf = bytearray(template)
+                struct.pack_into("<iI", buf, 4, msg.header.stamp.sec, msg.header.stamp.nanosec)
+                acc = msg.linear_acceleration
+                struct.pack_into("<3d", buf, offset, acc.x, acc.y, acc.z)
+                return bytes(buf)
+        data = bytes(self.typestore.serialize_cdr(msg, _IMU_TYPE))
+        if entry is None:
+            self._templates[topic] = (data, fixed, len(data) - _IMU_TAIL - 3 * 8)
+        return data
+
+
 class _BagSink:
     """Serialises messages into an MCAP bag, one connection per topic."""
 
     def __init__(self, path: Path, session: SimSession) -> None:
         self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         self.typestore = session.factory.typestore
+        self._imu = ImuSerializer(self.typestore)
         self.connections: dict[str, Any] = {}
         self.counts: dict[str, int] = {}
 
@@ -166,7 +218,9 @@ class _BagSink:
 
     def write(self, messages: list[Message]) -> None:
         for topic, msg, ns in messages:
-            data = self.typestore.serialize_cdr(msg, msg.__msgtype__)
+            data = self._imu.serialize(topic, msg) if msg.__msgtype__ == _IMU_TYPE else None
+            if data is None:
+                data = self.typestore.serialize_cdr(msg, msg.__msgtype__)
             self.writer.write(self.connections[topic], ns, data)
             self.counts[topic] += 1
 
