@@ -130,3 +130,24 @@ def test_imu_fast_serializer_matches_the_generic_one() -> None:
         for topic, msg, _ in factory.imu_block(t, rng.normal(0, 20, (2, 5, 3))):
             assert fast.serialize(topic, msg) == bytes(factory.typestore.serialize_cdr(msg, msg.__msgtype__))
     assert len(fast._templates) == 5
+
+
+def test_cli_collect_plan_and_report_only(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from panos.cli import app
+
+    plan = tmp_path / "plan.yaml"
+    plan.write_text("course: test\npayloads_kg: [1.0]\nbags_per_payload: 1\nduration_s: 2.0\ncamera: false\n")
+    out = tmp_path / "bags"
+    runner = CliRunner()
+    res = runner.invoke(app, ["sim", "collect", "--plan", str(plan), "--out", str(out), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    assert (out / "teleop-test-1kg-0.done").exists() and (out / "plan.md").exists()
+    (out / "plan.json").unlink()
+    res = runner.invoke(app, ["sim", "collect", "--plan", str(plan), "--out", str(out), "--report-only"])
+    assert res.exit_code == 0 and json.loads((out / "plan.json").read_text())["bags_done"] == 1
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("course: test\npayloads_kg: [9.0]\n")
+    res = runner.invoke(app, ["sim", "collect", "--plan", str(bad), "--out", str(tmp_path / "x")])
+    assert res.exit_code != 0 and "payloads_kg" in res.output

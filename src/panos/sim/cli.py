@@ -55,6 +55,8 @@ def courses_cmd(as_json: bool = typer.Option(False, "--json", help="Print the la
         for p in c.patches:
             st = p.spec.stones
             caps = f"{100 * st.height_m[0]:.1f}-{100 * st.height_m[1]:.1f}" if st else "flat"
+            if st and st.max_height_ratio is not None:
+                caps += f", h <= {st.max_height_ratio:g} x footprint"
             table.add_row(p.name, p.terrain, f"{p.x_start:g}", f"{p.x_end:g}", f"{p.spec.friction:g}", caps)
         console.print(table)
 
@@ -82,10 +84,15 @@ def collect_cmd(
         None, "--plan", help="Collection plan (YAML/JSON CollectPlan): record its bags into the --out folder."
     ),
     jobs: int = typer.Option(1, "--jobs", min=1, help="--plan: bags recorded in parallel."),
+    report_only: bool = typer.Option(
+        False,
+        "--report-only",
+        help="--plan: record nothing, (re)write plan.json / plan.md from the done bags.",
+    ),
 ) -> None:
     """Teleop-style driving (random held speeds, or one speed per patch), written as ROS 2 MCAP bags."""
     if plan is not None:
-        _collect_plan(plan, out, jobs)
+        _collect_plan(plan, out, jobs, report_only)
         return
     from panos.sim.collect import collect
 
@@ -122,7 +129,7 @@ def collect_cmd(
     )
 
 
-def _collect_plan(plan_path: Path, out: Path, jobs: int) -> None:
+def _collect_plan(plan_path: Path, out: Path, jobs: int, report_only: bool = False) -> None:
     """Record a plan's missing bags into ``out`` and write its report (``plan.json``, ``plan.md``)."""
     from pydantic import ValidationError
 
@@ -139,10 +146,13 @@ def _collect_plan(plan_path: Path, out: Path, jobs: int) -> None:
     def progress(done: int, total: int, name: str) -> None:
         typer.echo(f"[{done}/{total}] {name or 'resuming'}", err=True)
 
-    try:
-        run_plan(plan, out, jobs=jobs, progress=progress)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    if not report_only:
+        try:
+            run_plan(plan, out, jobs=jobs, progress=progress)
+        except ValueError as exc:
+            raise typer.BadParameter(str(exc), param_hint="--out") from exc
+    elif not out.is_dir():
+        raise typer.BadParameter(f"no collection folder {out}", param_hint="--out")
     report = plan_report(plan, out)
     typer.echo(
         json.dumps(
