@@ -218,8 +218,10 @@ class _BagSink:
 
     def write(self, messages: list[Message]) -> None:
         for topic, msg, ns in messages:
-            data = self._imu.serialize(topic, msg) if msg.__msgtype__ == _IMU_TYPE else None
-            if data is None:
+            data: bytes | memoryview
+            if msg.__msgtype__ == _IMU_TYPE:
+                data = self._imu.serialize(topic, msg)
+            else:
                 data = self.typestore.serialize_cdr(msg, msg.__msgtype__)
             self.writer.write(self.connections[topic], ns, data)
             self.counts[topic] += 1
