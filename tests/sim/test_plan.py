@@ -107,6 +107,7 @@ def test_run_plan_resumes_and_reports(tmp_path: Path) -> None:
     assert done_marker(bags[0]).stat().st_mtime_ns == stamp[bags[0]] and done_marker(bags[1]).exists()
     with pytest.raises(ValueError, match="another plan"):
         run_plan(plan.model_copy(update={"duration_s": 7.0}), out)
+    run_plan(plan.model_copy(update={"target_crossings": 5}), out)  # a report setting: same bags
     report = plan_report(plan, out)
     assert report["bags_done"] == 2 and report["recorded_hours"] == pytest.approx(12.0 / 3600, rel=0.02)
     assert (out / "plan.json").exists() and "Coverage" in (out / "plan.md").read_text()

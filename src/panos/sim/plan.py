@@ -164,6 +164,14 @@ def _record(args: tuple[dict[str, Any], str]) -> str:
     return record_bag(BagSpec.model_validate(args[0]), args[1])
 
 
+_REPORT_FIELDS = {"band_edges_mps", "hazard_terrains", "hazard_band_mps", "target_crossings"}
+
+
+def _bag_fields(plan: CollectPlan) -> Any:
+    """The fields that decide which bags a plan records (not how its report is cut)."""
+    return json_safe(plan.model_dump(exclude=_REPORT_FIELDS))
+
+
 def run_plan(
     plan: CollectPlan,
     out_dir: str | Path,
@@ -173,7 +181,8 @@ def run_plan(
     """Record every missing bag of ``plan`` into ``out_dir`` over ``jobs`` processes; return all bags.
 
     Resumable: finished bags (their ``.done`` marker) are skipped. The plan is saved as
-    ``out_dir/plan.yaml`` beside the bags; a different plan in the same directory is refused.
+    ``out_dir/plan.yaml`` beside the bags; a plan whose bags differ (any field but the report's
+    ``band_edges_mps``, ``hazard_terrains``, ``hazard_band_mps``, ``target_crossings``) is refused.
 
     Raises:
         ValueError: ``out_dir`` holds another plan.
@@ -186,7 +195,7 @@ def run_plan(
     dumped = json_safe(plan.model_dump())
     if saved.exists():
         old = CollectPlan.model_validate(yaml.safe_load(saved.read_text()) or {})
-        if json_safe(old.model_dump()) != dumped:
+        if _bag_fields(old) != _bag_fields(plan):
             raise ValueError(f"{out} holds another plan ({saved}); use a new directory")
     else:
         atomic_write_text(saved, yaml.safe_dump(dumped, sort_keys=False))
