@@ -1,6 +1,6 @@
 """Course tuning evidence: the safe floor, the constant-speed sweep and per-crossing hazard tables.
 
-Run: ``nice -n 5 .venv/bin/python -m benchmarks.course [--stages sweep,floor,second] [--jobs 2]``.
+Run: ``nice -n 5 .venv/bin/python -m benchmarks.course [--stages STAGE,...] [--jobs 2]``.
 Writes ``benchmarks/results/course.{md,json,png}`` and a resumable ``course_runs.jsonl`` (one row
 per run, tagged with the terrain tuning that made it; rows of another tuning are ignored).
 
@@ -12,7 +12,8 @@ Stages (no camera; all runs are independent and cached):
   the payload-dependent pebble
   hazard (safe-ish at 0 kg, dangerous at 3-4.5 kg from 0.75 m/s), gravel dangerous only fast,
   concrete and grass safe up to 1.0 m/s.
-- ``second``: the same check on the second layout ``mixed-b`` at a few speeds.
+- ``second``: the hazard check on the second layout ``mixed-b`` (0.75, 0.9 m/s × 6 seeds);
+  ``second-floor``: ``constant:0.3`` there (× 16 seeds).
 - ``tune``: per-crossing hazard on the short ``tune-pebble`` / ``tune-gravel`` courses (cheap).
 
 Every fall figure carries its Wilson 95 % interval; the per-crossing table (terrain × commanded
@@ -58,7 +59,9 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
             ("mixed", (0.45, 0.6, 1.0), BENCH_PAYLOADS, 6),
         ]
     elif stage == "second":
-        grids = [("mixed-b", (0.3, 0.75, 0.9), BENCH_PAYLOADS, 6)]
+        grids = [("mixed-b", (0.75, 0.9), BENCH_PAYLOADS, 6)]
+    elif stage == "second-floor":
+        grids = [("mixed-b", (FLOOR_SPEED,), BENCH_PAYLOADS, 16)]
     elif stage == "tune":
         speeds = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
         grids = [
@@ -66,7 +69,7 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
             ("tune-gravel", speeds, BENCH_PAYLOADS, 8),
         ]
     else:
-        raise ValueError(f"unknown stage {stage!r}; use floor, sweep, second or tune")
+        raise ValueError(f"unknown stage {stage!r}; use floor, sweep, second, second-floor or tune")
     jobs: list[tuple[float, Job]] = []
     for course, speeds, payloads, n_seeds in grids:
         jobs += [
