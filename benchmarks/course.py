@@ -195,11 +195,38 @@ def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
         f"{'PASS' if all(f == 0 for f, _ in easy) else 'FAIL'}: concrete {easy[0][0]}/{easy[0][1]}, "
         f"grass {easy[1][0]}/{easy[1][1]} per crossing"
     )
+    easy9 = [pooled(t, 0.0, 0.9, BENCH_PAYLOADS) for t in ("concrete", "grass")]
+    out["concrete and grass safe up to 0.9 m/s"] = (
+        f"{'PASS' if all(f == 0 for f, _ in easy9) else 'FAIL'}: concrete {easy9[0][0]}/{easy9[0][1]}, "
+        f"grass {easy9[1][0]}/{easy9[1][1]} per crossing"
+    )
     slow_gravel = pooled("gravel", 0.0, 0.6, BENCH_PAYLOADS)
     out["gravel safe up to 0.6 m/s"] = (
         f"{'PASS' if slow_gravel[0] == 0 else 'FAIL'}: {slow_gravel[0]}/{slow_gravel[1]} per crossing"
     )
     return out
+
+
+#: Speed bands of the pooled per-crossing table (inclusive ranges, m/s).
+BANDS = ((0.3, 0.45), (0.6, 0.6), (0.75, 0.9), (1.0, 1.0))
+
+
+def pooled_markdown(table: Any) -> str:
+    """Falls / crossings per terrain × speed band × benchmark payload (pooled over the courses)."""
+    payloads = sorted({c.payload_kg for c in table.cells.values()})
+    head = " | ".join(f"{lo:g}–{hi:g} m/s" if lo != hi else f"{lo:g} m/s" for lo, hi in BANDS)
+    lines = [f"| terrain | payload (kg) | {head} |", "|---|---:|" + "---:|" * len(BANDS)]
+    for terrain in ("concrete", "grass", "gravel", "pebble"):
+        for p in payloads:
+            cells = []
+            for lo, hi in BANDS:
+                k = n = 0
+                for c in table.cells.values():
+                    if c.terrain == terrain and c.payload_kg == p and lo <= c.speed <= hi:
+                        k, n = k + c.falls, n + c.crossings
+                cells.append(f"{k}/{n}" if n else "–")
+            lines.append(f"| {terrain} | {p:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: str) -> str:
@@ -226,7 +253,15 @@ def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: s
             f"{_ci(c['falls'], c['runs'])} | {fp}{f' ({fr})' if fr else ''} | "
             f"{_fmt(c['completion_time_s'])} | {_fmt(c['jerk_mean'], '.0f')} |"
         )
-    lines += ["", "## Per-crossing hazard (every run above, all courses)", "", table.markdown()]
+    lines += [
+        "",
+        "## Per-crossing falls pooled by speed band (all courses)",
+        "",
+        pooled_markdown(table),
+        "## Per-crossing hazard (every run above, all courses)",
+        "",
+        table.markdown(),
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -254,8 +289,8 @@ def plot(table: Any, path: Path) -> None:
                 [c.speed for c in cs],
                 rate,
                 yerr=[
-                    [r - lo for r, (lo, _) in zip(rate, ci, strict=True)],
-                    [hi - r for r, (_, hi) in zip(rate, ci, strict=True)],
+                    [max(0.0, r - lo) for r, (lo, _) in zip(rate, ci, strict=True)],
+                    [max(0.0, hi - r) for r, (_, hi) in zip(rate, ci, strict=True)],
                 ],
                 fmt="o-",
                 capsize=2,
