@@ -11,7 +11,6 @@ import pytest
 
 import panos.sim.runner
 from panos.eval import evaluate as ev
-from panos.eval import jobs as jobs_mod
 from panos.eval import training
 from panos.metrics.stability import IMU_NAMES
 from panos.sim.controllers import ControlObservation, parse_controller
@@ -274,15 +273,37 @@ def test_a_failed_run_is_reported_and_redone(
     assert not (tmp_path / "failures.json").exists()
 
 
-def test_collect_operator_reaches_collect_only_where_it_exists(tmp_path: Path) -> None:
-    cfg = _config(collect={"operator": "per-patch", "operator_options": {"grid_mps": [0.4, 0.6]}})
-    job = training.collect_jobs(cfg, tmp_path)[0]
-    assert job.operator == "per-patch" and job.operator_options == {"grid_mps": [0.4, 0.6]}
-    new_sim = {"course": None, "operator": None, "grid_mps": None}
-    assert jobs_mod.collect_kwargs(job, new_sim) == {"operator": "per-patch", "grid_mps": [0.4, 0.6]}
-    with pytest.raises(ValueError, match="only the random operator"):
-        jobs_mod.collect_kwargs(job, {"course": None})
-    with pytest.raises(ValueError, match="takes no grid_mps"):
-        jobs_mod.collect_kwargs(job, {"operator": None})
-    plain = training.collect_jobs(_config(), tmp_path)[0]
-    assert jobs_mod.collect_kwargs(plain, {"course": None}) == {}
+def test_collect_jobs_are_the_simulator_plans_bags(tmp_path: Path) -> None:
+    from panos.sim.plan import CollectPlan, plan_bags
+
+    cfg = _config(
+        collect={
+            "courses": ["test", "mixed"],
+            "payloads_kg": [0.0, 2.0],
+            "bags_per_payload": 2,
+            "seed": 70,
+            "operator": "per-patch",
+            "operator_options": {"lead_m": 0.5},
+        }
+    )
+    jobs = training.collect_jobs(cfg, tmp_path)
+    first = plan_bags(
+        CollectPlan(
+            course="test",
+            payloads_kg=[0.0, 2.0],
+            bags_per_payload=2,
+            seed=70,
+            operator="per-patch",
+            operator_options={"lead_m": 0.5},
+            duration_s=cfg.collect.duration_s,
+            speed_range_mps=cfg.collect.speed_range_mps,
+        )
+    )
+    assert [Path(j.bag_dir).name for j in jobs[:4]] == [s.name for s in first]
+    assert [j.spec["seed"] for j in jobs[:4]] == [s.seed for s in first] == [70, 71, 72, 73]
+    # the second course continues the seeds: no two bags share one
+    assert [j.spec["seed"] for j in jobs[4:]] == [74, 75, 76, 77]
+    assert all(
+        j.spec["operator"] == "per-patch" and j.spec["operator_options"] == {"lead_m": 0.5} for j in jobs
+    )
+    assert all(Path(j.bag_dir).parent == tmp_path / "train" / "bags" for j in jobs)

@@ -8,7 +8,6 @@ never redone (the benchmark is resumable).
 
 from __future__ import annotations
 
-import inspect
 import json
 import math
 import os
@@ -17,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from panos.config import atomic_write_json, atomic_write_text, json_safe
+from panos.config import atomic_write_json, json_safe
 from panos.eval.methods import TRAININGS
 
 
@@ -245,75 +244,24 @@ def execute_run(job: RunJob) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class CollectJob:
-    """One teleop bag.
+    """One teleop bag of a simulator collection plan.
 
     Attributes:
-        bag_dir: where the bag goes.
-        course: course driven.
-        payload_kg: payload.
-        seed: collection seed.
-        duration_s: simulated seconds.
-        speed_range_mps: the operator's command range.
-        operator: the simulated operator (``random``, ``per-patch``, …).
-        operator_options: further keyword arguments of ``panos.sim.collect.collect``.
+        bag_dir: where the bag goes (its name is the plan's bag name).
+        spec: the bag's ``panos.sim.plan.BagSpec`` as JSON (course, payload, seed, operator, ...).
     """
 
     bag_dir: str
-    course: str
-    payload_kg: float
-    seed: int
-    duration_s: float
-    speed_range_mps: tuple[float, float]
-    operator: str = "random"
-    operator_options: dict[str, Any] = field(default_factory=dict)
-
-
-def collect_kwargs(job: CollectJob, params: Any) -> dict[str, Any]:
-    """The operator arguments ``collect`` accepts (``params``: its signature's parameters).
-
-    Raises:
-        ValueError: an operator other than ``random`` asked of a simulator that has none, or an
-            option ``collect`` does not take.
-    """
-    kwargs = dict(job.operator_options)
-    if "operator" in params:
-        kwargs["operator"] = job.operator
-    elif job.operator != "random":
-        raise ValueError(
-            f"collect.operator {job.operator!r}: this simulator's collect() has only the random operator"
-        )
-    unknown = sorted(k for k in kwargs if k not in params)
-    if unknown:
-        raise ValueError(f"collect.operator_options: collect() takes no {', '.join(unknown)}")
-    return kwargs
+    spec: dict[str, Any] = field(default_factory=dict)
 
 
 def execute_collect(job: CollectJob) -> str:
-    """Record one teleop bag with the simulator (``<bag>.done`` marks it complete)."""
+    """Record one teleop bag with the simulator (``<bag>.done`` marks it complete; done bags are kept)."""
     single_thread()
-    from panos.sim.collect import collect
+    from panos.sim.plan import BagSpec, record_bag
 
     bag = Path(job.bag_dir)
-    done = bag.with_name(bag.name + ".done")
-    if done.exists():
-        return str(bag)
-    if bag.exists():  # an interrupted recording: start it again
-        import shutil
-
-        shutil.rmtree(bag) if bag.is_dir() else bag.unlink()
-    kwargs = collect_kwargs(job, inspect.signature(collect).parameters)
-    collect(
-        course=job.course,
-        payload_kg=job.payload_kg,
-        duration_s=job.duration_s,
-        seed=job.seed,
-        out=bag,
-        speed_range=job.speed_range_mps,
-        progress=False,
-        **kwargs,
-    )
-    atomic_write_text(done, "ok\n")
-    return str(bag)
+    return record_bag(BagSpec.model_validate(job.spec), bag.parent)
 
 
 @dataclass(frozen=True)

@@ -5,10 +5,15 @@ from __future__ import annotations
 import json
 from collections.abc import Iterable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from panos.config import atomic_write_text
 from panos.eval.config import EvaluateConfig
 from panos.eval.executors import Executor, Progress
+
+if TYPE_CHECKING:
+    from panos.sim.plan import CollectPlan
+
 from panos.eval.jobs import CollectJob, TrainJob, execute_collect, execute_train, train_config_for
 
 
@@ -22,28 +27,44 @@ def is_trained(run: Path) -> bool:
     return (run / "model.safetensors").is_file() and (run / "config.json").is_file()
 
 
-def collect_jobs(config: EvaluateConfig, root: Path) -> list[CollectJob]:
-    """The teleop bags of the training data (bag k of the plan uses seed ``collect.seed + k``)."""
+def collect_plans(config: EvaluateConfig) -> list[CollectPlan]:
+    """One simulator collection plan per training course (``panos.sim.plan``: bag names, seeds, order).
+
+    The first course's bags take seeds from ``collect.seed``; each further course continues where the
+    previous one's seeds end, so no two bags share a seed.
+    """
+    from panos.sim.plan import CollectPlan
+
     c = config.collect
-    jobs = []
-    k = 0
+    plans = []
+    seed = c.seed
     for course in c.courses:
-        for payload in c.payloads_kg:
-            for b in range(c.bags_per_payload):
-                jobs.append(
-                    CollectJob(
-                        bag_dir=str(root / "train" / "bags" / f"teleop-{course}-{payload:g}kg-{b}"),
-                        course=course,
-                        payload_kg=payload,
-                        seed=c.seed + k,
-                        duration_s=c.duration_s,
-                        speed_range_mps=c.speed_range_mps,
-                        operator=c.operator,
-                        operator_options=dict(c.operator_options),
-                    )
-                )
-                k += 1
-    return jobs
+        plans.append(
+            CollectPlan(
+                course=course,
+                payloads_kg=list(c.payloads_kg),
+                bags_per_payload=c.bags_per_payload,
+                duration_s=c.duration_s,
+                operator=c.operator,
+                operator_options=dict(c.operator_options),
+                speed_range_mps=c.speed_range_mps,
+                seed=seed,
+            )
+        )
+        seed += c.bags_per_payload * len(c.payloads_kg)
+    return plans
+
+
+def collect_jobs(config: EvaluateConfig, root: Path) -> list[CollectJob]:
+    """The teleop bags of the training data, as the simulator's plan lists them."""
+    from panos.sim.plan import plan_bags
+
+    bags_dir = root / "train" / "bags"
+    return [
+        CollectJob(bag_dir=str(bags_dir / spec.name), spec=spec.model_dump(mode="json"))
+        for plan in collect_plans(config)
+        for spec in plan_bags(plan)
+    ]
 
 
 def ensure_models(
@@ -56,6 +77,10 @@ def ensure_models(
         return runs
     data_dir = root / "train"
     bags = pool.map(execute_collect, collect_jobs(config, root), "collect bags", progress)
+    from panos.sim.plan import plan_report
+
+    for plan in collect_plans(config):  # cells x crossings x falls of what was recorded
+        plan_report(plan, data_dir / "bags")
     dataset = data_dir / "dataset"
     ingested = data_dir / "dataset.done"
     if not ingested.exists():
