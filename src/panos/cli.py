@@ -23,10 +23,11 @@ def _register_all() -> None:
     from panos.eval import cli as eval_cli
     from panos.features import cli as features_cli
     from panos.metrics import cli as metrics_cli
+    from panos.runtime import cli as runtime_cli
     from panos.sim import cli as sim_cli
     from panos.train import cli as train_cli
 
-    for module in (data_cli, features_cli, train_cli, sim_cli, metrics_cli, eval_cli):
+    for module in (data_cli, features_cli, train_cli, sim_cli, metrics_cli, eval_cli, runtime_cli):
         module.register(app)
 
 

@@ -7,7 +7,12 @@ same controller for a robot. Importing this package loads neither torch nor the 
 
 from __future__ import annotations
 
-from panos.runtime.controller import ModelController, make_model_controller, regulator_config
+from panos.runtime.controller import (
+    ModelController,
+    SensorMismatchError,
+    make_model_controller,
+    regulator_config,
+)
 from panos.runtime.regulator import Regulator, RegulatorConfig
 from panos.runtime.safety import Intervention, SafetyGuard, SafetyLimits
 
@@ -18,6 +23,7 @@ __all__ = [
     "RegulatorConfig",
     "SafetyGuard",
     "SafetyLimits",
+    "SensorMismatchError",
     "make_model_controller",
     "regulator_config",
 ]

@@ -17,6 +17,7 @@ Per control call:
 from __future__ import annotations
 
 import math
+import sys
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -29,6 +30,49 @@ from panos.runtime.regulator import Regulator, RegulatorConfig
 from panos.runtime.safety import SafetyLimits
 
 _NS = 1_000_000_000
+
+
+class SensorMismatchError(RuntimeError):
+    """The live sensors do not match the run's preset: topics never seen or no proprio vector.
+
+    Attributes:
+        missing: the topics (or streams) that are missing.
+    """
+
+    def __init__(self, message: str, missing: Sequence[str]) -> None:
+        super().__init__(message)
+        self.missing = list(missing)
+
+
+@dataclass
+class Decision:
+    """One control step as the live view and the flight recorder show it.
+
+    Attributes:
+        t_s: time of the step.
+        stamp_ns: its wall/sim clock stamp.
+        sent_mps: the command sent.
+        request_mps: the regulator's request before the guard (NaN: none).
+        predicted_mps: the head's speed (NaN: no prediction).
+        confidence: the head's confidence (NaN: none).
+        slip: the newest slip of the sensors (NaN: unknown).
+        payload_kg: the model's payload estimate, when it has one.
+        intervention: the guard's reason at this step, or None.
+        image_age_s: age of the tokens' frame (None: no tokens).
+        proprio_age_s: age of the proprioception (None: missing).
+    """
+
+    t_s: float
+    stamp_ns: int
+    sent_mps: float
+    request_mps: float
+    predicted_mps: float
+    confidence: float
+    slip: float
+    payload_kg: float | None
+    intervention: str | None
+    image_age_s: float | None
+    proprio_age_s: float | None
 
 
 class Head(Protocol):
@@ -177,6 +221,20 @@ class ModelController:
         self.last_prediction: tuple[float, float] = (math.nan, math.nan)
         self.frames_encoded = 0
         self._pred_sums = np.zeros(4)  # Σ speed, Σ confidence, Σ request, count (finite steps)
+        self.startup_check_s: float | None = 1.0
+        """In the simulator: after this much run time the sensors must match the preset (else
+        :class:`SensorMismatchError`); None disables the check (a robot loop checks before starting)."""
+        self.warn_after_s = 3.0
+        """Sensors missing for longer than this are reported on the console (once per outage)."""
+        self.warn: Callable[[str], None] = lambda text: print(text, file=sys.stderr, flush=True)
+        self.last_decision: Decision | None = None
+        self.last_image: np.ndarray | None = None
+        """The frame behind the newest tokens (for the live view)."""
+        self._seen: set[str] = set()
+        self._t_start: float | None = None
+        self._stale_since: float | None = None
+        self._warned = False
+        self._checked = False
 
     def _feature_index(self, names: Sequence[str]) -> np.ndarray:
         position = {n: i for i, n in enumerate(names)}
@@ -200,6 +258,12 @@ class ModelController:
         self._last_frame_ns = None
         self.last_prediction = (math.nan, math.nan)
         self._pred_sums = np.zeros(4)
+        self._seen = set()
+        self._t_start = None
+        self._stale_since = None
+        self._warned = False
+        self._checked = False
+        self.last_decision = None
         self.regulator.reset()
         if self.async_encode and self._worker is None:
             self._worker = TokenWorker(self.encoder)
@@ -213,6 +277,7 @@ class ModelController:
             return  # same frame as last time (ages are rounded to the ns; allow 1 ms)
         self._last_frame_ns = frame_ns
         self.frames_encoded += 1
+        self.last_image = image
         if self._worker is not None:
             self._worker.submit(frame_ns, image)
         else:
@@ -220,9 +285,21 @@ class ModelController:
 
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
+        seen = self._seen
         for topic, msg, stamp in obs.messages:
+            seen.add(topic)
             self.sensors.push(topic, msg, stamp)
         now = int(obs.stamp_ns)
+        t_s = float(obs.t_s)
+        if self._t_start is None:
+            self._t_start = t_s
+        if (
+            not self._checked
+            and self.startup_check_s is not None
+            and t_s - self._t_start >= self.startup_check_s
+        ):
+            self._checked = True
+            self.check_sensors(now)
         self._update_tokens(now)
         if self._worker is not None:
             self._tokens = self._worker.latest()
@@ -250,7 +327,103 @@ class ModelController:
         request = self.regulator.last_request_mps
         if speed is not None and conf is not None and math.isfinite(speed + conf + request):
             self._pred_sums += (speed, conf, request, 1.0)
+        guard = self.regulator.guard
+        intervention = guard.log[-1].reason if guard.log and guard.log[-1].t_s == t_s else None
+        self._watch_staleness(t_s, intervention)
+        self.last_decision = Decision(
+            t_s=t_s,
+            stamp_ns=now,
+            sent_mps=sent,
+            request_mps=request,
+            predicted_mps=math.nan if speed is None else speed,
+            confidence=math.nan if conf is None else conf,
+            slip=self._slip(),
+            payload_kg=self._payload(),
+            intervention=intervention,
+            image_age_s=image_age,
+            proprio_age_s=proprio_age if proprio is not None else None,
+        )
         return sent
+
+    def _slip(self) -> float:
+        src = getattr(self.sensors, "_slip_src", None)
+        if src is None:
+            return math.nan
+        newest = src[0].buffer.newest()
+        return math.nan if newest is None else float(newest[src[1]])
+
+    def _payload(self) -> float | None:
+        value = getattr(self.head, "payload_estimate_kg", None)
+        if value is None:
+            value = getattr(self.encoder, "payload_estimate_kg", None)
+        if callable(value):
+            value = value()
+        try:
+            return None if value is None else float(value)
+        except (TypeError, ValueError):
+            return None
+
+    def _watch_staleness(self, t_s: float, intervention: str | None) -> None:
+        """Report on the console when the sensors stay missing for longer than ``warn_after_s``."""
+        if intervention not in ("image_stale", "proprio_stale", "no_prediction"):
+            if self._warned and self._stale_since is not None:
+                self.warn(f"panos: sensors back after {t_s - self._stale_since:.1f} s")
+            self._stale_since, self._warned = None, False
+            return
+        if self._stale_since is None:
+            self._stale_since = t_s
+        elif not self._warned and t_s - self._stale_since > self.warn_after_s:
+            self._warned = True
+            missing = ", ".join(self.missing_topics()) or "none (samples too old)"
+            self.warn(
+                f"panos: warning: sensors missing for {t_s - self._stale_since:.1f} s ({intervention}; "
+                f"topics without data: {missing}); holding at most the fallback "
+                f"{self.regulator.config.limits.fallback_mps:g} m/s"
+            )
+
+    def required_topics(self) -> list[str]:
+        """Topics the run's preset needs: the camera and every required aligned stream."""
+        preset = getattr(self.sensors, "preset", None)
+        if preset is None:
+            return []
+        out = [preset.streams["camera"].topic]
+        for spec in preset.aligned_streams().values():
+            if spec.required and spec.topic not in out:
+                out.append(spec.topic)
+        return out
+
+    def missing_topics(self, seen: Sequence[str] | set[str] | None = None) -> list[str]:
+        """Required topics with no message so far (``seen``: topics seen elsewhere, e.g. a link)."""
+        have = self._seen if seen is None else set(seen) | self._seen
+        return [t for t in self.required_topics() if t not in have]
+
+    def check_sensors(self, now_ns: int, seen: Sequence[str] | set[str] | None = None) -> None:
+        """Refuse to drive unless the live topics match the run's preset and the proprio vector builds.
+
+        Raises:
+            SensorMismatchError: naming the missing topics (or the stream that keeps the proprio
+                vector from being built).
+        """
+        preset = getattr(self.sensors, "preset", None)
+        if preset is None:
+            return
+        missing = self.missing_topics(seen)
+        if missing:
+            raise SensorMismatchError(
+                f"the model was trained on preset {preset.name!r}, but no message arrived on "
+                f"{len(missing)} of its topics: {', '.join(missing)} (check the robot's topics, or "
+                "retrain on this robot's preset)",
+                missing,
+            )
+        proprio, _ = self.sensors.proprio(now_ns)
+        if proprio is None:
+            counts: dict[str, int] = getattr(self.sensors, "stream_counts", dict)()
+            empty = [name for name, n in counts.items() if not n]
+            raise SensorMismatchError(
+                f"the proprio vector of preset {preset.name!r} cannot be built from the live messages "
+                f"(streams without a usable sample: {', '.join(empty) or 'all samples stale'})",
+                empty,
+            )
 
     def summary(self) -> dict[str, Any]:
         """Interventions, settings and counters of the current/last run (JSON-ready)."""
@@ -294,11 +467,33 @@ def regulator_config(caution: float | None = None, **overrides: Any) -> Regulato
     )
 
 
+def _auto_onnx_head(run_dir: Path, onnx_path: str | Path | None) -> Head | None:
+    """The run's ONNX head (onnxruntime, 1 thread), exported on first use; None if that fails.
+
+    The export is cached as ``RUN_DIR/model.onnx`` (what ``panos export`` writes) when the run
+    directory is writable and the file is older than the weights or missing; the export checks
+    parity with torch, so the ONNX head computes what the torch head does.
+    """
+    from panos.runtime.onnx_head import OnnxHead
+
+    path = Path(onnx_path) if onnx_path else run_dir / "model.onnx"
+    weights = run_dir / "model.safetensors"
+    try:
+        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
+            from panos.train.export import export_onnx
+
+            if not export_onnx(run_dir, path) <= 1e-4:
+                return None
+        return OnnxHead(path)
+    except Exception:  # no onnx exporter or a read-only run: the torch head does the same work
+        return None
+
+
 def make_model_controller(
     run_dir: str | Path,
     caution: float | None = None,
     *,
-    head: str = "torch",
+    head: str = "auto",
     onnx_path: str | Path | None = None,
     async_encode: bool = False,
     device: str = "cpu",
@@ -309,8 +504,9 @@ def make_model_controller(
     Args:
         run_dir: a trained run directory (``config.json`` + ``model.safetensors``).
         caution: regulator caution in [0, 1] (None: the regulator's default, 0.25).
-        head: ``torch`` (the run's weights through ``SpeedPredictor``) or ``onnx`` (an exported
-            head run with onnxruntime; the backbone still comes from the run).
+        head: ``auto`` (the ONNX head, exported into the run on first use, falling back to torch),
+            ``torch`` (the run's weights through ``SpeedPredictor``) or ``onnx`` (an exported head
+            run with onnxruntime; the backbone still comes from the run).
         onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``).
         async_encode: encode frames on a worker thread (robots).
         device: torch device of backbone and head.
@@ -324,12 +520,14 @@ def make_model_controller(
 
     predictor = SpeedPredictor.from_run(run_dir, device=device)
     run_head: Head = predictor
-    if head == "onnx":
+    if head == "auto":
+        run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
+    elif head == "onnx":
         from panos.runtime.onnx_head import OnnxHead
 
         run_head = OnnxHead(onnx_path or Path(run_dir) / "model.onnx")
     elif head != "torch":
-        raise ValueError(f"head must be 'torch' or 'onnx', got {head!r}")
+        raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
     preset = predictor.preset
     config = regulator_config(caution, **regulator_overrides)
     return ModelController(

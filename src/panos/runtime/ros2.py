@@ -1,4 +1,12 @@
-"""ROS 2 adapter (needs a sourced ROS 2 install with ``rclpy``): the regulator as a node.
+"""ROS 2 adapters: over DDS directly (``cyclonedds``, no ROS install), or as an ``rclpy`` node.
+
+:class:`DdsLink` is what ``panos run RUN_DIR --robot ros2`` uses: it subscribes to the preset's topics
+as ``rt/<topic>`` with the ROS 2 IDL types and the sensor-data QoS and publishes
+``geometry_msgs/Twist`` on ``rt/cmd_vel`` (reliable), so it talks to ROS 2 nodes running on
+``rmw_cyclonedds_cpp`` (:mod:`panos.runtime.dds`). When ``rclpy`` is importable, ``--rclpy`` runs
+the same controller as a ROS node instead (any RMW).
+
+rclpy path (needs a sourced ROS 2 install):
 
 The node subscribes to every topic of the model's preset (camera, joints, feet, odometry, …) with the
 message types the preset names, pushes each message into the controller's sensor view with its
@@ -17,6 +25,83 @@ from collections.abc import Sequence
 from typing import Any
 
 from panos.runtime.controller import LiveObservation, ModelController
+
+
+def preset_topics(controller: ModelController) -> dict[str, str]:
+    """``{topic: msgtype}`` the controller's sensor view consumes (camera and aligned streams)."""
+    sensors: Any = controller.sensors
+    preset = sensors.preset
+    wanted = set(sensors.topics)
+    out: dict[str, str] = {}
+    for spec in preset.streams.values():
+        if spec.topic in wanted:
+            out.setdefault(spec.topic, spec.msgtype)
+    return out
+
+
+class DdsLink:
+    """ROS 2 topics over DDS (a :class:`panos.runtime.loop.RobotLink`).
+
+    Args:
+        topics: preset topic → message type to subscribe to. A camera topic ``X`` of type
+            ``sensor_msgs/msg/Image`` is also read from ``X/compressed`` (CompressedImage).
+        cmd_topic: where the ``Twist`` goes.
+        domain_id: ``ROS_DOMAIN_ID``.
+        interface: network interface (``lo``: loopback only).
+    """
+
+    name = "ros2-dds"
+
+    def __init__(
+        self,
+        topics: dict[str, str],
+        cmd_topic: str = "cmd_vel",
+        domain_id: int = 0,
+        interface: str | None = None,
+    ) -> None:
+        from panos.runtime.dds import DdsNode
+
+        self.topics = dict(topics)
+        self.cmd_topic = "/" + cmd_topic.lstrip("/")
+        self.domain_id = domain_id
+        self.interface = interface
+        self._node_cls = DdsNode
+        self.node: Any = None
+        self._alias: dict[str, str] = {}
+        self._writer: Any = None
+
+    def open(self) -> None:
+        """Join the domain, subscribe to the inputs, create the ``cmd_vel`` writer."""
+        from panos.runtime.dds import command_qos, sensor_qos
+
+        self.node = self._node_cls(self.domain_id, self.interface)
+        for topic, msgtype in self.topics.items():
+            self.node.subscribe(topic, msgtype, sensor_qos())
+            if msgtype.endswith("/Image"):
+                alt = topic.rstrip("/") + "/compressed"
+                self._alias[alt] = topic
+                self.node.subscribe(alt, "sensor_msgs/msg/CompressedImage", sensor_qos())
+        self._writer = self.node.writer(self.cmd_topic, "geometry_msgs/msg/Twist", command_qos())
+
+    def poll(self) -> list[tuple[str, Any, int]]:
+        """Samples received since the last poll (DDS samples have the rosbags field names)."""
+        alias = self._alias
+        return [(alias.get(t, t), m, s) for t, m, s in self.node.drain()]
+
+    def send(self, v_mps: float) -> None:
+        """Publish ``Twist(linear.x = v)``."""
+        from panos.runtime.dds import twist
+
+        self._writer.write(twist(self.node.types, v_mps))
+
+    def stop(self) -> None:
+        """Publish a zero ``Twist``."""
+        self.send(0.0)
+
+    def close(self) -> None:
+        """Leave the domain."""
+        if self.node is not None:
+            self.node.close()
 
 
 def _require_rclpy() -> Any:

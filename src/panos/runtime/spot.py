@@ -1,5 +1,14 @@
-"""Spot adapter (optional extra ``robot``: ``bosdyn-client``): the regulator driving a real Spot.
+"""Spot adapter (optional extra ``spot``: ``bosdyn-client``): the regulator driving a real Spot.
 
+:class:`SpotLink` is what ``panos run RUN_DIR --robot spot --hostname H`` uses: it authenticates with
+``BOSDYN_CLIENT_USERNAME`` / ``BOSDYN_CLIENT_PASSWORD``, establishes time sync, refuses to start when
+the robot is E-stopped or its motors are off, *takes* the body lease and keeps it alive
+(``LeaseKeepAlive``, returned at exit), reads ``RobotStateClient.get_robot_state()`` every control
+period and JPEG frames from ``ImageClient`` on a worker thread at camera rate, and commands
+``RobotCommandBuilder.synchro_velocity_command(v, 0, 0)`` with an end time ``command_horizon_s``
+(0.3 s) ahead, so Spot stops by itself if PANOS stalls; a stop command goes out at exit.
+
+:class:`SpotSpeedRegulator` (below) is the older loop for a caller that brings its own robot.
 Thin on purpose. The caller brings an authenticated, time-synced ``bosdyn.client.Robot`` that holds
 the body lease and is standing (the SDK's own examples show those steps; e-stop stays the
 operator's). Each control period this loop reads ``RobotStateClient.get_robot_state()`` and, at
@@ -15,9 +24,15 @@ would be merged by the caller).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
 import time
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
+
+import numpy as np
 
 from panos.runtime.controller import LiveObservation, ModelController
 
@@ -37,8 +52,10 @@ def _require_bosdyn() -> Any:
         from bosdyn.client.robot_command import RobotCommandBuilder, RobotCommandClient
         from bosdyn.client.robot_state import RobotStateClient
     except ImportError as exc:
-        raise RuntimeError(
-            "the Spot adapter needs the Boston Dynamics SDK: pip install 'panos[robot]' (bosdyn-client)"
+        from panos.runtime.extras import MissingExtraError
+
+        raise MissingExtraError(
+            "the Spot adapter needs the Boston Dynamics SDK: pip install 'panos[spot]' (bosdyn-client)"
         ) from exc
     return SimpleNamespace(
         RobotCommandBuilder=RobotCommandBuilder,
@@ -70,7 +87,10 @@ def odom_rotation_wxyz(state: Any) -> tuple[float, float, float, float]:
 
 
 def state_to_messages(
-    state: Any, now_ns: int, body_rot_in_odom: tuple[float, float, float, float] | None = None
+    state: Any,
+    now_ns: int,
+    body_rot_in_odom: tuple[float, float, float, float] | None = None,
+    topics: tuple[str, str, str] = (JOINTS_TOPIC, FEET_TOPIC, ODOM_TOPIC),
 ) -> list[tuple[str, Any, int]]:
     """A ``bosdyn.api.RobotState`` as (topic, message, stamp) in the ``spot_ros1`` preset's shapes.
 
@@ -83,6 +103,7 @@ def state_to_messages(
         state: the robot state.
         now_ns: stamp for every message.
         body_rot_in_odom: (w, x, y, z); None reads it from the state's transforms snapshot.
+        topics: the (joints, feet, odometry) topics of the run's preset.
     """
     rot = body_rot_in_odom if body_rot_in_odom is not None else odom_rotation_wxyz(state)
     ks = state.kinematic_state
@@ -117,13 +138,178 @@ def state_to_messages(
         ),
         twist=SimpleNamespace(twist=SimpleNamespace(linear=_vec(vel.linear), angular=_vec(vel.angular))),
     )
-    return [(JOINTS_TOPIC, joint_msg, now_ns), (FEET_TOPIC, feet, now_ns), (ODOM_TOPIC, odom, now_ns)]
+    return [(topics[0], joint_msg, now_ns), (topics[1], feet, now_ns), (topics[2], odom, now_ns)]
 
 
-def image_to_message(image_response: Any, now_ns: int) -> tuple[str, Any, int]:
+def image_to_message(image_response: Any, now_ns: int, topic: str = CAMERA_TOPIC) -> tuple[str, Any, int]:
     """An ``ImageResponse`` (JPEG) as a CompressedImage-shaped camera message."""
-    msg = SimpleNamespace(header=_stamp(now_ns), format="jpeg", data=bytes(image_response.shot.image.data))
-    return (CAMERA_TOPIC, msg, now_ns)
+    data = np.frombuffer(bytes(image_response.shot.image.data), dtype=np.uint8)
+    msg = SimpleNamespace(header=_stamp(now_ns), format="jpeg", data=data)
+    return (topic, msg, now_ns)
+
+
+class SpotLink:
+    """Spot over the SDK's gRPC API (a :class:`panos.runtime.loop.RobotLink`).
+
+    Args:
+        controller: the model controller (its preset names the topics the state is turned into).
+        hostname: robot address.
+        port: gRPC port (443 on a robot).
+        cert: the robot's root CA (PEM, as ``Sdk.load_robot_cert`` takes it; None: the SDK's own).
+        image_source: ``ImageClient`` source.
+        username: default ``BOSDYN_CLIENT_USERNAME``.
+        password: default ``BOSDYN_CLIENT_PASSWORD``.
+        camera_hz: image requests per second (worker thread).
+        command_horizon_s: end time of each velocity command (≤ 0.5 s).
+        rpc_timeout_s: timeout of the state and command calls.
+        keepalive_s: lease retain interval.
+    """
+
+    name = "spot"
+
+    def __init__(
+        self,
+        controller: ModelController,
+        hostname: str,
+        port: int = 443,
+        cert: str | Path | None = None,
+        image_source: str = "frontleft_fisheye_image",
+        username: str | None = None,
+        password: str | None = None,
+        camera_hz: float = 10.0,
+        command_horizon_s: float = 0.3,
+        rpc_timeout_s: float = 0.1,
+        keepalive_s: float = 1.0,
+    ) -> None:
+        self._sdk = _require_bosdyn()
+        preset: Any = getattr(controller.sensors, "preset", None)
+        streams = preset.streams if preset is not None else {}
+
+        def topic(stream: str, default: str) -> str:
+            return streams[stream].topic if stream in streams else default
+
+        self.topics: tuple[str, str, str] = (
+            topic("joints", JOINTS_TOPIC),
+            topic("feet", FEET_TOPIC),
+            topic("odometry", ODOM_TOPIC),
+        )
+        self.camera_topic = streams["camera"].topic if "camera" in streams else CAMERA_TOPIC
+        self.hostname, self.port, self.cert = hostname, int(port), cert
+        self.image_source = image_source
+        self.username = username if username is not None else os.environ.get("BOSDYN_CLIENT_USERNAME")
+        self.password = password if password is not None else os.environ.get("BOSDYN_CLIENT_PASSWORD")
+        self.camera_period_s = 1.0 / camera_hz
+        if not 0.0 < command_horizon_s <= 0.5:
+            raise ValueError(f"command horizon must be in (0, 0.5] s, got {command_horizon_s}")
+        self.command_horizon_s = command_horizon_s
+        self.rpc_timeout_s = rpc_timeout_s
+        self.keepalive_s = keepalive_s
+        self.robot: Any = None
+        self.keepalive: Any = None
+        self.state_client: Any = None
+        self.command_client: Any = None
+        self.image_client: Any = None
+        self.state_errors = 0
+        self.image_errors = 0
+        self._images: list[tuple[str, Any, int]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._rot: tuple[float, float, float, float] | None = None
+
+    def open(self) -> None:
+        """Authenticate, time-sync, check E-stop and power, take the lease, start the camera thread.
+
+        Raises:
+            ConnectionError: no credentials, or the robot is E-stopped / powered off.
+        """
+        from bosdyn.client import create_standard_sdk
+        from bosdyn.client.image import ImageClient
+        from bosdyn.client.lease import LeaseClient, LeaseKeepAlive
+
+        if not self.username or not self.password:
+            raise ConnectionError(
+                "set BOSDYN_CLIENT_USERNAME and BOSDYN_CLIENT_PASSWORD to the robot's credentials"
+            )
+        sdk = create_standard_sdk("panos")
+        if self.cert is not None:
+            sdk.load_robot_cert(str(self.cert))
+        robot = sdk.create_robot(self.hostname)
+        robot.update_secure_channel_port(self.port)
+        self.robot = robot
+        robot.authenticate(self.username, self.password)
+        robot.time_sync.wait_for_sync(timeout_sec=5.0)
+        if robot.is_estopped():
+            raise ConnectionError(
+                f"Spot at {self.hostname} is E-stopped: release the E-stop (the operator's) first"
+            )
+        if not robot.is_powered_on():
+            raise ConnectionError(
+                f"Spot at {self.hostname}: motors are off; power on and stand the robot first"
+            )
+        lease_client = robot.ensure_client(LeaseClient.default_service_name)
+        lease_client.take()
+        self.keepalive = LeaseKeepAlive(
+            lease_client, must_acquire=False, return_at_exit=True, rpc_interval_seconds=self.keepalive_s
+        )
+        self.state_client = robot.ensure_client(self._sdk.RobotStateClient.default_service_name)
+        self.command_client = robot.ensure_client(self._sdk.RobotCommandClient.default_service_name)
+        self.image_client = (
+            robot.ensure_client(ImageClient.default_service_name) if self.image_source else None
+        )
+        if self.image_client is not None:
+            self._thread = threading.Thread(target=self._camera_loop, name="panos-spot-camera", daemon=True)
+            self._thread.start()
+
+    def _camera_loop(self) -> None:
+        while not self._stop.is_set():
+            t = time.monotonic()
+            try:
+                responses = self.image_client.get_image_from_sources([self.image_source], timeout=0.5)
+                if responses:
+                    item = image_to_message(responses[0], time.time_ns(), self.camera_topic)
+                    with self._lock:
+                        self._images.append(item)
+            except Exception:  # a failed frame ages out; the guard falls back on a stale image
+                self.image_errors += 1
+            self._stop.wait(max(0.0, self.camera_period_s - (time.monotonic() - t)))
+
+    def poll(self) -> list[tuple[str, Any, int]]:
+        """The robot state (and the frames fetched since the last poll) in the preset's shapes."""
+        with self._lock:
+            msgs, self._images = self._images, []
+        try:
+            state = self.state_client.get_robot_state(timeout=self.rpc_timeout_s)
+        except Exception:  # no state: proprio goes stale and the guard falls back
+            self.state_errors += 1
+            return msgs
+        now = time.time_ns()
+        with contextlib.suppress(Exception):  # keep the last orientation if the snapshot lacks it
+            self._rot = odom_rotation_wxyz(state)
+        rot = self._rot or (1.0, 0.0, 0.0, 0.0)
+        return state_to_messages(state, now, rot, self.topics) + msgs
+
+    def send(self, v_mps: float) -> None:
+        """A synchro velocity command ``(v, 0, 0)`` that expires ``command_horizon_s`` from now."""
+        cmd = self._sdk.RobotCommandBuilder.synchro_velocity_command(v_x=float(v_mps), v_y=0.0, v_rot=0.0)
+        self.command_client.robot_command(
+            cmd, end_time_secs=time.time() + self.command_horizon_s, timeout=self.rpc_timeout_s
+        )
+
+    def stop(self) -> None:
+        """The SDK's stop command (the robot stops walking and stands)."""
+        self.command_client.robot_command(self._sdk.RobotCommandBuilder.stop_command(), timeout=1.0)
+
+    def close(self) -> None:
+        """Stop the camera thread, return the lease, stop time sync."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        if self.keepalive is not None:
+            self.keepalive.shutdown()  # returns the lease (return_at_exit)
+            self.keepalive = None
+        if self.robot is not None:
+            self.robot.stop_time_sync()
 
 
 class SpotSpeedRegulator:

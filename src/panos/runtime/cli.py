@@ -1,0 +1,155 @@
+"""`panos run RUN_DIR --robot {spot,ros2,go2}` and `panos replay BAG --dds`."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+import typer
+
+
+class RobotKind(StrEnum):
+    """Robots ``panos run`` drives."""
+
+    spot = "spot"
+    ros2 = "ros2"
+    go2 = "go2"
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(1)
+
+
+def run_cmd(
+    run_dir: Path = typer.Argument(..., help="Trained run directory (config.json + model.safetensors)."),
+    robot: RobotKind = typer.Option(
+        ..., "--robot", help="spot (bosdyn-client), ros2 (DDS), go2 (Unitree SDK)."
+    ),
+    caution: float | None = typer.Option(None, "--caution", min=0.0, max=1.0, help="Regulator caution 0..1."),
+    duration: float | None = typer.Option(None, "--duration", min=0.0, help="Stop after S seconds."),
+    record: Path | None = typer.Option(None, "--record", help="Write every decision to FILE.mcap."),
+    view: bool = typer.Option(True, "--view/--no-view", help="Serve the live view (Foxglove WebSocket)."),
+    view_port: int = typer.Option(8765, "--view-port", help="Live view port on 127.0.0.1 (0: any)."),
+    interface: str | None = typer.Option(None, "--interface", help="DDS network interface (ros2, go2)."),
+    domain_id: int = typer.Option(
+        int(os.environ.get("ROS_DOMAIN_ID", "0")), "--domain-id", help="DDS domain (ROS_DOMAIN_ID)."
+    ),
+    cmd_topic: str = typer.Option("cmd_vel", "--cmd-topic", help="ros2: Twist topic."),
+    use_rclpy: bool = typer.Option(False, "--rclpy", help="ros2: run as an rclpy node (needs ROS 2)."),
+    hostname: str | None = typer.Option(None, "--hostname", help="spot: robot address."),
+    port: int = typer.Option(443, "--port", help="spot: gRPC port."),
+    cert: Path | None = typer.Option(None, "--cert", help="spot: robot root CA (default: the SDK's)."),
+    image_source: str = typer.Option("frontleft_fisheye_image", "--image-source", help="spot: camera."),
+    rate: float = typer.Option(50.0, "--rate", min=1.0, max=500.0, help="Control rate (Hz)."),
+    wait: float = typer.Option(10.0, "--wait", min=0.0, help="Seconds to wait for the preset's topics."),
+    log_file: Path | None = typer.Option(None, "--log", help="Summary + interventions JSON."),
+    head: str = typer.Option("auto", "--head", help="auto (ONNX when exported), onnx or torch."),
+) -> None:
+    """Drive a robot with a trained run (same regulator and safety guard as the simulator)."""
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
+    from panos.config import atomic_write_json
+    from panos.runtime.controller import SensorMismatchError, make_model_controller
+    from panos.runtime.extras import MissingExtraError
+    from panos.runtime.loop import run_robot
+    from panos.runtime.ros2 import preset_topics
+
+    if robot is RobotKind.spot and not hostname:
+        _fail("--robot spot needs --hostname (the robot's address)")
+    if record is not None and record.suffix != ".mcap":
+        _fail(f"--record {record}: the flight recorder writes MCAP (FILE.mcap)")
+    if log_file is not None and log_file.is_dir():
+        _fail(f"--log {log_file}: is a directory, give a file name")
+    try:
+        controller = make_model_controller(run_dir, caution=caution, head=head, async_encode=True)
+    except (FileNotFoundError, ValueError) as exc:
+        _fail(f"{run_dir}: {exc}")
+    link: Any
+    try:
+        if robot is RobotKind.ros2 and use_rclpy:
+            from panos.runtime.ros2 import main as rclpy_main
+
+            rclpy_main([str(run_dir), "--cmd-topic", cmd_topic, "--rate", str(rate)])
+            return
+        if robot is RobotKind.ros2:
+            from panos.runtime.ros2 import DdsLink
+
+            link = DdsLink(preset_topics(controller), cmd_topic, domain_id, interface)
+        elif robot is RobotKind.go2:
+            from panos.runtime.go2 import Go2Link
+
+            link = Go2Link(controller, domain_id, interface)
+        else:
+            from panos.runtime.spot import SpotLink
+
+            link = SpotLink(controller, str(hostname), port, cert, image_source)
+        dview = None
+        if record is not None or view:
+            from panos.runtime.view import DecisionView
+
+            dview = DecisionView(record, live=view, port=view_port)
+            if dview.port is not None:
+                typer.echo(f"live view: ws://127.0.0.1:{dview.port} (open it in Foxglove)", err=True)
+        summary = run_robot(
+            link, controller, duration_s=duration, control_hz=rate, startup_timeout_s=wait, view=dview
+        )
+    except SensorMismatchError as exc:
+        _fail(str(exc))
+    except MissingExtraError as exc:
+        _fail(str(exc))
+    except (ConnectionError, RuntimeError, OSError) as exc:
+        _fail(f"{robot.value}: {exc}")
+    if log_file is not None:
+        atomic_write_json(log_file, summary)
+    brief = {k: summary[k] for k in ("link", "steps", "rate_hz", "stop_reason", "stop_sent", "interventions")}
+    brief["by_reason"] = {k: v for k, v in summary["by_reason"].items() if v}
+    typer.echo(json.dumps(brief, indent=2))
+
+
+def replay_cmd(
+    bag: Path = typer.Argument(..., help="ROS 1 .bag, ROS 2 bag directory, .mcap or .db3."),
+    dds: bool = typer.Option(False, "--dds", help="Publish as ROS 2 DDS samples (rt/<topic>)."),
+    rate: float = typer.Option(1.0, "--rate", help="Playback speed factor."),
+    drop: float = typer.Option(0.0, "--drop", help="Fraction of messages to drop at random."),
+    interface: str | None = typer.Option(None, "--interface", help="DDS network interface (lo: loopback)."),
+    domain_id: int = typer.Option(
+        int(os.environ.get("ROS_DOMAIN_ID", "0")), "--domain-id", help="DDS domain (ROS_DOMAIN_ID)."
+    ),
+    topic: list[str] = typer.Option([], "--topic", help="Only these topics (repeatable)."),
+    keep_stamps: bool = typer.Option(False, "--keep-stamps", help="Publish header stamps as recorded."),
+    seed: int = typer.Option(0, "--seed"),
+) -> None:
+    """Publish a bag's messages at the recorded rate, so PANOS can be tried offline."""
+    from panos.data.bagio import BagError
+    from panos.runtime.extras import MissingExtraError
+    from panos.runtime.replay import replay
+
+    if not dds:
+        _fail("replay needs a transport: --dds (ROS 2 over DDS)")
+    try:
+        result = replay(
+            bag,
+            domain_id=domain_id,
+            interface=interface,
+            rate=rate,
+            drop=drop,
+            topics=topic or None,
+            keep_stamps=keep_stamps,
+            seed=seed,
+        )
+    except (BagError, ValueError, MissingExtraError) as exc:
+        _fail(str(exc))
+    except KeyboardInterrupt:
+        raise typer.Exit(0) from None
+    typer.echo(json.dumps(result, indent=2))
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``run`` and ``replay`` to the main app."""
+    app.command("run")(run_cmd)
+    app.command("replay")(replay_cmd)

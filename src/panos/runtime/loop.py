@@ -1,0 +1,215 @@
+"""The robot control loop shared by every adapter (``panos run --robot spot|ros2|go2``).
+
+A :class:`RobotLink` hides the transport (bosdyn gRPC, ROS 2 DDS, the Unitree SDK): it delivers the
+messages received since its last poll, in the shapes of the run's preset, and sends forward-speed
+commands. :func:`run_robot` then
+
+1. opens the link and waits (``startup_timeout_s``) until every topic the run's preset needs has
+   delivered a message and the proprio vector can be built; otherwise it refuses to start
+   (:class:`panos.runtime.controller.SensorMismatchError`, naming the missing topics) without having
+   sent a single command;
+2. runs the model controller at the control rate: poll → controller (regulator + safety guard: clamp,
+   slew, NaN and staleness fallback) → send, and hands every decision to the live view / recorder;
+3. on the end of ``duration_s``, SIGINT or SIGTERM sends the link's stop command, logs it and returns
+   the run's summary (interventions included) so the command exits 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from panos.runtime.controller import LiveObservation, ModelController, SensorMismatchError
+
+log = logging.getLogger("panos.run")
+
+_NS = 1_000_000_000
+
+
+class RobotLink(Protocol):
+    """A robot transport."""
+
+    name: str
+
+    def open(self) -> None:
+        """Connect (and, for Spot, authenticate, time-sync, take the lease)."""
+        ...
+
+    def poll(self) -> list[tuple[str, Any, int]]:
+        """Messages received since the previous call: (preset topic, message, receive time ns)."""
+        ...
+
+    def send(self, v_mps: float) -> None:
+        """Command forward speed ``v_mps`` (lateral and yaw 0)."""
+        ...
+
+    def stop(self) -> None:
+        """Command the robot to stand still."""
+        ...
+
+    def close(self) -> None:
+        """Release everything (Spot: return the lease)."""
+        ...
+
+
+class Viewer(Protocol):
+    """Where decisions go (:class:`panos.runtime.view.DecisionView`)."""
+
+    def record(self, controller: ModelController) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class StopFlag:
+    """Set by SIGINT/SIGTERM (or by the caller) to end the loop cleanly."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.signal: str | None = None
+
+    def __call__(self, signum: int, frame: object) -> None:
+        del frame
+        self.signal = signal.Signals(signum).name
+        self.event.set()
+
+
+def wait_for_sensors(
+    link: RobotLink,
+    controller: ModelController,
+    timeout_s: float,
+    stop: threading.Event,
+    clock: Callable[[], int] = time.time_ns,
+) -> None:
+    """Poll until the preset's topics have all delivered and the proprio vector builds.
+
+    The messages go straight into the controller's sensor view (no command is sent meanwhile).
+
+    Raises:
+        SensorMismatchError: after ``timeout_s`` without them (naming the missing topics).
+    """
+    seen: set[str] = set()
+    deadline = time.monotonic() + timeout_s
+    while True:
+        batch = link.poll()
+        for topic, msg, stamp in batch:
+            seen.add(topic)
+            controller.sensors.push(topic, msg, stamp)
+        try:
+            controller.check_sensors(clock(), seen)
+            return
+        except SensorMismatchError:
+            if time.monotonic() >= deadline or stop.is_set():
+                raise
+        time.sleep(0.02)
+
+
+def run_robot(
+    link: RobotLink,
+    controller: ModelController,
+    *,
+    duration_s: float | None = None,
+    control_hz: float = 50.0,
+    startup_timeout_s: float = 10.0,
+    view: Viewer | None = None,
+    stop: StopFlag | None = None,
+    install_signals: bool = True,
+) -> dict[str, Any]:
+    """Drive ``link`` with ``controller`` until ``duration_s``, SIGINT or SIGTERM.
+
+    Args:
+        link: the robot transport.
+        controller: the model controller (``async_encode=True`` on a robot).
+        duration_s: stop after this long (None: until a signal).
+        control_hz: control rate.
+        startup_timeout_s: how long to wait for the preset's topics before refusing.
+        view: live view / flight recorder.
+        stop: a stop flag (one is made, and bound to SIGINT/SIGTERM with ``install_signals``).
+        install_signals: bind SIGINT/SIGTERM to the stop flag (main thread only).
+
+    Returns:
+        The controller's summary plus ``steps``, ``duration_s``, ``rate_hz``, ``stop_reason``,
+        ``stop_sent``, ``link`` and ``send_errors``.
+
+    Raises:
+        SensorMismatchError: the live topics do not match the run's preset (nothing was sent).
+    """
+    flag = stop or StopFlag()
+    previous: dict[signal.Signals, Any] = {}
+    if install_signals and threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, flag)
+    controller.startup_check_s = None  # checked below, before the first command
+    period = 1.0 / control_hz
+    steps = 0
+    send_errors = 0
+    stop_reason = "duration"
+    stop_sent = False
+    opened = False
+    try:
+        link.open()
+        opened = True
+        controller.reset(None)
+        wait_for_sensors(link, controller, startup_timeout_s, flag.event)
+        log.info("%s: sensors match preset; regulating at %g Hz", link.name, control_hz)
+        t0 = time.monotonic()
+        end = math.inf if duration_s is None else t0 + duration_s
+        next_tick = t0
+        while not flag.event.is_set():
+            now = time.monotonic()
+            if now >= end:
+                break
+            msgs = link.poll()
+            v = controller.command(LiveObservation(now - t0, time.time_ns(), msgs))
+            try:
+                link.send(v)
+            except Exception as exc:  # a lost command: the robot's own timeout stops it
+                send_errors += 1
+                if send_errors == 1 or send_errors % 50 == 0:
+                    log.warning("%s: command failed (%d so far): %s", link.name, send_errors, exc)
+            steps += 1
+            if view is not None:
+                view.record(controller)
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                flag.event.wait(delay)
+            elif delay < -5 * period:
+                next_tick = time.monotonic()  # fell far behind: do not burst to catch up
+        if flag.signal:
+            stop_reason = flag.signal
+        elapsed = time.monotonic() - t0
+    except SensorMismatchError:
+        elapsed = 0.0
+        stop_reason = "refused"
+        raise
+    finally:
+        try:
+            if opened and stop_reason != "refused":
+                link.stop()
+                stop_sent = True
+                log.info("%s: stop command sent (%s)", link.name, stop_reason)
+        finally:
+            link.close()
+            controller.close()
+            if view is not None:
+                view.close()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    summary = controller.summary()
+    summary.update(
+        {
+            "link": link.name,
+            "steps": steps,
+            "duration_s": elapsed,
+            "rate_hz": steps / elapsed if elapsed > 0 else 0.0,
+            "stop_reason": stop_reason,
+            "stop_sent": stop_sent,
+            "send_errors": send_errors,
+        }
+    )
+    return summary
