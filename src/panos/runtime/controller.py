@@ -231,10 +231,17 @@ class ModelController:
         self.last_image: np.ndarray | None = None
         """The frame behind the newest tokens (for the live view)."""
         self._seen: set[str] = set()
+        self._wanted = self._topic_set()
+        self._x = np.zeros((1, len(self._index)), dtype=np.float32)
         self._t_start: float | None = None
         self._stale_since: float | None = None
         self._warned = False
         self._checked = False
+
+    def _topic_set(self) -> set[str] | None:
+        """Topics the sensor view reads (None: unknown, every message is pushed)."""
+        topics = getattr(self.sensors, "topics", None)
+        return None if topics is None else set(topics)
 
     def _feature_index(self, names: Sequence[str]) -> np.ndarray:
         position = {n: i for i, n in enumerate(names)}
@@ -254,6 +261,7 @@ class ModelController:
         """Start a run: fresh sensor view, no tokens, regulator filters and command reset."""
         del course  # the model sees the terrain only through the camera
         self.sensors = self._sensors_factory()
+        self._wanted = self._topic_set()
         self._tokens = None
         self._last_frame_ns = None
         self.last_prediction = (math.nan, math.nan)
@@ -286,9 +294,12 @@ class ModelController:
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
         seen = self._seen
+        wanted = self._wanted
+        push = self.sensors.push
         for topic, msg, stamp in obs.messages:
-            seen.add(topic)
-            self.sensors.push(topic, msg, stamp)
+            if wanted is None or topic in wanted:  # the simulator's IMUs etc. never reach the extractors
+                seen.add(topic)
+                push(topic, msg, stamp)
         now = int(obs.stamp_ns)
         t_s = float(obs.t_s)
         if self._t_start is None:
@@ -310,9 +321,10 @@ class ModelController:
         if self._tokens is not None:
             image_age = (now - self._tokens[0]) / _NS
         if self._tokens is not None and proprio is not None:
-            x = np.asarray(proprio, dtype=np.float32)[self._index]
+            x = self._x
+            np.take(np.asarray(proprio, dtype=np.float32), self._index, out=x[0])  # no per-step allocation
             if np.isfinite(x).all():
-                s, c = self.head.predict(self._tokens[1][None], x[None])
+                s, c = self.head.predict(self._tokens[1][None], x)
                 speed, conf = float(np.asarray(s).reshape(-1)[0]), float(np.asarray(c).reshape(-1)[0])
             else:
                 speed = math.nan  # NaN inputs: the guard's NaN path, logged as such

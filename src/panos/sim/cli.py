@@ -100,6 +100,8 @@ def run_cmd(
     camera: bool | None = typer.Option(
         None, "--camera/--no-camera", help="Default: as the controller needs."
     ),
+    record: Path | None = typer.Option(None, "--record", help="Write every decision to FILE.mcap."),
+    view: bool = typer.Option(False, "--view", help="Serve the live view (Foxglove, ws://127.0.0.1:8765)."),
 ) -> None:
     """Walk a course under a speed controller and score it."""
     from panos.sim.controllers import parse_controller
@@ -109,7 +111,20 @@ def run_cmd(
         ctrl = parse_controller(controller)
     except (ValueError, RuntimeError, FileNotFoundError) as exc:
         raise typer.BadParameter(str(exc), param_hint="--controller") from exc
-    metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
+    from panos.runtime.controller import SensorMismatchError
+    from panos.runtime.extras import MissingExtraError
+
+    try:
+        if record is not None or view:  # the live view / flight recorder (panos.runtime.view)
+            from panos.runtime.view import DecisionView, RecordedController
+
+            ctrl = RecordedController(ctrl, DecisionView(record, live=view))  # type: ignore[assignment]
+        metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
+    except (SensorMismatchError, MissingExtraError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    finally:
+        getattr(ctrl, "close", lambda: None)()
     keys = (
         "fell",
         "fall_reason",
