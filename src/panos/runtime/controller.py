@@ -17,6 +17,7 @@ Per control call:
 from __future__ import annotations
 
 import math
+import os
 import sys
 import threading
 from collections.abc import Callable, Sequence
@@ -123,6 +124,18 @@ class LiveObservation:
     """Progress along a course; unknown on a robot (only privileged sim controllers read it)."""
 
 
+class _Decode:
+    """A camera message to turn into the dataset's image (decode, resize, JPEG round trip) later."""
+
+    def __init__(self, msg: Any, size: int) -> None:
+        self.msg, self.size = msg, size
+
+    def __call__(self) -> np.ndarray:
+        from panos.data.images import decode_jpeg, frame_to_jpeg
+
+        return decode_jpeg(frame_to_jpeg(self.msg, self.size))
+
+
 class TokenWorker:
     """Encodes the newest frame on a background thread; older pending frames are dropped.
 
@@ -133,15 +146,17 @@ class TokenWorker:
     def __init__(self, encoder: Encoder) -> None:
         self._encoder = encoder
         self._cv = threading.Condition()
-        self._pending: tuple[int, np.ndarray] | None = None
+        self._pending: tuple[int, np.ndarray | _Decode] | None = None
+        self.last_image: np.ndarray | None = None
+        """The newest frame the worker decoded itself."""
         self._done: tuple[int, np.ndarray] | None = None
         self._stop = False
         self.errors = 0
         self._thread = threading.Thread(target=self._loop, name="panos-token-worker", daemon=True)
         self._thread.start()
 
-    def submit(self, stamp_ns: int, image: np.ndarray) -> None:
-        """Queue ``image`` (replacing any frame not yet started)."""
+    def submit(self, stamp_ns: int, image: np.ndarray | _Decode) -> None:
+        """Queue ``image`` (or a frame to decode first), replacing any frame not yet started."""
         with self._cv:
             self._pending = (stamp_ns, image)
             self._cv.notify()
@@ -162,6 +177,9 @@ class TokenWorker:
                 stamp, image = self._pending
                 self._pending = None
             try:
+                if isinstance(image, _Decode):
+                    image = image()
+                    self.last_image = image
                 tokens = self._encoder.encode_images(image)[0]
             except Exception:  # a failed frame leaves the old tokens to age out (guard falls back)
                 self.errors += 1
@@ -276,7 +294,29 @@ class ModelController:
         if self.async_encode and self._worker is None:
             self._worker = TokenWorker(self.encoder)
 
+    def _raw_frame(self, now_ns: int) -> tuple[int, Any] | None:
+        """Newest undecoded camera message at or before ``now_ns`` within the camera's tolerance
+        (``OnlineSensors`` only; None when the view keeps no raw frames)."""
+        frames = getattr(self.sensors, "_frames", None)
+        spec = getattr(self.sensors, "camera_spec", None)
+        if frames is None or spec is None:
+            return None
+        for stamp, msg in reversed(frames):
+            if stamp <= now_ns:
+                return (stamp, msg) if now_ns - stamp <= spec.tolerance_s * _NS else None
+        return None
+
     def _update_tokens(self, now_ns: int) -> None:
+        if self._worker is not None and hasattr(self.sensors, "_frames"):
+            # Robot: even the JPEG decode and resize happen on the worker thread.
+            raw = self._raw_frame(now_ns)
+            if raw is None or raw[0] == self._last_frame_ns:
+                return
+            self._last_frame_ns = raw[0]
+            self.frames_encoded += 1
+            size = int(getattr(self.sensors, "image_size", 224))
+            self._worker.submit(raw[0], _Decode(raw[1], size))
+            return
         image, age = self.sensors.image(now_ns)
         if image is None or not math.isfinite(age):
             return
@@ -314,6 +354,8 @@ class ModelController:
         self._update_tokens(now)
         if self._worker is not None:
             self._tokens = self._worker.latest()
+            if self._worker.last_image is not None:
+                self.last_image = self._worker.last_image
         proprio, proprio_age = self.sensors.proprio(now)
         speed: float | None = None
         conf: float | None = None
@@ -494,8 +536,12 @@ def _auto_onnx_head(run_dir: Path, onnx_path: str | Path | None) -> Head | None:
         if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
             from panos.train.export import export_onnx
 
-            if not export_onnx(run_dir, path) <= 1e-4:
+            # A per-process name: parallel evaluation workers may export the same run at once.
+            mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
+            if not export_onnx(run_dir, mine) <= 1e-4:
+                mine.unlink(missing_ok=True)
                 return None
+            os.replace(mine, path)
         return OnnxHead(path)
     except Exception:  # no onnx exporter or a read-only run: the torch head does the same work
         return None

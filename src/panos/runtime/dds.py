@@ -29,6 +29,9 @@ import numpy as np
 
 from panos.runtime.extras import require
 
+#: Configured DDS domains of this process, by id (kept alive while the process runs).
+_DOMAINS: dict[int, Any] = {}
+
 #: Sample as the runtime receives it: (ROS topic, message, receive time ns).
 Received = tuple[str, Any, int]
 
@@ -196,7 +199,9 @@ class DdsNode:
 
         self.types = types or DdsTypes()
         config = loopback_config(interface)
-        self._domain = Domain(domain_id, config) if config else None
+        # Cyclone allows one configured Domain per id and process; later nodes share it.
+        if config and domain_id not in _DOMAINS:
+            _DOMAINS[domain_id] = Domain(domain_id, config)
         self.participant = DomainParticipant(domain_id)
         self._topics: dict[str, Any] = {}
         self._readers: list[Any] = []
@@ -204,6 +209,8 @@ class DdsNode:
         self._queue: deque[Received] = deque(maxlen=10_000)
         self._lock = threading.Lock()
         self.received: dict[str, int] = {}
+        self.arrived = threading.Event()
+        """Set whenever a sample of a ``trigger`` subscription arrives."""
 
     def _topic(self, ros_topic: str, msgtype: str) -> Any:
         from cyclonedds.topic import Topic
@@ -219,8 +226,10 @@ class DdsNode:
         msgtype: str,
         qos: Any | None = None,
         callback: Callable[[Received], None] | None = None,
+        trigger: bool = False,
     ) -> None:
-        """Queue every sample of ``ros_topic`` with its receive time (or hand it to ``callback``)."""
+        """Queue every sample of ``ros_topic`` with its receive time (or hand it to ``callback``);
+        ``trigger``: set :attr:`arrived` on each sample."""
         from cyclonedds.core import Listener
         from cyclonedds.sub import DataReader, InvalidSample
 
@@ -236,6 +245,8 @@ class DdsNode:
                     callback(item)
                 else:
                     self._queue.append(item)
+                if trigger:
+                    self.arrived.set()
 
         reader = DataReader(
             self.participant,

@@ -74,6 +74,7 @@ class Go2Link:
         self._queue: list[tuple[str, Any, int]] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._arrived = threading.Event()
         self._thread: threading.Thread | None = None
         self._subs: list[Any] = []
         self.sport: Any = None
@@ -84,6 +85,7 @@ class Go2Link:
             item = (topic, msg, time.time_ns())
             with self._lock:
                 self._queue.append(item)
+            self._arrived.set()
 
         return handler
 
@@ -131,6 +133,11 @@ class Go2Link:
         with self._lock:
             out, self._queue = self._queue, []
         return out
+
+    def wait_for_sample(self, timeout_s: float) -> bool:
+        """Clear, then wait up to ``timeout_s`` for the next state sample."""
+        self._arrived.clear()
+        return self._arrived.wait(timeout_s)
 
     def send(self, v_mps: float) -> None:
         """``SportClient.Move(v, 0, 0)`` (no reply awaited)."""

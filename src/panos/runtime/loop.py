@@ -29,6 +29,8 @@ from panos.runtime.controller import LiveObservation, ModelController, SensorMis
 log = logging.getLogger("panos.run")
 
 _NS = 1_000_000_000
+#: Sample-driven ticks (links with ``wait_for_sample``): earliest and latest next tick, in periods.
+_EARLIEST, _LATEST = 0.85, 1.05
 
 
 class RobotLink(Protocol):
@@ -55,6 +57,10 @@ class RobotLink(Protocol):
     def close(self) -> None:
         """Release everything (Spot: return the lease)."""
         ...
+
+
+# A link may also offer ``wait_for_sample(timeout_s) -> bool``: clear, then wait for the next
+# proprioceptive sample (DDS links). The loop then ticks on sample arrival (see run_robot).
 
 
 class Viewer(Protocol):
@@ -159,6 +165,7 @@ def run_robot(
         t0 = time.monotonic()
         end = math.inf if duration_s is None else t0 + duration_s
         next_tick = t0
+        waiter: Callable[[float], bool] | None = getattr(link, "wait_for_sample", None)
         while not flag.event.is_set():
             now = time.monotonic()
             if now >= end:
@@ -174,6 +181,15 @@ def run_robot(
             steps += 1
             if view is not None:
                 view.record(controller)
+            if waiter is not None:
+                # Sample-driven tick: not before 0.85 periods, then on the next sensor sample, at
+                # the latest after 1.05 periods, so a fresh sample goes out at once instead of
+                # waiting up to a period for a fixed tick, and the rate stays the control rate.
+                pause = now + _EARLIEST * period - time.monotonic()
+                if pause > 0:
+                    flag.event.wait(pause)
+                waiter(max(0.0, now + _LATEST * period - time.monotonic()))
+                continue
             next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:

@@ -76,7 +76,8 @@ class DdsLink:
 
         self.node = self._node_cls(self.domain_id, self.interface)
         for topic, msgtype in self.topics.items():
-            self.node.subscribe(topic, msgtype, sensor_qos())
+            camera = "Image" in msgtype
+            self.node.subscribe(topic, msgtype, sensor_qos(), trigger=not camera)
             if msgtype.endswith("/Image"):
                 alt = topic.rstrip("/") + "/compressed"
                 self._alias[alt] = topic
@@ -87,6 +88,11 @@ class DdsLink:
         """Samples received since the last poll (DDS samples have the rosbags field names)."""
         alias = self._alias
         return [(alias.get(t, t), m, s) for t, m, s in self.node.drain()]
+
+    def wait_for_sample(self, timeout_s: float) -> bool:
+        """Clear, then wait up to ``timeout_s`` for the next proprioceptive sample."""
+        self.node.arrived.clear()
+        return bool(self.node.arrived.wait(timeout_s))
 
     def send(self, v_mps: float) -> None:
         """Publish ``Twist(linear.x = v)``."""
