@@ -29,8 +29,8 @@ from panos.runtime.controller import LiveObservation, ModelController, SensorMis
 log = logging.getLogger("panos.run")
 
 _NS = 1_000_000_000
-#: Sample-driven ticks (links with ``wait_for_sample``): earliest and latest next tick, in periods.
-_EARLIEST, _LATEST = 0.85, 1.05
+#: Sample-driven ticks (links with ``wait_for_sample``): how early / late around the scheduled tick.
+_EARLY, _LATE = 0.15, 0.05
 
 
 class RobotLink(Protocol):
@@ -181,16 +181,19 @@ def run_robot(
             steps += 1
             if view is not None:
                 view.record(controller)
+            next_tick += period
             if waiter is not None:
-                # Sample-driven tick: not before 0.85 periods, then on the next sensor sample, at
-                # the latest after 1.05 periods, so a fresh sample goes out at once instead of
-                # waiting up to a period for a fixed tick, and the rate stays the control rate.
-                pause = now + _EARLIEST * period - time.monotonic()
+                # Sample-driven tick on a fixed schedule: from 0.15 periods before the tick, the
+                # next sensor sample triggers it (so a fresh sample goes out at once instead of
+                # waiting for the tick), at the latest 0.05 periods after; the schedule stays
+                # anchored, so the rate is the control rate even when a step runs late.
+                pause = next_tick - _EARLY * period - time.monotonic()
                 if pause > 0:
                     flag.event.wait(pause)
-                waiter(max(0.0, now + _LATEST * period - time.monotonic()))
+                waiter(max(0.0, next_tick + _LATE * period - time.monotonic()))
+                if time.monotonic() - next_tick > 5 * period:
+                    next_tick = time.monotonic()  # fell far behind: do not burst to catch up
                 continue
-            next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
                 flag.event.wait(delay)
