@@ -95,7 +95,9 @@ def test_sim_decisions_are_recorded_to_mcap(run_factory: Callable[[str], Path], 
     from panos.sim.runner import run_course
 
     path = tmp_path / "sim.mcap"
-    ctrl = RecordedController(make_model_controller(run_factory("sim")), DecisionView(path, live=False))
+    model = make_model_controller(run_factory("sim"))
+    model.encoder.payload_estimate_kg = 3.5  # type: ignore[attr-defined]  # a predictor that estimates it
+    ctrl = RecordedController(model, DecisionView(path, live=False))
     run_course("test", 0.0, ctrl, 0, max_time_s=1.5, plot=False)  # type: ignore[arg-type]
     ctrl.close()
     decisions, frames = [], 0
@@ -112,5 +114,5 @@ def test_sim_decisions_are_recorded_to_mcap(run_factory: Callable[[str], Path], 
     assert keys <= set(decisions[-1])
     late = decisions[-1]
     assert late["predicted_mps"] == pytest.approx(0.8, abs=0.1) and 0.3 <= late["sent_mps"] <= 1.2
-    assert np.isfinite(late["slip"])
+    assert np.isfinite(late["slip"]) and late["payload_kg"] == pytest.approx(3.5)
     assert decisions[0]["intervention"] == "image_stale"  # no frame encoded yet: fallback

@@ -53,7 +53,10 @@ def test_spot_over_grpc_tls(fake_spot: FakeSpot, run_factory: Callable[[str], Pa
     marks: dict[str, float] = {}
 
     def faults() -> None:
-        time.sleep(2.5)
+        deadline = time.monotonic() + 30
+        while not rec.commands and time.monotonic() < deadline:  # regulating from the first command on
+            time.sleep(0.01)
+        time.sleep(1.5)  # the ~0.8 m/s prediction needs ~0.5 s of slew from 0.3 m/s
         marks["state_off"] = time.time()
         rec.fail_state = True
         time.sleep(0.6)
@@ -67,7 +70,7 @@ def test_spot_over_grpc_tls(fake_spot: FakeSpot, run_factory: Callable[[str], Pa
         marks["image_on"] = time.time()
 
     threading.Thread(target=faults, daemon=True).start()
-    summary = run_robot(link, controller, duration_s=6.0, install_signals=False, startup_timeout_s=5.0)
+    summary = run_robot(link, controller, duration_s=5.0, install_signals=False, startup_timeout_s=10.0)
 
     assert rec.auth == 1 and rec.takes == 1 and rec.retains >= 3 and rec.returns == 1
     assert summary["stop_sent"] and summary["send_errors"] == 0

@@ -31,6 +31,8 @@ from panos.runtime.regulator import Regulator, RegulatorConfig
 from panos.runtime.safety import SafetyLimits
 
 _NS = 1_000_000_000
+#: Attribute names under which a predictor may expose its latest payload estimate (kg).
+_PAYLOAD_ATTRS = ("payload_estimate_kg", "payload_kg_estimate", "payload_estimate", "last_payload_kg")
 
 
 class SensorMismatchError(RuntimeError):
@@ -407,15 +409,19 @@ class ModelController:
         return math.nan if newest is None else float(newest[src[1]])
 
     def _payload(self) -> float | None:
-        value = getattr(self.head, "payload_estimate_kg", None)
-        if value is None:
-            value = getattr(self.encoder, "payload_estimate_kg", None)
-        if callable(value):
-            value = value()
-        try:
-            return None if value is None else float(value)
-        except (TypeError, ValueError):
-            return None
+        """The model's payload estimate (kg), when its predictor has one (optional attribute)."""
+        for owner in (self.head, self.encoder):
+            for name in _PAYLOAD_ATTRS:
+                value = getattr(owner, name, None)
+                if value is None:
+                    continue
+                try:
+                    value = value() if callable(value) else value
+                    number = float(np.asarray(value).reshape(-1)[-1])
+                except (TypeError, ValueError, IndexError):
+                    continue
+                return number if math.isfinite(number) else None
+        return None
 
     def _watch_staleness(self, t_s: float, intervention: str | None) -> None:
         """Report on the console when the sensors stay missing for longer than ``warn_after_s``."""
