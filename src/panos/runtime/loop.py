@@ -30,7 +30,7 @@ log = logging.getLogger("panos.run")
 
 _NS = 1_000_000_000
 #: Sample-driven ticks (links with ``wait_for_sample``): how early / late around the scheduled tick.
-_EARLY, _LATE = 0.15, 0.05
+_EARLY, _LATE = 0.5, 0.5
 
 
 class RobotLink(Protocol):
@@ -90,10 +90,13 @@ def wait_for_sensors(
     timeout_s: float,
     stop: threading.Event,
     clock: Callable[[], int] = time.time_ns,
-) -> None:
+) -> bool:
     """Poll until the preset's topics have all delivered and the proprio vector builds.
 
     The messages go straight into the controller's sensor view (no command is sent meanwhile).
+
+    Returns:
+        True when they did, False when ``stop`` was set first (a signal while waiting).
 
     Raises:
         SensorMismatchError: after ``timeout_s`` without them (naming the missing topics).
@@ -107,9 +110,11 @@ def wait_for_sensors(
             controller.sensors.push(topic, msg, stamp)
         try:
             controller.check_sensors(clock(), seen)
-            return
+            return True
         except SensorMismatchError:
-            if time.monotonic() >= deadline or stop.is_set():
+            if stop.is_set():
+                return False
+            if time.monotonic() >= deadline:
                 raise
         time.sleep(0.02)
 
@@ -160,8 +165,8 @@ def run_robot(
         link.open()
         opened = True
         controller.reset(None)
-        wait_for_sensors(link, controller, startup_timeout_s, flag.event)
-        log.info("%s: sensors match preset; regulating at %g Hz", link.name, control_hz)
+        if wait_for_sensors(link, controller, startup_timeout_s, flag.event):
+            log.info("%s: sensors match preset; regulating at %g Hz", link.name, control_hz)
         t0 = time.monotonic()
         end = math.inf if duration_s is None else t0 + duration_s
         next_tick = t0
@@ -183,14 +188,15 @@ def run_robot(
                 view.record(controller)
             next_tick += period
             if waiter is not None:
-                # Sample-driven tick on a fixed schedule: from 0.15 periods before the tick, the
-                # next sensor sample triggers it (so a fresh sample goes out at once instead of
-                # waiting for the tick), at the latest 0.05 periods after; the schedule stays
-                # anchored, so the rate is the control rate even when a step runs late.
+                # Sample-locked ticks: within half a period either side of the scheduled time, the
+                # next sensor sample triggers the tick and re-anchors the schedule to it, so a fresh
+                # sample goes out at once (not up to a period later) and the rate follows the
+                # sensors'; without samples the fixed schedule keeps the control rate.
                 pause = next_tick - _EARLY * period - time.monotonic()
                 if pause > 0:
                     flag.event.wait(pause)
-                waiter(max(0.0, next_tick + _LATE * period - time.monotonic()))
+                if waiter(max(0.0, next_tick + _LATE * period - time.monotonic())):
+                    next_tick = time.monotonic()
                 if time.monotonic() - next_tick > 5 * period:
                     next_tick = time.monotonic()  # fell far behind: do not burst to catch up
                 continue
