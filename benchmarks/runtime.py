@@ -161,6 +161,18 @@ def sim_speed(run: Path | None, head: str, seconds: float) -> dict[str, Any]:
 
     inner: Any = make_model_controller(run, head=head) if run is not None else ConstantController(0.8)
     ctrl = _Timed(inner)
+    encode_s = [0.0, 0]
+    if run is not None:  # time the backbone (frame → tokens, camera rate) apart from the rest
+        encode = inner.encoder.encode_images
+
+        def timed_encode(images: Any) -> Any:
+            t = time.thread_time()
+            out = encode(images)
+            encode_s[0] += time.thread_time() - t
+            encode_s[1] += 1
+            return out
+
+        inner.encoder.encode_images = timed_encode
     cpu0 = time.process_time()
     metrics = run_course("mixed", 0.0, ctrl, 0, camera=True, max_time_s=seconds, plot=False)
     cpu = time.process_time() - cpu0
@@ -171,6 +183,8 @@ def sim_speed(run: Path | None, head: str, seconds: float) -> dict[str, Any]:
         "real_time_factor": round(float(metrics["real_time_factor"]), 2),
         "cpu_real_time_factor": round(sim_s / cpu, 2),
         "controller_ms_per_step": round(1000 * ctrl.cpu_s / max(ctrl.steps, 1), 3),
+        "of_which_backbone_ms_per_step": round(1000 * encode_s[0] / max(ctrl.steps, 1), 3),
+        "backbone_ms_per_frame": round(1000 * encode_s[0] / encode_s[1], 3) if encode_s[1] else None,
     }
 
 
@@ -196,6 +210,7 @@ def main() -> None:
         )  # fmt: skip
     result: dict[str, Any] = {
         "machine": f"{os.cpu_count()} CPUs (shared with other jobs while measuring)",
+        "load_average_1_5_15": [round(x, 2) for x in os.getloadavg()],
         "run": str(run),
         "latency": {h: latency(run, bag, h, args.seconds, 90 + i) for i, h in enumerate(("auto", "torch"))},
         "sim": {
@@ -204,6 +219,13 @@ def main() -> None:
             "model_onnx_after": sim_speed(run, "auto", args.sim_seconds),
         },
         "targets": {"latency_p99_ms": 5.0, "sim_model_real_time_factor": 4.0},
+        "notes": (
+            "latency: p50/p99 of (cmd_vel write returned − receive time of the newest sample the step "
+            "consumed), ticks locked to sample arrival; step_*: poll → write (the loop's own work). "
+            "sim: *_real_time_factor is simulated/wall s (depends on the machine's load), "
+            "cpu_real_time_factor simulated s per CPU s of this process; controller_ms_per_step is the "
+            "controller's CPU per 50 Hz step, of which the backbone (camera rate) is listed apart."
+        ),
     }
     from panos.config import atomic_write_json
 
