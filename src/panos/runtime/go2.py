@@ -135,7 +135,7 @@ class Go2Link:
         return out
 
     def wait_for_sample(self, timeout_s: float) -> bool:
-        """Clear, then wait up to ``timeout_s`` for the next state sample."""
+        """Wait up to ``timeout_s`` for the next state sample (from now on)."""
         self._arrived.clear()
         return self._arrived.wait(timeout_s)
 

@@ -29,8 +29,9 @@ from panos.runtime.controller import LiveObservation, ModelController, SensorMis
 log = logging.getLogger("panos.run")
 
 _NS = 1_000_000_000
-#: Sample-driven ticks (links with ``wait_for_sample``): how early / late around the scheduled tick.
-_EARLY, _LATE = 0.5, 0.5
+#: Sample-locked ticks (links with ``wait_for_sample``): window around the scheduled tick and the
+#: least spacing of two ticks, in periods.
+_EARLY, _LATE, _MIN_SPACING, _SLIDE = 0.5, 0.5, 0.9, 0.25
 
 
 class RobotLink(Protocol):
@@ -59,8 +60,8 @@ class RobotLink(Protocol):
         ...
 
 
-# A link may also offer ``wait_for_sample(timeout_s) -> bool``: clear, then wait for the next
-# proprioceptive sample (DDS links). The loop then ticks on sample arrival (see run_robot).
+# A link may also offer ``wait_for_sample(timeout_s) -> bool``: wait for the next proprioceptive
+# sample to arrive (DDS links). The loop then ticks on sample arrival (see run_robot).
 
 
 class Viewer(Protocol):
@@ -171,6 +172,8 @@ def run_robot(
         end = math.inf if duration_s is None else t0 + duration_s
         next_tick = t0
         waiter: Callable[[float], bool] | None = getattr(link, "wait_for_sample", None)
+        camera = getattr(getattr(controller.sensors, "camera_spec", None), "topic", None)
+        camera_topic = camera if isinstance(camera, str) else ""
         while not flag.event.is_set():
             now = time.monotonic()
             if now >= end:
@@ -188,18 +191,24 @@ def run_robot(
                 view.record(controller)
             next_tick += period
             if waiter is not None:
-                # Sample-locked ticks: within half a period either side of the scheduled time, the
-                # next sensor sample triggers the tick and re-anchors the schedule to it, so a fresh
-                # sample goes out at once (not up to a period later) and the rate follows the
-                # sensors'; without samples the fixed schedule keeps the control rate.
-                pause = next_tick - _EARLY * period - time.monotonic()
+                # Sample-locked ticks: from half a period before the scheduled tick (but never
+                # sooner than 0.9 periods after this one: the guard's slew limit counts ticks) to
+                # half a period after it, the next sensor sample triggers the tick and re-anchors
+                # the schedule to it (while samples flow but miss the window, the schedule slides
+                # toward them by _SLIDE periods a step): a fresh sample goes out when it arrives,
+                # not up to a period later. Without samples the fixed schedule keeps the rate.
+                opens = max(next_tick - _EARLY * period, now + _MIN_SPACING * period)
+                pause = opens - time.monotonic()
                 if pause > 0:
                     flag.event.wait(pause)
                 if waiter(max(0.0, next_tick + _LATE * period - time.monotonic())):
                     next_tick = time.monotonic()
+                elif any(topic != camera_topic for topic, _, _ in msgs):
+                    next_tick += _SLIDE * period  # samples flow out of the window: slide toward them
                 if time.monotonic() - next_tick > 5 * period:
                     next_tick = time.monotonic()  # fell far behind: do not burst to catch up
                 continue
+            next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
                 flag.event.wait(delay)

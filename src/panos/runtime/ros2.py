@@ -90,7 +90,7 @@ class DdsLink:
         return [(alias.get(t, t), m, s) for t, m, s in self.node.drain()]
 
     def wait_for_sample(self, timeout_s: float) -> bool:
-        """Clear, then wait up to ``timeout_s`` for the next proprioceptive sample."""
+        """Wait up to ``timeout_s`` for the next proprioceptive sample (from now on)."""
         self.node.arrived.clear()
         return bool(self.node.arrived.wait(timeout_s))
 
