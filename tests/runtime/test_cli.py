@@ -7,10 +7,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from tests.data.bagfactory import write_bag
 from typer.testing import CliRunner
 
 from panos.cli import app
-from tests.data.bagfactory import write_bag
 
 
 def _err(args: list[str]) -> str:
