@@ -92,8 +92,13 @@ def run_cmd(
         if record is not None or view:
             from panos.runtime.view import DecisionView
 
-            dview = DecisionView(record, live=view, port=view_port)
-            if dview.port is not None:
+            try:
+                dview = DecisionView(record, live=view, port=view_port)
+            except MissingExtraError as exc:
+                if record is not None:
+                    raise  # asked for a recording: refuse rather than drive without it
+                typer.echo(f"warning: no live view: {exc}", err=True)
+            if dview is not None and dview.port is not None:
                 typer.echo(f"live view: ws://127.0.0.1:{dview.port} (open it in Foxglove)", err=True)
         summary = run_robot(
             link, controller, duration_s=duration, control_hz=rate, startup_timeout_s=wait, view=dview

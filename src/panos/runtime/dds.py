@@ -153,6 +153,8 @@ class DdsTypes:
         sub = arg[0]
         if getattr(sub[0], "name", "") == "NAME":
             return [self.to_dds(v, sub[1]) for v in value]
+        if kind_name == "SEQUENCE" and sub[1][0] in ("uint8", "byte", "char"):
+            return np.asarray(value, dtype=np.uint8).tobytes()  # image data: bytes serialise fastest
         return np.asarray(value).tolist()
 
 
