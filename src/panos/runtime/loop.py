@@ -145,7 +145,7 @@ def run_robot(
 
     Returns:
         The controller's summary plus ``steps``, ``duration_s``, ``rate_hz``, ``stop_reason``,
-        ``stop_sent``, ``link`` and ``send_errors``.
+        ``stop_sent``, ``link``, ``send_errors`` and ``step_errors``.
 
     Raises:
         SensorMismatchError: the live topics do not match the run's preset (nothing was sent).
@@ -159,6 +159,7 @@ def run_robot(
     period = 1.0 / control_hz
     steps = 0
     send_errors = 0
+    step_errors = 0
     stop_reason = "duration"
     stop_sent = False
     opened = False
@@ -179,7 +180,13 @@ def run_robot(
             if now >= end:
                 break
             msgs = link.poll()
-            v = controller.command(LiveObservation(now - t0, time.time_ns(), msgs))
+            try:
+                v = controller.command(LiveObservation(now - t0, time.time_ns(), msgs))
+            except Exception as exc:  # a malformed message must not stop the loop: guard fallback
+                step_errors += 1
+                if step_errors == 1 or step_errors % 50 == 0:
+                    log.warning("%s: control step failed (%d so far): %s", link.name, step_errors, exc)
+                v = controller.regulator.step(now - t0, None, None, None, None)
             try:
                 link.send(v)
             except Exception as exc:  # a lost command: the robot's own timeout stops it
@@ -208,7 +215,6 @@ def run_robot(
                 if time.monotonic() - next_tick > 5 * period:
                     next_tick = time.monotonic()  # fell far behind: do not burst to catch up
                 continue
-            next_tick += period
             delay = next_tick - time.monotonic()
             if delay > 0:
                 flag.event.wait(delay)
@@ -244,6 +250,7 @@ def run_robot(
             "stop_reason": stop_reason,
             "stop_sent": stop_sent,
             "send_errors": send_errors,
+            "step_errors": step_errors,
         }
     )
     return summary
