@@ -31,7 +31,7 @@ log = logging.getLogger("panos.run")
 _NS = 1_000_000_000
 #: Sample-locked ticks (links with ``wait_for_sample``): window around the scheduled tick and the
 #: least spacing of two ticks, in periods.
-_EARLY, _LATE, _MIN_SPACING, _SLIDE = 0.5, 0.5, 0.9, 0.25
+_EARLY, _LATE, _MIN_SPACING = 0.5, 0.5, 0.9
 
 
 class RobotLink(Protocol):
@@ -173,8 +173,6 @@ def run_robot(
         end = math.inf if duration_s is None else t0 + duration_s
         next_tick = t0
         waiter: Callable[[float], bool] | None = getattr(link, "wait_for_sample", None)
-        camera = getattr(getattr(controller.sensors, "camera_spec", None), "topic", None)
-        camera_topic = camera if isinstance(camera, str) else ""
         while not flag.event.is_set():
             now = time.monotonic()
             if now >= end:
@@ -198,20 +196,17 @@ def run_robot(
                 view.record(controller)
             next_tick += period
             if waiter is not None:
-                # Sample-locked ticks: from half a period before the scheduled tick (but never
-                # sooner than 0.9 periods after this one: the guard's slew limit counts ticks) to
-                # half a period after it, the next sensor sample triggers the tick and re-anchors
-                # the schedule to it (while samples flow but miss the window, the schedule slides
-                # toward them by _SLIDE periods a step): a fresh sample goes out when it arrives,
-                # not up to a period later. Without samples the fixed schedule keeps the rate.
+                # Sample-aligned ticks on a fixed schedule: within half a period either side of
+                # the scheduled tick (never sooner than 0.9 periods after this one: the guard's
+                # slew limit counts ticks), the next sensor sample triggers the tick at once. With
+                # sensors at the control rate every sample falls in a window, so a fresh sample goes
+                # out when it arrives instead of up to a period later; the schedule itself never
+                # moves, so the rate is the control rate whatever the sensors do.
                 opens = max(next_tick - _EARLY * period, now + _MIN_SPACING * period)
                 pause = opens - time.monotonic()
                 if pause > 0:
                     flag.event.wait(pause)
-                if waiter(max(0.0, next_tick + _LATE * period - time.monotonic())):
-                    next_tick = time.monotonic()
-                elif any(topic != camera_topic for topic, _, _ in msgs):
-                    next_tick += _SLIDE * period  # samples flow out of the window: slide toward them
+                waiter(max(0.0, next_tick + _LATE * period - time.monotonic()))
                 if time.monotonic() - next_tick > 5 * period:
                     next_tick = time.monotonic()  # fell far behind: do not burst to catch up
                 continue
