@@ -81,11 +81,14 @@ class Go2Link:
         self.video: Any = None
 
     def _push(self, topic: str) -> Any:
+        trigger = topic == self.lowstate_topic
+
         def handler(msg: Any) -> None:
             item = (topic, msg, time.time_ns())
             with self._lock:
                 self._queue.append(item)
-            self._arrived.set()
+            if trigger:  # the lowstate (joints) paces the ticks
+                self._arrived.set()
 
         return handler
 
@@ -130,13 +133,13 @@ class Go2Link:
 
     def poll(self) -> list[tuple[str, Any, int]]:
         """State samples and frames received since the last poll."""
+        self._arrived.clear()  # the next lowstate from now on triggers the next tick
         with self._lock:
             out, self._queue = self._queue, []
         return out
 
     def wait_for_sample(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for the next state sample (from now on)."""
-        self._arrived.clear()
+        """Wait up to ``timeout_s`` until a lowstate sample arrived since the last poll."""
         return self._arrived.wait(timeout_s)
 
     def send(self, v_mps: float) -> None:

@@ -60,8 +60,8 @@ class RobotLink(Protocol):
         ...
 
 
-# A link may also offer ``wait_for_sample(timeout_s) -> bool``: wait for the next proprioceptive
-# sample to arrive (DDS links). The loop then ticks on sample arrival (see run_robot).
+# A link may also offer ``wait_for_sample(timeout_s) -> bool``: wait until a joints sample arrived
+# since the last poll (DDS links). The loop then ticks on sample arrival (see run_robot).
 
 
 class Viewer(Protocol):
@@ -198,10 +198,10 @@ def run_robot(
             if waiter is not None:
                 # Sample-aligned ticks on a fixed schedule: within half a period either side of
                 # the scheduled tick (never sooner than 0.9 periods after this one: the guard's
-                # slew limit counts ticks), the next sensor sample triggers the tick at once. With
-                # sensors at the control rate every sample falls in a window, so a fresh sample goes
-                # out when it arrives instead of up to a period later; the schedule itself never
-                # moves, so the rate is the control rate whatever the sensors do.
+                # slew limit counts ticks), a joints sample that arrived since the poll triggers
+                # the tick at once. With sensors at the control rate the ticks settle onto the
+                # samples (2 ms a step), so a fresh sample goes out when it arrives instead of up
+                # to a period later; the schedule never moves, so the rate is the control rate.
                 opens = max(next_tick - _EARLY * period, now + _MIN_SPACING * period)
                 pause = opens - time.monotonic()
                 if pause > 0:

@@ -48,6 +48,7 @@ class DdsLink:
         cmd_topic: where the ``Twist`` goes.
         domain_id: ``ROS_DOMAIN_ID``.
         interface: network interface (``lo``: loopback only).
+        trigger_topic: the topic whose samples pace the ticks (default: the JointState/LowState one).
     """
 
     name = "ros2-dds"
@@ -58,10 +59,15 @@ class DdsLink:
         cmd_topic: str = "cmd_vel",
         domain_id: int = 0,
         interface: str | None = None,
+        trigger_topic: str | None = None,
     ) -> None:
         from panos.runtime.dds import DdsNode
 
         self.topics = dict(topics)
+        #: The joints topic (the proprioceptive stream every preset has) paces the ticks.
+        self.trigger_topic = trigger_topic or next(
+            (t for t, m in self.topics.items() if m.endswith(("JointState", "LowState"))), ""
+        )
         self.cmd_topic = "/" + cmd_topic.lstrip("/")
         self.domain_id = domain_id
         self.interface = interface
@@ -76,8 +82,7 @@ class DdsLink:
 
         self.node = self._node_cls(self.domain_id, self.interface)
         for topic, msgtype in self.topics.items():
-            camera = "Image" in msgtype
-            self.node.subscribe(topic, msgtype, sensor_qos(), trigger=not camera)
+            self.node.subscribe(topic, msgtype, sensor_qos(), trigger=topic == self.trigger_topic)
             if msgtype.endswith("/Image"):
                 alt = topic.rstrip("/") + "/compressed"
                 self._alias[alt] = topic
@@ -87,11 +92,11 @@ class DdsLink:
     def poll(self) -> list[tuple[str, Any, int]]:
         """Samples received since the last poll (DDS samples have the rosbags field names)."""
         alias = self._alias
+        self.node.arrived.clear()  # the next joints sample from now on triggers the next tick
         return [(alias.get(t, t), m, s) for t, m, s in self.node.drain()]
 
     def wait_for_sample(self, timeout_s: float) -> bool:
-        """Wait up to ``timeout_s`` for the next proprioceptive sample (from now on)."""
-        self.node.arrived.clear()
+        """Wait up to ``timeout_s`` until a joints sample arrived since the last poll."""
         return bool(self.node.arrived.wait(timeout_s))
 
     def send(self, v_mps: float) -> None:
