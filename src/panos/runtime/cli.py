@@ -66,7 +66,10 @@ def run_cmd(
     if log_file is not None and log_file.is_dir():
         _fail(f"--log {log_file}: is a directory, give a file name")
     try:
-        controller = make_model_controller(run_dir, caution=caution, head=head, async_encode=True)
+        # The guard's slew limit and the filters count control periods: give them this rate's.
+        controller = make_model_controller(
+            run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
+        )
     except (FileNotFoundError, ValueError) as exc:
         _fail(f"{run_dir}: {exc}")
     link: Any
