@@ -304,7 +304,7 @@ OTHER_HELPERS_CASES: tuple[tuple[Case, str], ...] = (
 )
 
 #: Areas whose fixes have not landed on this branch yet (their cases are skipped, not dropped).
-PENDING_OWNERS: frozenset[str] = frozenset({"robot"})
+PENDING_OWNERS: frozenset[str] = frozenset()
 
 runner = CliRunner()
 

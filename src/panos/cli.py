@@ -130,10 +130,11 @@ def _command_modules() -> tuple[ModuleType, ...]:
     from panos.eval import cli as eval_cli
     from panos.features import cli as features_cli
     from panos.metrics import cli as metrics_cli
+    from panos.runtime import cli as runtime_cli
     from panos.sim import cli as sim_cli
     from panos.train import cli as train_cli
 
-    return (data_cli, features_cli, train_cli, sim_cli, metrics_cli, eval_cli)
+    return (data_cli, features_cli, train_cli, sim_cli, metrics_cli, eval_cli, runtime_cli)
 
 
 def _register_all() -> None:

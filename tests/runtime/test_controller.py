@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from panos.runtime.controller import LiveObservation, ModelController, regulator_config
+from panos.runtime.controller import LiveObservation, ModelController, SensorMismatchError, regulator_config
 from panos.runtime.regulator import Regulator, RegulatorConfig
 
 NS = 1_000_000_000
@@ -131,8 +131,9 @@ def test_nan_head_output_is_guarded() -> None:
 
 def test_missing_feature_is_refused() -> None:
     model = FakeModel()
-    with pytest.raises(ValueError, match="proprio feature"):
+    with pytest.raises(SensorMismatchError, match="proprio feature") as refused:
         ModelController(model, model, ["a", "zzz"], FakeSensors, Regulator())
+    assert refused.value.missing == ["zzz"]
 
 
 def test_async_worker_encodes_off_the_control_path() -> None:

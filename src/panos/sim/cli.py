@@ -255,6 +255,8 @@ def run_cmd(
     camera: bool | None = typer.Option(
         None, "--camera/--no-camera", help="Default: as the controller needs."
     ),
+    record: Path | None = typer.Option(None, "--record", help="Write every decision to FILE.mcap."),
+    view: bool = typer.Option(False, "--view", help="Serve the live view (Foxglove, ws://127.0.0.1:8765)."),
 ) -> None:
     """Walk a course under a speed controller and score it."""
     check_out_dir(out)  # before the simulation: its results must have somewhere to go
@@ -268,10 +270,15 @@ def run_cmd(
         from panos.train.cli import check_run_dir
 
         check_run_dir(Path(controller.removeprefix("model:")))
+    from panos.runtime.controller import SensorMismatchError
+
     try:
         ctrl = parse_controller(controller)
     except PanosError:
         raise
+    except SensorMismatchError as exc:  # a model for another robot: a refusal, not a usage error
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
     except Exception as exc:
         if controller.startswith("model:"):
             from panos.train.cli import run_file_error
@@ -284,7 +291,19 @@ def run_cmd(
         raise UsageError(
             str(exc), "--controller", "give constant:V, schedule:V1,V2,... or model:RUN_DIR"
         ) from exc
-    metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
+    from panos.runtime.extras import MissingExtraError
+
+    try:
+        if record is not None or view:  # the live view / flight recorder (panos.runtime.view)
+            from panos.runtime.view import DecisionView, RecordedController
+
+            ctrl = RecordedController(ctrl, DecisionView(record, live=view))  # type: ignore[assignment]
+        metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
+    except (SensorMismatchError, MissingExtraError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(1) from None
+    finally:
+        getattr(ctrl, "close", lambda: None)()
     keys = (
         "fell",
         "fall_reason",
