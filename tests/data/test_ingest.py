@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import bisect
 import math
 from pathlib import Path
 
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 
 from panos.data.ingest import ingest
+from panos.data.online import DEFAULT_WINDOW_S, MAX_WINDOW_S, MIN_WINDOW_S
 from panos.data.presets import get_preset, with_overrides
 from panos.data.store import Dataset
 
@@ -46,10 +46,19 @@ def test_every_frame_aligned_to_the_latest_samples(
     stamps = a["stamp_ns"]
     assert list(stamps) == truth.camera_stamps_ns[: len(stamps)]
 
-    # joint 0 position is the stamp (s) of the sample used: the latest at or before the frame
+    # joint 0 position is the stamp (s) of the sample: the proprio vector is the mean of the
+    # samples over the frame interval before the frame (never a later sample)
     j0 = names.index(next(n for n in names if n.startswith("joint_pos/")))
-    joints = truth.joint_stamps_ns
-    expected = [(joints[bisect.bisect_right(joints, s) - 1] - T0_NS) / 1e9 for s in stamps]
+    joints = np.asarray(truth.joint_stamps_ns)
+    frames = truth.camera_stamps_ns
+    expected = []
+    for s in stamps:
+        k = frames.index(int(s))
+        w = frames[k] - frames[k - 1] if k > 0 else int(DEFAULT_WINDOW_S * 1e9)
+        w = min(max(w, int(MIN_WINDOW_S * 1e9)), int(MAX_WINDOW_S * 1e9))
+        inside = joints[(joints > s - w) & (joints <= s)]
+        used = inside if len(inside) else joints[joints <= s][-1:]
+        expected.append(float(np.mean((used - T0_NS) / 1e9)))
     np.testing.assert_allclose(a["proprio"][:, j0], expected, atol=1e-5)
     assert np.all(np.asarray(expected) <= (stamps - T0_NS) / 1e9 + 1e-9)  # never a later sample
 

@@ -9,6 +9,14 @@ so a dataset row and the runtime's view of the same messages are identical by co
 
 No value is ever interpolated or held across a clock jump: a stream whose stamps jump relative to the
 clock it arrives on loses its history and counts as missing until new samples come.
+
+Proprioception is averaged over the frame interval (:func:`window_mean`): the proprio vector at
+``now`` is the mean of each stream's samples in ``(now − w, now]``, ``w`` the interval between the
+two newest camera frames at or before ``now`` (clipped to [:data:`MIN_WINDOW_S`,
+:data:`MAX_WINDOW_S`]; :data:`DEFAULT_WINDOW_S` before two frames were seen). A single joint-state
+sample carries the gait phase (a stance leg's torque is several times a swing leg's); a head that
+reads it feeds the phase back into the command. Ingest (``row``) and the runtime (``proprio``) go
+through the same code, so training rows and run-time inputs are averaged identically.
 """
 
 from __future__ import annotations
@@ -25,6 +33,27 @@ from panos.data.images import decode_jpeg, frame_to_jpeg
 from panos.data.presets import Preset, StreamSpec, get_preset
 
 _NS = 1_000_000_000
+#: Averaging window before the camera's frame interval is known (a 10 Hz camera), s.
+DEFAULT_WINDOW_S = 0.1
+#: Bounds of the averaging window: a frame burst or a gap never shrinks it to one sample or
+#: stretches it over a stale stretch.
+MIN_WINDOW_S = 0.02
+MAX_WINDOW_S = 0.25
+
+
+def window_mean(samples: list[np.ndarray]) -> np.ndarray:
+    """Mean of a stream's samples (NaN-aware per entry; an all-NaN entry stays NaN).
+
+    The one averaging rule of the proprio vector, used by ingest and at run time alike.
+    """
+    if len(samples) == 1:
+        return np.asarray(samples[0], np.float64)
+    stacked = np.stack(samples).astype(np.float64)
+    finite = np.isfinite(stacked)
+    count = finite.sum(axis=0)
+    total = np.where(finite, stacked, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
 class StreamBuffer:
@@ -117,14 +146,19 @@ class OnlineSensors:
     Args:
         preset: a :class:`Preset` or the name of one.
         image_size: side of the returned images; the preset's by default.
+        proprio_window_s: averaging window of the proprio vector; None (default): the camera's
+            frame interval (module docstring); 0: the newest sample only (no averaging).
 
     Attributes:
         feature_names: names of the proprio vector's entries, in order.
         feature_units: their units.
     """
 
-    def __init__(self, preset: Preset | str, image_size: int | None = None) -> None:
+    def __init__(
+        self, preset: Preset | str, image_size: int | None = None, proprio_window_s: float | None = None
+    ) -> None:
         self.preset = get_preset(preset) if isinstance(preset, str) else preset
+        self.proprio_window_s = proprio_window_s
         self.image_size = image_size or self.preset.image_size
         history_ns = int(self.preset.history_s * _NS)
         self.streams: dict[str, _Stream] = {}
@@ -215,20 +249,50 @@ class OnlineSensors:
             return f"stale:{s.name}"
         return got
 
+    def window_ns(self, now_ns: int) -> int:
+        """Length of the proprio averaging window at ``now_ns`` (see the module docstring)."""
+        if self.proprio_window_s is not None:
+            return int(self.proprio_window_s * _NS)
+        newest: int | None = None
+        for stamp, _ in reversed(self._frames):
+            if stamp > now_ns:
+                continue
+            if newest is None:
+                newest = stamp
+            elif stamp < newest:
+                return int(min(max(newest - stamp, MIN_WINDOW_S * _NS), MAX_WINDOW_S * _NS))
+        return int(DEFAULT_WINDOW_S * _NS)
+
+    def _averaged(self, s: _Stream, got: tuple[int, np.ndarray], now_ns: int, window_ns: int) -> np.ndarray:
+        """The stream's full extractor vector averaged over ``(now − window, now]``."""
+        if window_ns <= 0:
+            return got[1]
+        samples = s.buffer.window(now_ns - window_ns, now_ns)
+        return window_mean(samples) if samples else got[1]
+
     def _proprio(self, now_ns: int) -> tuple[np.ndarray | None, float, str | None]:
+        vector, age, reason, _ = self._proprio_and_slip(now_ns)
+        return vector, age, reason
+
+    def _proprio_and_slip(self, now_ns: int) -> tuple[np.ndarray | None, float, str | None, float]:
         parts: list[np.ndarray] = []
         age = 0.0
+        slip = math.nan
+        window = self.window_ns(now_ns)
         for s in self._proprio_streams:
             got = self._lookup(s, now_ns)
             if isinstance(got, str):
                 if s.spec.required:
-                    return None, math.inf, got
+                    return None, math.inf, got, math.nan
                 parts.append(np.full(len(s.proprio_idx), np.nan))
                 continue
             age = max(age, (now_ns - got[0]) / _NS)
-            parts.append(got[1][s.proprio_idx])
+            values = self._averaged(s, got, now_ns, window)
+            parts.append(values[s.proprio_idx])
+            if self._slip_src is not None and self._slip_src[0] is s:
+                slip = float(values[self._slip_src[1]])
         vector = np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
-        return vector, age, None
+        return vector, age, None, slip
 
     def proprio(self, now_ns: int) -> tuple[np.ndarray | None, float]:
         """The proprio vector at ``now_ns`` and the age (s) of its oldest part.
@@ -253,7 +317,7 @@ class OnlineSensors:
 
     def row(self, t_ns: int) -> FrameRow | str:
         """All aligned values at frame stamp ``t_ns``, or the reason the frame must be dropped."""
-        vector, _, reason = self._proprio(t_ns)
+        vector, _, reason, slip_mean = self._proprio_and_slip(t_ns)
         if vector is None:
             return reason or "missing:proprio"
         if self._odometry is None:
@@ -267,8 +331,9 @@ class OnlineSensors:
             cmd = self._lookup(self._command, t_ns)
             if not isinstance(cmd, str):
                 v_command = float(cmd[1][0])
-        slip = math.nan
-        if self._slip_src is not None:
+        slip = slip_mean
+        if self._slip_src is not None and not math.isfinite(slip):
+            # the slip stream is stale but not required: its newest value, as before averaging
             got = self._slip_src[0].buffer.at_or_before(t_ns)
             if got is not None:
                 slip = float(got[1][self._slip_src[1]])
