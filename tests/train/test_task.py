@@ -43,7 +43,14 @@ def runs(
             # The synthetic world defines its safe speed at this fall probability; the learner is
             # asked to recover that definition, so it uses the same budget. Its rows are independent
             # draws (no passes), ~80 per terrain x payload cell in training: 48 neighbours stay in one.
-            loss={"loss": "default", "fall_risk_budget": SAFE_FALL_PROBABILITY, "neighbours": 48},
+            # Its falls are per row, not per metre, so the per-2-s risk-curve targets are the ones
+            # that match it (the hazard targets are tested on a per-metre world in tests/model).
+            loss={
+                "loss": "default",
+                "targets": "risk-curve",
+                "fall_risk_budget": SAFE_FALL_PROBABILITY,
+                "neighbours": 48,
+            },
         )
         out[variant] = train(config, [task_dataset], tmp_path_factory.mktemp(variant), progress=False)
     return out

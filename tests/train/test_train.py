@@ -128,8 +128,13 @@ def test_cli_train_predict_export(small_dataset: Path, tmp_path: Path, make_conf
     result = runner.invoke(_app(), ["predict", str(run), str(small_dataset), "--json"])
     assert result.exit_code == 0, result.output
     records = json.loads(result.stdout)
-    assert len(records) == 240 and set(records[0]) == {"index", "bag", "stamp_ns", "speed", "confidence"}
+    keys = {"index", "bag", "stamp_ns", "speed", "confidence", "payload_kg"}
+    assert len(records) == 240 and set(records[0]) == keys
     assert all(r["speed"] >= 0 and 0 <= r["confidence"] <= 1 for r in records)
+    # payload_kg: the 1-s estimate of the linear estimator fitted on the 0 and 4 kg training bags
+    truth = {r["bag"]: 0.0 if r["bag"].endswith("-0kg") else 4.0 for r in records}
+    error = np.mean([abs(r["payload_kg"] - truth[r["bag"]]) for r in records])
+    assert error < 0.8
     result = runner.invoke(_app(), ["export", str(run), "--onnx", str(tmp_path / "head.onnx")])
     assert result.exit_code == 0, result.output
     assert "max abs difference" in result.stdout

@@ -36,6 +36,10 @@ class PanosConfig(_HeadConfig):
     """What the velocity MLP reads. ``context`` is the paper's literal ``MLP(c_t)``: proprio then
     acts only through the softmax over visual tokens, a bottleneck that cannot say "same terrain,
     heavier load, slower". ``context+proprio`` (default) also feeds ``F_proprio`` to the MLP."""
+    payload_input: bool = True
+    """The velocity MLP also reads the explicit payload estimate (:mod:`panos.model.payload`,
+    1-s means of leg efforts, positions and speeds, linear so that it extrapolates), when the
+    training data let one be fitted (at least two tagged payloads)."""
 
 
 class ExteroOnlyConfig(_HeadConfig):

@@ -46,6 +46,10 @@ class DefaultLossConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     loss: Literal["default"] = "default"
+    targets: Literal["hazard", "risk-curve"] = "hazard"
+    """Where the per-sequence safe speed comes from: the fall hazard per metre of the context,
+    speed and payload (:mod:`panos.model.hazard`, ``TrainConfig.hazard``), or the earlier per-2-s
+    risk curves of the 512-neighbour contexts (:mod:`panos.model.targets`)."""
     label: Literal["command", "odometry"] = "command"
     """Speed space of the safe-speed targets: the operator's command where the bag records it
     (what the regulator outputs), or odometry's ``v_applied`` (see ``command_space_speed``)."""

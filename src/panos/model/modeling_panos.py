@@ -15,7 +15,13 @@ class PanosModel(SpeedModel):
     def __init__(self, config: PanosConfig, dims: ModelDims) -> None:
         extra = dims.proprio_dim if config.head_input == "context+proprio" else 0
         super().__init__(
-            dims, dims.proprio_dim, extra, config.attention_dim, config.mlp_hidden, config.mlp_layers
+            dims,
+            dims.proprio_dim,
+            extra,
+            config.attention_dim,
+            config.mlp_hidden,
+            config.mlp_layers,
+            use_payload=config.payload_input,
         )
         self.config = config
         self.proprio_encoder = ProprioEncoder(dims.proprio_dim)

@@ -16,6 +16,7 @@ from safetensors.torch import load_file
 from panos.features.backbones import Backbone, BackboneConfig, backbone_from_config
 from panos.model.base import InferenceHead, ModelDims, SpeedModel
 from panos.model.factory import make_model
+from panos.model.payload import PayloadTracker
 from panos.model.spec import FittedData, ModelSpec
 
 CONFIG_FILE = "config.json"
@@ -35,7 +36,9 @@ def load_spec(run_dir: str | Path) -> tuple[ModelSpec, FittedData]:
 
 def build_model(spec: ModelSpec, data: FittedData) -> SpeedModel:
     """An untrained head of the run's variant and input sizes."""
-    dims = ModelDims(data.n_tokens, data.token_dim, len(data.proprio_features))
+    dims = ModelDims(
+        data.n_tokens, data.token_dim, len(data.proprio_features), payload=data.payload_estimator is not None
+    )
     return make_model(spec.variant, dims)
 
 
@@ -65,6 +68,8 @@ class SpeedPredictor:
         self.spec = spec
         self.data = data
         self._backbone: Backbone | None = None
+        self.payload_estimate_kg: float | None = None
+        """The payload estimate (kg) behind the latest :meth:`predict` call (its batch mean)."""
 
     @classmethod
     def from_run(cls, run_dir: str | Path, device: str = "cpu") -> SpeedPredictor:
@@ -104,12 +109,26 @@ class SpeedPredictor:
         batch = images[None] if images.ndim == 3 else images
         return self._backbone.encode(batch)
 
-    def predict(self, tokens: np.ndarray, proprio: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @property
+    def has_payload_estimator(self) -> bool:
+        """A payload estimator was fitted with the head."""
+        return self.data.payload_estimator is not None
+
+    def payload_tracker(self) -> PayloadTracker | None:
+        """A fresh run-time payload window (None when the run has no estimator)."""
+        est = self.data.payload_estimator
+        return None if est is None else PayloadTracker(est)
+
+    def predict(
+        self, tokens: np.ndarray, proprio: np.ndarray, payload_kg: np.ndarray | float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Speed (B,) in m/s (≥ 0) and confidence (B,) in [0, 1].
 
         Args:
             tokens: (B, n_v, d_v) or (n_v, d_v), any float dtype.
             proprio: (B, d_P) or (d_P,), raw, ordered as :attr:`proprio_features`.
+            payload_kg: the windowed payload estimate (:meth:`payload_tracker`), scalar or (B,);
+                None: the per-frame estimate from ``proprio``.
         """
         t = torch.as_tensor(np.asarray(tokens), device=self.device)
         p = torch.as_tensor(np.asarray(proprio, dtype=np.float32), device=self.device)
@@ -117,6 +136,13 @@ class SpeedPredictor:
             t = t.unsqueeze(0)
         if p.ndim == 1:
             p = p.unsqueeze(0)
+        m: torch.Tensor | None = None
+        if payload_kg is not None and self.has_payload_estimator:
+            m = torch.as_tensor(np.asarray(payload_kg, np.float32), device=self.device).reshape(-1)
+            m = m.expand(p.shape[0]) if m.numel() == 1 else m
         with torch.inference_mode():
-            speed, confidence = self.head(t.float(), p)
+            speed, confidence = self.head(t.float(), p, m)
+            if self.has_payload_estimator:
+                used = m if m is not None else self.head.model.estimate_payload(p)
+                self.payload_estimate_kg = float(used.float().mean())
         return speed.cpu().numpy(), confidence.cpu().numpy()

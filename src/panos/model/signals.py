@@ -15,10 +15,11 @@ the same risk.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 #: Weight of each sensed signal in the risk. Slip leads (it ranks terrain × speed best); tracking
 #: error and effort_std carry the payload, which slip gets backwards.
@@ -265,3 +266,67 @@ def fall_auc(score: np.ndarray, time_to_fall_s: np.ndarray, horizon_s: float = 2
     ttf = np.asarray(time_to_fall_s, np.float64)
     keep = ~np.isnan(ttf) & np.isfinite(score)
     return roc_auc(score[keep], fell_within(ttf, horizon_s)[keep])
+
+
+class NearMissThresholds(BaseModel):
+    """Where each sensed signal marks a near miss (fitted on the training split)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    slip: float = math.inf
+    """Mean foot slip speed above which the row is a slip burst, m/s."""
+    tracking: float = math.inf
+    """Positive tracking error above which the legs did not deliver the command (a stumble), m/s."""
+    effort: float = math.inf
+    """Threshold on the effort-spread residual (what payload and speed do not explain)."""
+    effort_coef: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """``effort_std ≈ c0 + c1·payload + c2·speed`` on the training rows; the residual is the signal."""
+    quantile: float = 0.98
+
+
+def _effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef: list[float]) -> np.ndarray:
+    n = len(arrays["slip"])
+    effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
+    speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
+    m = np.nan_to_num(np.asarray(payload, np.float64), nan=0.0)
+    return np.asarray(effort - (coef[0] + coef[1] * m + coef[2] * speed))
+
+
+def fit_near_miss_thresholds(
+    arrays: Mapping[str, np.ndarray], payload: np.ndarray, quantile: float = 0.98
+) -> NearMissThresholds:
+    """Per-signal ``quantile`` thresholds; the effort spread is first regressed on payload and speed,
+    because a load raises it on easy ground as much as rough ground does (DESIGN §6)."""
+    n = len(arrays["slip"])
+    effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
+    speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
+    m = np.nan_to_num(np.asarray(payload, np.float64), nan=0.0)
+    ok = np.isfinite(effort)
+    coef = [0.0, 0.0, 0.0]
+    if ok.sum() > 3:
+        x = np.stack([np.ones(int(ok.sum())), m[ok], speed[ok]], axis=1)
+        coef = [float(c) for c in np.linalg.lstsq(x, effort[ok], rcond=None)[0]]
+
+    def q(values: np.ndarray) -> float:
+        finite = np.asarray(values, np.float64)
+        finite = finite[np.isfinite(finite)]
+        return float(np.quantile(finite, quantile)) if finite.size else math.inf
+
+    return NearMissThresholds(
+        slip=q(arrays["slip"]),
+        tracking=q(tracking_error(arrays)),
+        effort=q(_effort_residual(arrays, payload, coef)),
+        effort_coef=coef,
+        quantile=quantile,
+    )
+
+
+def near_miss_events(
+    arrays: Mapping[str, np.ndarray], payload: np.ndarray, thresholds: NearMissThresholds
+) -> np.ndarray:
+    """0/1 (N,): a slip burst, a stumble (tracking error) or an unexplained effort spread."""
+    with np.errstate(invalid="ignore"):
+        slip = np.asarray(arrays["slip"], np.float64) > thresholds.slip
+        track = tracking_error(arrays) > thresholds.tracking
+        effort = _effort_residual(arrays, payload, thresholds.effort_coef) > thresholds.effort
+    return np.asarray(slip | track | effort, np.float64)

@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from panos.features.backbones import BackboneConfig
 from panos.model.configuration import PanosConfig, VariantConfig
+from panos.model.payload import PayloadEstimator
 from panos.model.signals import RiskScales
 
 
@@ -37,6 +38,8 @@ class FittedData(BaseModel):
     """Distinct payload tags of the training bags."""
     risk_scales: RiskScales = Field(default_factory=RiskScales)
     """Normalisation of :func:`panos.model.signals.stability_risk`, fitted on the training split."""
+    payload_estimator: PayloadEstimator | None = None
+    """Linear payload estimator fitted on the training bags' tags (None: fewer than two payloads)."""
     datasets: list[str] = Field(default_factory=list)
     train_bags: list[str] = Field(default_factory=list)
     val_bags: list[str] = Field(default_factory=list)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import typer
@@ -29,6 +30,7 @@ def build_config(
     backbone: str | None,
     model_path: str | None,
     device: str | None,
+    hazard_labels: str | None = None,
 ) -> TrainConfig:
     """A :class:`TrainConfig` from an optional file, with command-line overrides on top."""
     config = load_config(TrainConfig, config_file) if config_file else TrainConfig()
@@ -43,6 +45,13 @@ def build_config(
                 update["loss"] = PaperLossConfig()
             case _:
                 raise typer.BadParameter(f"unknown loss {loss!r}; choose default or paper")
+    if hazard_labels is not None:
+        if hazard_labels not in ("falls+near-miss", "near-miss", "falls"):
+            raise typer.BadParameter(
+                f"unknown hazard labels {hazard_labels!r}; choose falls+near-miss (alias falls) or near-miss"
+            )
+        labels = "falls+near-miss" if hazard_labels == "falls" else hazard_labels
+        update["hazard"] = config.hazard.model_copy(update={"labels": labels})
     if epochs is not None:
         update["epochs"] = epochs
     if device is not None:
@@ -65,19 +74,26 @@ def train_command(
     model_path: str | None = typer.Option(None, "--model-path", help="dinov2 weights directory or hub name."),
     device: str | None = typer.Option(None, "--device", help="cpu | cuda"),
     resume: bool = typer.Option(False, "--resume", help="Continue from the last checkpoint in --out."),
+    hazard_labels: str | None = typer.Option(
+        None,
+        "--hazard-labels",
+        help="falls+near-miss (default) | near-miss: fit the fall hazard with the recorded falls withheld.",
+    ),
 ) -> None:
     """Train a speed head; writes config.json, model.safetensors, metrics, curves and report.json."""
     from panos.train.loop import train
 
     console = Console(stderr=True)
     try:
-        cfg = build_config(config, variant, loss, epochs, backbone, model_path, device)
+        cfg = build_config(config, variant, loss, epochs, backbone, model_path, device, hazard_labels)
         result = train(cfg, datasets, out, resume=resume)
     except (ValueError, DatasetError, OSError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from exc
     report = result.report
     final = report.get("final", {})
+    hazard = report.get("hazard")
+    modes: dict[str, Any] = hazard.get("modes", {}) if isinstance(hazard, dict) else {}
     console.print(f"trained {cfg.variant.variant}/{cfg.loss.loss} → {out}")
     console.print(
         json.dumps(
@@ -85,6 +101,11 @@ def train_command(
                 "final": final,
                 "sequences": report.get("sequences"),
                 "risk_auc_vs_falls": report.get("risk_auc_vs_falls"),
+                "payload_mae_kg": report.get("payload_mae_kg"),
+                "hazard": {
+                    mode: {k: r.get(k) for k in ("brier", "auc", "val_target_mean_mps")}
+                    for mode, r in modes.items()
+                },
             },
             indent=1,
         )
@@ -115,15 +136,18 @@ def predict_command(
     except (SchemaMismatchError, DatasetError, ValueError, OSError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         raise typer.Exit(2) from exc
-    arrays = data.arrays(["bag", "stamp_ns", "proprio"])
+    arrays = data.arrays(["bag", "segment", "stamp_ns", "proprio"])
     speed = np.full(len(data), np.nan)
     confidence = np.full(len(data), np.nan)
     finite = np.isfinite(arrays["proprio"]).all(axis=1)
+    payload = _payload_estimates(predictor, arrays, finite)
     for lo in range(0, len(data), batch_size):
         rows = np.arange(lo, min(lo + batch_size, len(data)))
         rows = rows[finite[rows]]  # a NaN input gets no prediction rather than a made-up one
         if len(rows):
-            speed[rows], confidence[rows] = predictor.predict(tokens[rows], arrays["proprio"][rows])
+            speed[rows], confidence[rows] = predictor.predict(
+                tokens[rows], arrays["proprio"][rows], None if payload is None else payload[rows]
+            )
     records = [
         {
             "index": i,
@@ -131,6 +155,9 @@ def predict_command(
             "stamp_ns": int(arrays["stamp_ns"][i]),
             "speed": None if not np.isfinite(speed[i]) else round(float(speed[i]), 5),
             "confidence": None if not np.isfinite(confidence[i]) else round(float(confidence[i]), 5),
+            "payload_kg": None
+            if payload is None or not np.isfinite(payload[i])
+            else round(float(payload[i]), 4),
         }
         for i in range(len(data))
     ]
@@ -143,6 +170,28 @@ def predict_command(
             str(r["index"]), str(r["bag"]), str(r["stamp_ns"]), f"{r['speed']}", f"{r['confidence']}"
         )
     Console().print(table)
+
+
+def _payload_estimates(
+    predictor: SpeedPredictor, arrays: dict[str, np.ndarray], finite: np.ndarray
+) -> np.ndarray | None:
+    """The 1-s payload estimate of each row (the window training used), NaN where proprio is not finite."""
+    from panos.model.payload import window_features
+
+    est = predictor.data.payload_estimator
+    if est is None:
+        return None
+    out = np.full(len(finite), np.nan)
+    rows = np.flatnonzero(finite)
+    if len(rows):
+        group = np.asarray(
+            [f"{b}#{s}" for b, s in zip(arrays["bag"][rows], arrays["segment"][rows], strict=True)]
+        )
+        mean_p, mean_abs = window_features(
+            arrays["proprio"][rows], arrays["stamp_ns"][rows], group, est.window_s
+        )
+        out[rows] = est.estimate(mean_p, mean_abs)
+    return out
 
 
 def export_command(

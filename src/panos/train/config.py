@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pydantic import ConfigDict, Field
 
+from panos.model.hazard import HazardConfig
 from panos.model.losses import DefaultLossConfig, LossConfig
 from panos.model.spec import ModelSpec
 
@@ -35,5 +36,9 @@ class TrainConfig(ModelSpec):
     """``cpu`` or ``cuda`` (with torchrun, each rank uses ``cuda:LOCAL_RANK``)."""
     horizon_s: float = Field(default=2.0, gt=0.0)
     """Sequences this close before a recorded fall count as falling (risk and AUC)."""
+    hazard: HazardConfig = Field(default_factory=HazardConfig)
+    """Fall hazard per metre (near misses + recorded falls) behind the safe-speed targets."""
+    payload_ridge: float = Field(default=1e-3, ge=0.0)
+    """Ridge penalty of the payload estimator (standardised features, relative to the row count)."""
     max_ram_tokens_gb: float = Field(default=8.0, ge=0.0)
     """Token caches up to this size are loaded into memory; larger ones are read from the memmap."""

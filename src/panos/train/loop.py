@@ -39,6 +39,13 @@ from panos.train.checkpoint import (
 )
 from panos.train.config import TrainConfig
 from panos.train.data import SequenceData, load_sequences, split_rows
+from panos.train.hazard_fit import (
+    PayloadHazard,
+    fit_payload_hazard,
+    hazard_report,
+    payload_report,
+    write_reliability_plot,
+)
 from panos.train.logging import CurveLog
 from panos.train.prepare import PreparedSplit, fit_norm_stats, prepare_splits
 
@@ -53,7 +60,7 @@ class TrainModule(nn.Module):
 
     def forward(self, batch: dict[str, torch.Tensor]) -> LossOutput:
         """The loss of one batch."""
-        out: SpeedOutput = self.model(batch["tokens"], batch["proprio"])
+        out: SpeedOutput = self.model(batch["tokens"], batch["proprio"], batch.get("payload_est"))
         result: LossOutput = self.loss(out, batch, self.model)
         return result
 
@@ -103,6 +110,7 @@ def _fitted_data(
     train_bags: list[str],
     val_bags: list[str],
     train_rows: np.ndarray,
+    payload_hazard: PayloadHazard | None = None,
 ) -> FittedData:
     payloads = data.arrays["payload_kg"][train_rows]
     sample = data.tokens.get(np.asarray([0]))
@@ -116,6 +124,7 @@ def _fitted_data(
         token_key=key,
         trained_payloads_kg=sorted({round(float(p), 3) for p in payloads if np.isfinite(p)}),
         risk_scales=fit_risk_scales({k: v[train_rows] for k, v in data.arrays.items()}, config.horizon_s),
+        payload_estimator=None if payload_hazard is None else payload_hazard.estimator,
         datasets=data.datasets,
         train_bags=train_bags,
         val_bags=val_bags,
@@ -149,7 +158,8 @@ def _predict_split(
         for lo in range(0, len(split), batch_size):
             local = np.arange(lo, min(lo + batch_size, len(split)))
             batch = split.batch(local, data.tokens, device)
-            speeds.append(model(batch["tokens"], batch["proprio"]).speed.clamp_min(0.0).cpu().numpy())
+            out = model(batch["tokens"], batch["proprio"], batch.get("payload_est"))
+            speeds.append(out.speed.clamp_min(0.0).cpu().numpy())
     model.train()
     return np.concatenate(speeds) if speeds else np.zeros(0)
 
@@ -212,15 +222,35 @@ def train(
     )
     if len(split.train) == 0:
         raise ValueError(f"no finite sequences to train on (excluded: {data.non_finite})")
-    fitted = _fitted_data(config, data, backbone.key, split.train_bags, split.val_bags, split.train)
+    payload_hazard = fit_payload_hazard(
+        data, split.train, config.hazard, ridge=config.payload_ridge, seed=config.seed
+    )
+    fitted = _fitted_data(
+        config, data, backbone.key, split.train_bags, split.val_bags, split.train, payload_hazard
+    )
     config = config.model_copy(update={"data": fitted})
     prepared = prepare_splits(
-        data, {"train": split.train, "val": split.val}, config.loss, fitted.risk_scales, config.horizon_s
+        data,
+        {"train": split.train, "val": split.val},
+        config.loss,
+        fitted.risk_scales,
+        config.horizon_s,
+        payload_hazard=payload_hazard,
     )
 
     torch.manual_seed(config.seed)
     model = build_model(config, fitted)
     model.set_normalisation(fit_norm_stats(data, split.train, fitted.risk_scales))
+    if payload_hazard.estimator is not None:
+        est = payload_hazard.estimator
+        train_est = payload_hazard.payload_est[split.train]
+        model.set_payload_estimator(
+            np.asarray(est.w_lin),
+            np.asarray(est.w_abs),
+            est.bias,
+            float(np.nanmean(train_est)),
+            float(np.nanstd(train_est)),
+        )
     if isinstance(model, PcaVisionModel):
         model.fit_pca(model.normalise_proprio(prepared["train"].columns["proprio"]).numpy())
     loss = make_loss(config.loss)
@@ -300,6 +330,23 @@ def train(
         log.plot(out / "curves.png")
         save_weights(out / WEIGHTS_FILE, model, {"variant": config.variant.variant, "loss": config.loss.loss})
         report = _report(config, data, split, log.rows, model, prepared, device)
+        report.update(payload_report(payload_hazard, data, split.val if len(split.val) else split.train))
+        hazard = hazard_report(
+            payload_hazard, data, split.val if len(split.val) else split.train, config.horizon_s
+        )
+        report["hazard"] = hazard
+        write_reliability_plot(hazard, out / "hazard_reliability.png")
+        if payload_hazard.models:
+            atomic_write_json(
+                out / "hazard.json",
+                {
+                    "kmeans": None if payload_hazard.kmeans is None else payload_hazard.kmeans.model_dump(),
+                    "thresholds": None
+                    if payload_hazard.thresholds is None
+                    else payload_hazard.thresholds.model_dump(),
+                    "models": {k: v.model_dump() for k, v in payload_hazard.models.items()},
+                },
+            )
         report["ddp"] = {"world_size": d.world, "identical_weights": ddp}
         atomic_write_json(out / "report.json", report)
     _barrier(d)

@@ -12,6 +12,7 @@ from panos.model.losses import DefaultLossConfig, PaperLossConfig
 from panos.model.signals import RiskScales, normalised_slip, stability_risk
 from panos.model.targets import context_embedding, safe_speed_targets
 from panos.train.data import SequenceData, TokenStore
+from panos.train.hazard_fit import PayloadHazard
 
 
 def fit_norm_stats(data: SequenceData, rows: np.ndarray, scales: RiskScales) -> NormStats:
@@ -84,25 +85,41 @@ def prepare_splits(
     loss: PaperLossConfig | DefaultLossConfig,
     scales: RiskScales,
     horizon_s: float,
+    payload_hazard: PayloadHazard | None = None,
 ) -> dict[str, PreparedSplit]:
     """Risk, confidence targets and (``default`` loss) safe-speed targets for each split.
 
-    The context embedding is fitted on all given rows together (it is unsupervised); safe-speed
-    neighbours are searched within each split, so validation targets never borrow training labels.
+    With ``targets: hazard`` (default) the targets are ``payload_hazard``'s (fitted on the training
+    bags, see :mod:`panos.train.hazard_fit`). With ``risk-curve``, the context embedding is fitted on
+    all given rows together (it is unsupervised) and safe-speed neighbours are searched within each
+    split, so validation targets never borrow training labels. ``payload_est`` (the 1-s payload
+    estimate a payload-aware head reads) is a column whenever an estimator was fitted.
     """
     arrays = data.arrays
     risk_all = stability_risk(arrays, scales, use_falls=True, horizon_s=horizon_s)
     slip_n = normalised_slip(arrays["slip"], scales.slip)
     all_rows = np.concatenate([r for r in splits.values()]) if splits else np.zeros(0, np.int64)
     context: np.ndarray | None = None
-    if isinstance(loss, DefaultLossConfig) and len(all_rows):
+    use_hazard = (
+        isinstance(loss, DefaultLossConfig)
+        and loss.targets == "hazard"
+        and payload_hazard is not None
+        and payload_hazard.target is not None
+    )
+    if isinstance(loss, DefaultLossConfig) and len(all_rows) and not use_hazard:
         context = context_embedding(data.tokens.pooled(all_rows), arrays["payload_kg"][all_rows], loss)
     out: dict[str, PreparedSplit] = {}
     offset = 0
     for name, rows in splits.items():
         risk = np.nan_to_num(risk_all[rows], nan=0.0)
         v = arrays["v_applied"][rows].astype(np.float64)
-        if isinstance(loss, DefaultLossConfig) and context is not None and len(rows):
+        if use_hazard and isinstance(loss, DefaultLossConfig) and payload_hazard is not None:
+            hazard_target = payload_hazard.target
+            assert hazard_target is not None
+            target = hazard_target[rows]
+            weight = np.maximum(1.0 - risk, loss.weight_floor)
+            confidence_target = 1.0 - risk
+        elif isinstance(loss, DefaultLossConfig) and context is not None and len(rows):
             held = command_space_speed(arrays, rows) if loss.label == "command" else v
             target, weight = safe_speed_targets(
                 context[offset : offset + len(rows)],
@@ -120,16 +137,16 @@ def prepare_splits(
         def f32(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
-        out[name] = PreparedSplit(
-            rows=rows,
-            columns={
-                "proprio": f32(arrays["proprio"][rows]),
-                "v_applied": f32(v),
-                "slip": f32(arrays["slip"][rows]),
-                "risk": f32(risk),
-                "target": f32(target),
-                "weight": f32(weight),
-                "confidence_target": f32(confidence_target),
-            },
-        )
+        columns = {
+            "proprio": f32(arrays["proprio"][rows]),
+            "v_applied": f32(v),
+            "slip": f32(arrays["slip"][rows]),
+            "risk": f32(risk),
+            "target": f32(target),
+            "weight": f32(weight),
+            "confidence_target": f32(confidence_target),
+        }
+        if payload_hazard is not None and payload_hazard.estimator is not None:
+            columns["payload_est"] = f32(np.nan_to_num(payload_hazard.payload_est[rows]))
+        out[name] = PreparedSplit(rows=rows, columns=columns)
     return out

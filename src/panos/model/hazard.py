@@ -1,0 +1,442 @@
+"""The fall hazard per metre travelled, by visual context, commanded speed and payload.
+
+What the safe-speed targets need is ``λ(context, v, m)``: the probability of a fall per metre
+walked on the terrain the camera sees, at commanded speed ``v`` with payload ``m``. It is fitted on
+what a robot's logs hold — pooled image tokens, commands, odometry, proprioception, the recorded
+falls and the payload — never on a simulator's terrain names or patch boundaries:
+
+* **Context** = k-means cluster of the pooled visual tokens (the same standardised PCA embedding as
+  :func:`panos.model.targets.context_embedding`, without the payload). Each cluster has its own
+  intercept and slopes, shrunk towards the pooled ones by a Gaussian prior (``shrinkage``), so a
+  cluster with little evidence borrows from the others.
+* **Near misses** carry the shape. A robot rarely falls, but it often nearly does: a row is a near
+  miss when one of the sensed signals of :mod:`panos.model.signals` — foot slip (slip bursts),
+  positive tracking error (stumbles: the legs did not deliver the command) or joint-effort spread
+  (with the part that the payload and speed explain regressed out, since a load raises it on easy
+  ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
+  Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
+* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m·m`` with ``γ1, s_v, s_m ≥
+  0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each fall spread
+  over the rows of the ``fall_window_s`` before it). λ is monotone non-decreasing in speed and
+  payload by construction.
+* **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
+  penalised likelihood) gives ``sd(log λ)``; the target uses the upper bound ``log λ + z·sd``.
+* **Falls withheld** (``labels: near-miss``, the usual case on a robot): the fall stage is not
+  fitted; ``γ1 = 1``, no direct terms, and ``γ0`` (log falls per near miss) comes from the config
+  prior with its sd, which widens the bound — that width is what training without falls costs.
+
+Safe speed of a (context, payload): the fastest commanded speed on a grid whose upper bound keeps a
+course of ``course_length_m`` within ``fall_budget``: ``λ_ucb ≤ fall_budget / course_length_m``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+_NS = 1_000_000_000
+
+
+class HazardConfig(BaseModel):
+    """Settings of the hazard model and of the safe-speed targets built from it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    labels: Literal["falls+near-miss", "near-miss"] = "falls+near-miss"
+    """What the hazard is fitted on: recorded falls and near misses, or near misses only (falls
+    withheld, as on a robot that rarely falls)."""
+    fall_budget: float = Field(default=0.02, gt=0.0, lt=1.0)
+    """Allowed probability of a fall over one course."""
+    course_length_m: float = Field(default=30.0, gt=0.0)
+    """Length of the course the budget is for; the per-metre budget is their ratio."""
+    clusters: int = Field(default=8, ge=1)
+    """k-means contexts of the pooled visual tokens."""
+    context_dims: int = Field(default=16, ge=1)
+    """Principal components of the pooled tokens the clusters are found in."""
+    shrinkage: float = Field(default=4.0, ge=0.0)
+    """Prior precision of each context's deviation from the pooled intercept and slopes."""
+    ucb_z: float = Field(default=1.645, ge=0.0)
+    """Upper credible bound ``log λ + z·sd`` used for the targets (1.645: one-sided 95 %)."""
+    fall_window_s: float = Field(default=1.0, gt=0.0)
+    """A recorded fall is attributed to the rows of this many seconds before it."""
+    near_miss_quantile: float = Field(default=0.98, gt=0.5, lt=1.0)
+    """A signal above this quantile of its training values marks a near miss."""
+    near_miss_log_ratio: float = -4.0
+    """Prior ``γ0`` = log(falls per near miss), used when falls are withheld (and reported beside
+    the fitted value when they are not)."""
+    near_miss_log_ratio_sd: float = Field(default=1.0, ge=0.0)
+    """Its standard deviation: the price of not knowing it."""
+    speed_step: float = Field(default=0.05, gt=0.0)
+    """Grid step of the safe-speed search, m/s."""
+    slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
+    """When even the slowest speed driven is over budget, the target is this fraction of it."""
+
+    @property
+    def budget_per_m(self) -> float:
+        """Fall probability per metre allowed by the course budget."""
+        return -math.log1p(-self.fall_budget) / self.course_length_m
+
+
+@dataclass
+class HazardInputs:
+    """Per-row inputs of the hazard fit (rows of one split, any order)."""
+
+    cluster: np.ndarray
+    """(N,) int context cluster."""
+    speed: np.ndarray
+    """(N,) commanded speed, m/s."""
+    payload: np.ndarray
+    """(N,) payload covariate, kg (the payload as the robot reads it)."""
+    exposure_m: np.ndarray
+    """(N,) metres walked during the row's interval."""
+    falls: np.ndarray
+    """(N,) share of a recorded fall attributed to the row (sums to the number of falls)."""
+    near_miss: np.ndarray
+    """(N,) 0/1 near-miss events."""
+
+
+class KMeans(BaseModel):
+    """k-means centroids in the context embedding (and the embedding's projection)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mean: list[float]
+    scale: list[float]
+    components: list[list[float]]
+    norm: float
+    centroids: list[list[float]]
+
+    def embed(self, pooled: np.ndarray) -> np.ndarray:
+        """(N, D) pooled tokens → (N, k) coordinates."""
+        x = (np.asarray(pooled, np.float64) - np.asarray(self.mean)) / np.asarray(self.scale)
+        return np.asarray((x @ np.asarray(self.components).T) / self.norm)
+
+    def assign(self, pooled: np.ndarray) -> np.ndarray:
+        """Nearest centroid of each row."""
+        z = self.embed(pooled)
+        c = np.asarray(self.centroids)
+        d = ((z[:, None, :] - c[None]) ** 2).sum(-1)
+        return np.asarray(d.argmin(axis=1))
+
+
+def fit_kmeans(pooled: np.ndarray, k: int, dims: int, seed: int = 0, iters: int = 50) -> KMeans:
+    """k-means++ then Lloyd on the standardised PCA of the pooled tokens."""
+    x = np.asarray(pooled, np.float64)
+    mean, scale = x.mean(axis=0), np.maximum(x.std(axis=0), 1e-6)
+    xs = (x - mean) / scale
+    _, s, vt = np.linalg.svd(xs, full_matrices=False)
+    q = min(dims, vt.shape[0])
+    norm = math.sqrt(max(float((s[:q] ** 2).sum()) / max(len(x), 1), 1e-12))
+    z = (xs @ vt[:q].T) / norm
+    rng = np.random.default_rng(seed)
+    k = max(1, min(k, len(z)))
+    centroids = [z[rng.integers(len(z))]]
+    for _ in range(1, k):
+        d = np.min(((z[:, None, :] - np.asarray(centroids)[None]) ** 2).sum(-1), axis=1)
+        total = d.sum()
+        pick = rng.integers(len(z)) if total <= 0 else rng.choice(len(z), p=d / total)
+        centroids.append(z[pick])
+    c = np.asarray(centroids)
+    for _ in range(iters):
+        label = ((z[:, None, :] - c[None]) ** 2).sum(-1).argmin(axis=1)
+        new = np.asarray([z[label == j].mean(axis=0) if (label == j).any() else c[j] for j in range(k)])
+        if np.allclose(new, c):
+            break
+        c = new
+    return KMeans(
+        mean=mean.tolist(),
+        scale=scale.tolist(),
+        components=vt[:q].tolist(),
+        norm=norm,
+        centroids=c.tolist(),
+    )
+
+
+class HazardModel(BaseModel):
+    """A fitted hazard model (JSON-ready; saved in the run's ``hazard.json``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    labels: str
+    clusters: int
+    near_a: list[float]
+    """Per-cluster near-miss intercept ``a_k``."""
+    near_b: list[float]
+    """Per-cluster near-miss speed slope ``b_k ≥ 0`` (per m/s, log scale)."""
+    near_c: list[float]
+    """Per-cluster near-miss payload slope ``c_k ≥ 0`` (per kg, log scale)."""
+    ell_mean: float
+    """``ℓ̄``: mean log near-miss rate of the training rows."""
+    gamma0: float
+    gamma1: float
+    delta: list[float]
+    slope_v: float
+    slope_m: float
+    cov: list[list[float]]
+    """Posterior covariance of (γ0, γ1, δ_1..K, s_v, s_m) in the Laplace approximation."""
+    falls_fitted: float
+    near_misses_fitted: float
+    exposure_m: float
+
+    def log_near(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """``log μ`` per metre."""
+        k = np.asarray(cluster, np.int64)
+        a, b, c = (np.asarray(x)[k] for x in (self.near_a, self.near_b, self.near_c))
+        return np.asarray(a + b * np.asarray(v, np.float64) + c * np.asarray(m, np.float64))
+
+    def _design(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """Gradient of ``log λ`` w.r.t. (γ0, γ1, δ, s_v, s_m) per row: (N, K + 4)."""
+        k = np.asarray(cluster, np.int64)
+        n = len(k)
+        g = np.zeros((n, self.clusters + 4))
+        g[:, 0] = 1.0
+        g[:, 1] = self.log_near(k, v, m) - self.ell_mean
+        g[np.arange(n), 2 + k] = 1.0
+        g[:, -2] = np.asarray(v, np.float64)
+        g[:, -1] = np.asarray(m, np.float64)
+        return g
+
+    def log_hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and sd of ``log λ`` (falls per metre), broadcast over the inputs."""
+        k, vv, mm = np.broadcast_arrays(
+            np.asarray(cluster), np.asarray(v, np.float64), np.asarray(m, np.float64)
+        )
+        k, vv, mm = k.ravel(), vv.ravel(), mm.ravel()
+        theta = np.asarray([self.gamma0, self.gamma1, *self.delta, self.slope_v, self.slope_m])
+        g = self._design(k, vv, mm)
+        mean = g @ theta
+        sd = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", g, np.asarray(self.cov), g), 0.0))
+        return mean, sd
+
+    def hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Falls per metre (``z > 0``: the upper credible bound ``exp(mean + z·sd)``)."""
+        mean, sd = self.log_hazard(cluster, v, m)
+        return np.asarray(np.exp(np.minimum(mean + z * sd, 20.0)))
+
+    def fall_probability(
+        self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray, distance_m: np.ndarray
+    ) -> np.ndarray:
+        """Probability of a fall within ``distance_m`` (posterior mean hazard)."""
+        lam = self.hazard(cluster, v, m)
+        return np.asarray(-np.expm1(-lam * np.asarray(distance_m, np.float64)))
+
+
+def _softplus(x: torch.Tensor) -> torch.Tensor:
+    return torch.nn.functional.softplus(x)
+
+
+def _inv_softplus(y: float) -> float:
+    return float(math.log(math.expm1(max(y, 1e-6))))
+
+
+def _lbfgs(params: list[torch.Tensor], closure_fn: object, steps: int = 200) -> None:
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = closure_fn()  # type: ignore[operator]
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+
+
+def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
+    """Fit the two stages (see the module docstring) on one split's rows."""
+    k_n = config.clusters
+    k = torch.as_tensor(np.asarray(data.cluster, np.int64))
+    v = torch.as_tensor(np.asarray(data.speed, np.float64))
+    m = torch.as_tensor(np.nan_to_num(np.asarray(data.payload, np.float64), nan=0.0))
+    d = torch.as_tensor(np.maximum(np.asarray(data.exposure_m, np.float64), 0.0))
+    z_near = torch.as_tensor(np.asarray(data.near_miss, np.float64))
+    y_fall = torch.as_tensor(np.asarray(data.falls, np.float64))
+    tiny = 1e-12
+    total_d = float(d.sum())
+    rate = (float(z_near.sum()) + 0.5) / max(total_d, 1e-6)
+
+    # Stage 1: near-miss rate, per-cluster intercepts and non-negative slopes, shrunk to pooled.
+    a0 = torch.tensor(math.log(rate), dtype=torch.float64, requires_grad=True)
+    b0 = torch.tensor(_inv_softplus(0.5), dtype=torch.float64, requires_grad=True)
+    c0 = torch.tensor(_inv_softplus(0.05), dtype=torch.float64, requires_grad=True)
+    da = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+    db = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+    dc = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+
+    def near_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc)
+
+    def near_nll() -> torch.Tensor:
+        a, b, c = near_terms()
+        log_mu = a[k] + b[k] * v + c[k] * m
+        nll = (torch.exp(log_mu) * d).sum() - (z_near * (log_mu + torch.log(d + tiny))).sum()
+        prior = 0.5 * config.shrinkage * ((da**2).sum() + (db**2).sum() + (dc**2).sum())
+        return (nll + prior) / max(len(v), 1)
+
+    _lbfgs([a0, b0, c0, da, db, dc], near_nll)
+    with torch.no_grad():
+        a, b, c = (t.detach().clone() for t in near_terms())
+        log_mu = a[k] + b[k] * v + c[k] * m
+        moving = d > 0
+        ell_mean = float((log_mu[moving] * d[moving]).sum() / d[moving].sum()) if bool(moving.any()) else 0.0
+        ell = log_mu - ell_mean
+
+    n_params = k_n + 4
+    falls_total = float(y_fall.sum())
+    if config.labels == "near-miss" or falls_total < 1.0:
+        # Falls withheld (or none recorded): the fall rate is the near-miss rate times the prior ratio.
+        theta = np.zeros(n_params)
+        theta[0] = ell_mean + config.near_miss_log_ratio
+        theta[1] = 1.0
+        cov = np.zeros((n_params, n_params))
+        cov[0, 0] = config.near_miss_log_ratio_sd**2
+        labels = "near-miss"
+    else:
+        # Stage 2: falls calibrate the near-miss rate (γ0, γ1 ≥ 0) plus shrunk per-cluster offsets and
+        # small non-negative direct speed/payload slopes.
+        g0 = torch.tensor(math.log(falls_total / max(total_d, 1e-6)), dtype=torch.float64, requires_grad=True)
+        g1r = torch.tensor(_inv_softplus(1.0), dtype=torch.float64, requires_grad=True)
+        dl = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+        svr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+        smr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+
+        def fall_nll_of(theta_t: torch.Tensor) -> torch.Tensor:
+            g0_, g1_, dl_, sv_, sm_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n], theta_t[-2], theta_t[-1]
+            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_ * m
+            nll = (torch.exp(log_lam) * d).sum() - (y_fall * (log_lam + torch.log(d + tiny))).sum()
+            # Priors: offsets shrunk like the near-miss deviations; γ1 near 1; direct slopes small.
+            prior = 0.5 * config.shrinkage * (dl_**2).sum() + 0.5 * (g1_ - 1.0) ** 2 + 0.5 * (sv_**2 + sm_**2)
+            return nll + prior
+
+        def stage2() -> torch.Tensor:
+            theta_t = torch.cat(
+                [g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)[None]]
+            )
+            return fall_nll_of(theta_t) / max(len(v), 1)
+
+        _lbfgs([g0, g1r, dl, svr, smr], stage2)
+        with torch.no_grad():
+            theta_t = torch.cat(
+                [g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)[None]]
+            ).detach()
+        hess = torch.autograd.functional.hessian(fall_nll_of, theta_t).numpy()
+        hess = 0.5 * (hess + hess.T) + 1e-6 * np.eye(n_params)
+        cov = np.linalg.pinv(hess)
+        theta = theta_t.numpy()
+        labels = "falls+near-miss"
+    return HazardModel(
+        labels=labels,
+        clusters=k_n,
+        near_a=a.tolist(),
+        near_b=b.tolist(),
+        near_c=c.tolist(),
+        ell_mean=ell_mean,
+        gamma0=float(theta[0]),
+        gamma1=float(theta[1]),
+        delta=[float(x) for x in theta[2 : 2 + k_n]],
+        slope_v=float(theta[-2]),
+        slope_m=float(theta[-1]),
+        cov=cov.tolist(),
+        falls_fitted=falls_total,
+        near_misses_fitted=float(z_near.sum()),
+        exposure_m=total_d,
+    )
+
+
+def safe_speeds(
+    model: HazardModel,
+    cluster: np.ndarray,
+    payload: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    config: HazardConfig,
+) -> np.ndarray:
+    """Fastest grid speed in ``[v_lo, v_hi]`` whose upper-bound hazard keeps the course budget.
+
+    Rows sharing (cluster, payload) are solved once. Below ``v_lo`` nothing was driven, so a context
+    over budget even there gets ``slow_factor · v_lo``.
+    """
+    k = np.asarray(cluster, np.int64)
+    m = np.round(np.nan_to_num(np.asarray(payload, np.float64), nan=0.0), 2)
+    grid = np.arange(v_lo, v_hi + 1e-9, config.speed_step)
+    if len(grid) == 0:
+        grid = np.asarray([v_lo])
+    out = np.empty(len(k))
+    pairs = np.unique(np.stack([k.astype(np.float64), m], axis=1), axis=0)
+    for kk, mm in pairs:
+        lam = model.hazard(np.full(len(grid), int(kk)), grid, np.full(len(grid), mm), z=config.ucb_z)
+        ok = lam <= config.budget_per_m
+        # Monotone in v by construction; the cumulative product guards against rounding.
+        ok = np.cumprod(ok).astype(bool)
+        speed = grid[ok].max() if ok.any() else config.slow_factor * v_lo
+        out[(k == int(kk)) & (m == mm)] = speed
+    return out
+
+
+def row_exposure(
+    stamp_ns: np.ndarray, group: np.ndarray, v_applied: np.ndarray, max_dt_s: float = 0.5
+) -> np.ndarray:
+    """Metres walked in each row's interval (to the next row of its group; the median dt for the last)."""
+    stamps = np.asarray(stamp_ns, np.int64)
+    keys = np.asarray([str(g) for g in group])
+    dt = np.zeros(len(stamps))
+    for key in np.unique(keys):
+        rows = np.flatnonzero(keys == key)
+        rows = rows[np.argsort(stamps[rows], kind="stable")]
+        gaps = np.diff(stamps[rows]) / _NS
+        fill = float(np.median(gaps)) if len(gaps) else 0.1
+        dt[rows] = np.minimum(np.append(gaps, fill), max_dt_s)
+    return np.maximum(np.nan_to_num(np.asarray(v_applied, np.float64), nan=0.0), 0.0) * dt
+
+
+def fall_shares(
+    time_to_fall_s: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float
+) -> np.ndarray:
+    """Each recorded fall spread evenly over its group's rows in the ``window_s`` before it."""
+    ttf = np.asarray(time_to_fall_s, np.float64)
+    stamps = np.asarray(stamp_ns, np.int64)
+    keys = np.asarray([str(g) for g in group])
+    out = np.zeros(len(ttf))
+    near = np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s)
+    if not near.any():
+        return out
+    fall_at = stamps + np.where(near, ttf, 0.0) * _NS
+    event = np.asarray([f"{keys[i]}@{round(fall_at[i] / 1e8)}" for i in range(len(ttf))])
+    for e in np.unique(event[near]):
+        rows = np.flatnonzero(near & (event == e))
+        out[rows] = 1.0 / len(rows)
+    return out
+
+
+def brier_score(prob: np.ndarray, label: np.ndarray) -> float:
+    """Mean squared error of probabilities against 0/1 outcomes."""
+    p = np.asarray(prob, np.float64)
+    y = np.asarray(label, np.float64)
+    return float(np.mean((p - y) ** 2)) if len(p) else float("nan")
+
+
+def reliability_table(prob: np.ndarray, label: np.ndarray, bins: int = 10) -> list[dict[str, float]]:
+    """Rows of equal count sorted by predicted probability: mean prediction vs observed frequency."""
+    p = np.asarray(prob, np.float64)
+    y = np.asarray(label, np.float64)
+    if len(p) == 0:
+        return []
+    order = np.argsort(p, kind="mergesort")
+    out = []
+    for part in np.array_split(order, min(bins, len(p))):
+        if len(part):
+            out.append(
+                {
+                    "p_lo": float(p[part].min()),
+                    "p_hi": float(p[part].max()),
+                    "predicted": float(p[part].mean()),
+                    "observed": float(y[part].mean()),
+                    "n": len(part),
+                    "falls": float(y[part].sum()),
+                }
+            )
+    return out

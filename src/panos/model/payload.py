@@ -1,0 +1,208 @@
+"""Payload as an explicit estimate: a ridge regression on 1-s means of the leg proprioception.
+
+DESIGN §6: on flat ground the mean |knee effort| rises ~0.4 N·m per kg, and a ridge regression on
+1-s means of |joint effort|, joint positions and speed put run means within 0.0–0.6 kg of the truth
+(0.95 kg off at an unseen 5 kg); effort alone, without speed, is far worse because speed changes
+effort as much as a few kg do. So the estimate is *linear* in
+
+    φ(P) = [ |joint_effort_j|, joint_pos_j, |joint_vel_j| ]       (|joint_vel| is the speed proxy)
+
+averaged over :data:`PAYLOAD_WINDOW_S`, with the weights fitted on the training bags' payload tags.
+Linear in the efforts, it extrapolates past the heaviest training payload instead of saturating.
+
+The estimate is a linear function of φ, so the 1-s mean of per-frame estimates equals the estimate of
+the 1-s mean of φ: training (:func:`trailing_mean` over the rows of a bag segment, which are the
+camera frames) and run time (:class:`PayloadTracker`, updated once per camera frame with the
+proprio vector ingest would have stored for it) average the same frames.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+#: Averaging window of the payload estimate, s (DESIGN §6: 1-s means).
+PAYLOAD_WINDOW_S = 1.0
+
+_NS = 1_000_000_000
+
+
+class PayloadEstimator(BaseModel):
+    """A fitted linear payload estimator, saved in the run's ``config.json``.
+
+    ``kg = bias + Σ_j w_lin[j]·mean(P_j) + Σ_j w_abs[j]·mean(|P_j|)`` over the proprio vector ``P``
+    (weights are zero outside the leg features).
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    w_lin: list[float]
+    """Weight of each proprio entry (joint positions), per kg."""
+    w_abs: list[float]
+    """Weight of each proprio entry's magnitude (joint efforts and velocities)."""
+    bias: float
+    window_s: float = PAYLOAD_WINDOW_S
+    ridge: float = 0.0
+    train_mae_kg: float | None = None
+    """Mean absolute error of the 1-s estimate on the rows it was fitted on."""
+
+    def estimate(self, mean_p: np.ndarray, mean_abs_p: np.ndarray) -> np.ndarray:
+        """kg (N,) from the window means of ``P`` and ``|P|`` (each (N, d_P) or (d_P,))."""
+        lin = np.nan_to_num(np.asarray(mean_p, np.float64), nan=0.0)
+        mag = np.nan_to_num(np.asarray(mean_abs_p, np.float64), nan=0.0)
+        return np.asarray(self.bias + lin @ np.asarray(self.w_lin) + mag @ np.asarray(self.w_abs))
+
+
+def feature_masks(proprio_features: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Bool masks over the proprio vector: entries used linearly, entries used by magnitude."""
+    names = list(proprio_features)
+    # Both naming styles: the presets' ``joint_pos/<joint>`` and ``<joint>.position`` (URDF-style).
+    lin = np.array([n.startswith("joint_pos/") or n.endswith("_joint.position") for n in names], bool)
+    mag = np.array(
+        [
+            n.startswith(("joint_effort/", "joint_vel/")) or n.endswith(("_joint.effort", "_joint.velocity"))
+            for n in names
+        ],
+        bool,
+    )
+    return lin, mag
+
+
+def trailing_mean(
+    values: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLOAD_WINDOW_S
+) -> np.ndarray:
+    """Mean of each row and the earlier rows of its group within ``window_s`` (``(t − w, t]``).
+
+    Args:
+        values: (N, F); NaN entries count as 0 (rows with NaN proprio are excluded from training).
+        stamp_ns: (N,) row stamps.
+        group: (N,) group label (bag/segment); rows of a group need not be contiguous.
+        window_s: window length.
+
+    Returns:
+        (N, F) float64.
+    """
+    x = np.nan_to_num(np.asarray(values, np.float64), nan=0.0)
+    stamps = np.asarray(stamp_ns, np.int64)
+    out = np.empty_like(x)
+    keys = np.asarray([str(g) for g in group])
+    window = int(window_s * _NS)
+    for key in np.unique(keys):
+        rows = np.flatnonzero(keys == key)
+        rows = rows[np.argsort(stamps[rows], kind="stable")]
+        t = stamps[rows]
+        csum = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x[rows], axis=0)])
+        start = np.searchsorted(t, t - window, side="right")
+        end = np.arange(1, len(rows) + 1)
+        out[rows] = (csum[end] - csum[start]) / (end - start)[:, None]
+    return out
+
+
+def window_features(
+    proprio: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLOAD_WINDOW_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """Trailing window means of ``P`` and ``|P|`` per row (the estimator's inputs in training)."""
+    p = np.asarray(proprio, np.float64)
+    both = trailing_mean(np.concatenate([p, np.abs(p)], axis=1), stamp_ns, group, window_s)
+    return both[:, : p.shape[1]], both[:, p.shape[1] :]
+
+
+def fit_payload_estimator(
+    proprio_features: Sequence[str],
+    mean_p: np.ndarray,
+    mean_abs_p: np.ndarray,
+    payload_kg: np.ndarray,
+    ridge: float = 1e-3,
+    window_s: float = PAYLOAD_WINDOW_S,
+) -> PayloadEstimator | None:
+    """Ridge regression of the payload tag on the window means (standardised features).
+
+    Returns None when fewer than two distinct payloads are tagged (no payload direction to learn)
+    or no leg feature is present.
+
+    Args:
+        proprio_features: names of the proprio entries.
+        mean_p, mean_abs_p: (N, d_P) window means of ``P`` and ``|P|``.
+        payload_kg: (N,) tags (NaN rows are left out).
+        ridge: penalty on the standardised weights, relative to the number of rows.
+        window_s: the window the means were taken over (saved with the estimator).
+    """
+    lin, mag = feature_masks(proprio_features)
+    y = np.asarray(payload_kg, np.float64)
+    keep = np.isfinite(y)
+    if len(np.unique(y[keep])) < 2 or not (lin.any() or mag.any()):
+        return None
+    x = np.concatenate([np.asarray(mean_p)[:, lin], np.asarray(mean_abs_p)[:, mag]], axis=1)[keep]
+    y = y[keep]
+    mu, sd = x.mean(axis=0), x.std(axis=0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    z = (x - mu) / sd
+    gram = z.T @ z + ridge * len(z) * np.eye(z.shape[1])
+    beta = np.linalg.solve(gram, z.T @ (y - y.mean()))
+    w = beta / sd
+    bias = float(y.mean() - mu @ w)
+    w_lin = np.zeros(len(lin))
+    w_abs = np.zeros(len(mag))
+    w_lin[lin] = w[: int(lin.sum())]
+    w_abs[mag] = w[int(lin.sum()) :]
+    est = PayloadEstimator(
+        w_lin=w_lin.tolist(), w_abs=w_abs.tolist(), bias=bias, window_s=window_s, ridge=ridge
+    )
+    pred = est.estimate(np.asarray(mean_p)[keep], np.asarray(mean_abs_p)[keep])
+    est.train_mae_kg = float(np.abs(pred - y).mean())
+    return est
+
+
+def mae_by_payload(estimate: np.ndarray, payload_kg: np.ndarray) -> dict[str, float]:
+    """Mean absolute error of ``estimate`` per payload tag (``{"3": 0.21, …}``)."""
+    est = np.asarray(estimate, np.float64)
+    tag = np.asarray(payload_kg, np.float64)
+    ok = np.isfinite(est) & np.isfinite(tag)
+    return {f"{p:g}": float(np.abs(est[ok & (tag == p)] - p).mean()) for p in sorted(set(tag[ok].tolist()))}
+
+
+class PayloadTracker:
+    """Run-time payload estimate: the estimator on the trailing window of per-frame proprio vectors.
+
+    Call :meth:`update` once per camera frame with the proprio vector at the frame's stamp (what a
+    dataset row stores); :attr:`estimate_kg` is then the same number training saw for that row.
+
+    Args:
+        estimator: the fitted estimator.
+    """
+
+    def __init__(self, estimator: PayloadEstimator) -> None:
+        self.estimator = estimator
+        self._window_ns = int(estimator.window_s * _NS)
+        self._samples: deque[tuple[int, np.ndarray]] = deque()
+        self.estimate_kg = float("nan")
+        self._sum = 0.0
+        self._count = 0
+
+    def reset(self) -> None:
+        """Forget the window and the run mean."""
+        self._samples.clear()
+        self.estimate_kg = float("nan")
+        self._sum, self._count = 0.0, 0
+
+    def update(self, stamp_ns: int, proprio: np.ndarray) -> float:
+        """Add one frame's proprio vector; returns the new estimate (kg)."""
+        p = np.nan_to_num(np.asarray(proprio, np.float64), nan=0.0)
+        if self._samples and stamp_ns <= self._samples[-1][0]:
+            return self.estimate_kg  # the same (or an older) frame again
+        self._samples.append((int(stamp_ns), p))
+        while self._samples and self._samples[0][0] <= stamp_ns - self._window_ns:
+            self._samples.popleft()
+        stacked = np.stack([s for _, s in self._samples])
+        self.estimate_kg = float(self.estimator.estimate(stacked.mean(axis=0), np.abs(stacked).mean(axis=0)))
+        self._sum += self.estimate_kg
+        self._count += 1
+        return self.estimate_kg
+
+    @property
+    def run_mean_kg(self) -> float | None:
+        """Mean of the estimates since :meth:`reset` (None before the first frame)."""
+        return self._sum / self._count if self._count else None
