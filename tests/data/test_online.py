@@ -11,11 +11,11 @@ import pytest
 from panos.data.bagio import BagSource
 from panos.data.extractors import sample_stamp_ns
 from panos.data.ingest import ingest, resolve_streams
-from panos.data.online import OnlineSensors
+from panos.data.online import DEFAULT_WINDOW_S, OnlineSensors, window_mean
 from panos.data.presets import get_preset
 from panos.data.store import Dataset
 
-from .bagfactory import T0_NS, BagTruth, _Msgs
+from .bagfactory import T0_NS, BagTruth, _Msgs, joint_pos
 from .conftest import CASES
 
 
@@ -96,3 +96,35 @@ def test_clock_jump_clears_history_and_is_reported() -> None:
     assert [e.stream for e in online.clock_events] == ["joints"]
     assert online.clock_events[0].jump_s == pytest.approx(-5.0)
     assert online.streams["joints"].buffer.at_or_before(jumped) is None  # nothing from before the jump
+
+
+def test_proprio_is_the_mean_over_the_frame_interval() -> None:
+    """The gait phase averages out: the vector is the mean of the samples since the previous frame."""
+    from panos.data.msgs import make_typestore
+
+    m = _Msgs(make_typestore(True, "ros1"))
+    online = OnlineSensors("sim")
+    joints = tuple(n.split("/", 1)[1] for n in online.feature_names if n.startswith("joint_pos/"))
+    pos0 = online.feature_names.index(next(n for n in online.feature_names if n.startswith("joint_pos/")))
+    feet = m.feet_terrain([True, True, True, False], [0.1, 0.1, 0.1, 1.0])
+    for k in range(30):  # joints and feet at 100 Hz
+        t = T0_NS + k * 10_000_000
+        online.push("/sim/joint_states", m.joint_state(t, joints, k * 0.01), t)
+        online.push("/sim/status/feet", feet, t)
+    now = T0_NS + 290_000_000
+    # before two camera frames: the default 0.1 s window, i.e. the samples at 0.20 … 0.29 s
+    want = np.mean([joint_pos(0, 0.01 * k) for k in range(20, 30)])
+    assert online.window_ns(now) == int(DEFAULT_WINDOW_S * 1e9)
+    assert online.proprio(now)[0][pos0] == pytest.approx(want, abs=1e-5)
+    # no averaging when asked: the newest sample
+    raw = OnlineSensors("sim", proprio_window_s=0.0)
+    for k in range(30):
+        t = T0_NS + k * 10_000_000
+        raw.push("/sim/joint_states", m.joint_state(t, joints, k * 0.01), t)
+        raw.push("/sim/status/feet", feet, t)
+    assert raw.proprio(now)[0][pos0] == pytest.approx(joint_pos(0, 0.29), abs=1e-5)
+
+
+def test_window_mean_ignores_nan_entries() -> None:
+    got = window_mean([np.array([1.0, np.nan]), np.array([3.0, np.nan]), np.array([np.nan, np.nan])])
+    assert got[0] == pytest.approx(2.0) and np.isnan(got[1])

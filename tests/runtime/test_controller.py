@@ -194,3 +194,43 @@ def test_onnx_head_matches_torch(tmp_path: Path) -> None:
     assert one_speed.shape == (1,)
     with pytest.raises(FileNotFoundError):
         OnnxHead(tmp_path / "missing.onnx")
+
+
+class PayloadAwareModel(FakeModel):
+    """A head whose ``predict`` takes the windowed payload estimate: speed = token − 0.1·payload."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen_payload: list[float | None] = []
+
+    def predict(
+        self, tokens: np.ndarray, proprio: np.ndarray, payload_kg: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        self.seen_payload.append(payload_kg)
+        speed = tokens[:, 0, 0] + 1.0 - 0.1 * (0.0 if payload_kg is None else payload_kg)
+        return speed, np.ones(len(speed))
+
+
+def test_payload_estimate_is_tracked_per_frame_and_fed_to_the_head() -> None:
+    from panos.model.payload import PayloadEstimator, PayloadTracker
+
+    # kg = 1 + 2·|a|: with a = 0.5 (see _drive) the estimate is 2 kg
+    estimator = PayloadEstimator(w_lin=[0.0, 0.0], w_abs=[2.0, 0.0], bias=1.0)
+    model = PayloadAwareModel()
+    ctrl = ModelController(
+        encoder=model,
+        head=model,
+        proprio_features=["a", "b"],
+        sensors_factory=FakeSensors,
+        regulator=Regulator(RegulatorConfig(caution=0.0)),
+        payload_tracker=PayloadTracker(estimator),
+    )
+    ctrl.reset(None)
+    out = _drive(ctrl, 3.0)
+    assert ctrl.payload_estimate_kg == pytest.approx(2.0)
+    assert model.seen_payload[-1] == pytest.approx(2.0)
+    assert out[-1] == pytest.approx(0.4 + 1.0 - 0.2, abs=1e-3)
+    assert ctrl.summary()["payload_estimate_kg"] == pytest.approx(2.0)
+    assert ctrl.payload_estimate_run_mean_kg == pytest.approx(2.0)
+    ctrl.reset(None)
+    assert ctrl.payload_estimate_kg is None and ctrl.payload_estimate_run_mean_kg is None

@@ -91,3 +91,18 @@ def test_summary_carries_settings() -> None:
     s = reg.summary()
     assert s["regulator"]["caution"] == 0.5
     assert s["steps"] == 1
+
+
+def test_slows_at_once_and_speeds_up_slowly() -> None:
+    """Look-ahead: a drop in the prediction (rough ground seen ahead) is followed as fast as the
+    smoothing allows; a rise is approached with the slower ``increase_tau_s``."""
+    speeds = np.concatenate([np.full(300, 1.0), np.full(100, 0.5), np.full(300, 1.0)])
+    limits = {"max_accel_mps2": 10.0, "max_decel_mps2": 10.0}
+    base = RegulatorConfig(caution=0.0).limits.model_copy(update=limits)
+    asym = _run(Regulator(RegulatorConfig(caution=0.0, limits=base)), speeds, 1.0)
+    sym = _run(Regulator(RegulatorConfig(caution=0.0, increase_tau_s=0.0, limits=base)), speeds, 1.0)
+    np.testing.assert_allclose(asym[:400], sym[:400], atol=1e-9)  # decreases: identical, immediate
+    assert asym[399] == pytest.approx(0.5, abs=0.01)
+    # 0.5 s after the prediction rises, the symmetric filter is nearly back, the regulator is not
+    assert sym[425] > 0.9 and asym[425] < 0.8
+    assert asym[-1] == pytest.approx(1.0, abs=0.01)  # but it gets there

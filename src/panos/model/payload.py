@@ -101,6 +101,21 @@ def trailing_mean(
     return out
 
 
+def full_window(stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLOAD_WINDOW_S) -> np.ndarray:
+    """Bool (N,): the row's group started at least 0.9 × ``window_s`` before it (a full window).
+
+    The first frames of a bag or segment average only a few gait phases; the estimator is fitted on
+    full windows only (they are still estimated, with their larger error, at run time).
+    """
+    stamps = np.asarray(stamp_ns, np.int64)
+    keys = np.asarray([str(g) for g in group])
+    start = np.zeros(len(stamps), np.int64)
+    for key in np.unique(keys):
+        rows = keys == key
+        start[rows] = stamps[rows].min()
+    return np.asarray(stamps - start >= 0.9 * window_s * _NS)
+
+
 def window_features(
     proprio: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLOAD_WINDOW_S
 ) -> tuple[np.ndarray, np.ndarray]:

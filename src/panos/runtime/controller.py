@@ -16,6 +16,7 @@ Per control call:
 
 from __future__ import annotations
 
+import inspect
 import math
 import threading
 from collections.abc import Callable, Sequence
@@ -35,6 +36,17 @@ class Head(Protocol):
     """What the controller needs from a trained head (``SpeedPredictor`` or :class:`OnnxHead`)."""
 
     def predict(self, tokens: np.ndarray, proprio: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class PayloadWindow(Protocol):
+    """The run-time payload window (``panos.model.payload.PayloadTracker``)."""
+
+    def reset(self) -> None: ...
+
+    def update(self, stamp_ns: int, proprio: np.ndarray) -> float: ...
+
+    @property
+    def run_mean_kg(self) -> float | None: ...
 
 
 class Encoder(Protocol):
@@ -145,6 +157,14 @@ class ModelController:
         regulator: caution, smoothing and the safety guard.
         async_encode: encode on a worker thread (robots) instead of in the control call (sim).
         name: label for logs.
+        payload_tracker: the run-time payload window (``SpeedPredictor.payload_tracker()``): updated
+            once per camera frame with the proprio vector at the frame's stamp, its 1-s estimate is
+            passed to a head whose ``predict`` takes ``payload_kg`` (an ONNX head computes its own
+            per-frame estimate in the graph).
+
+    Attributes:
+        payload_estimate_kg: the latest payload estimate, kg (None before the first frame or
+            without an estimator).
 
     Raises:
         ValueError: the sensors do not provide every feature the head was trained on.
@@ -161,6 +181,7 @@ class ModelController:
         regulator: Regulator,
         async_encode: bool = False,
         name: str = "model",
+        payload_tracker: PayloadWindow | None = None,
     ) -> None:
         self.encoder = encoder
         self.head = head
@@ -177,6 +198,12 @@ class ModelController:
         self.last_prediction: tuple[float, float] = (math.nan, math.nan)
         self.frames_encoded = 0
         self._pred_sums = np.zeros(4)  # Σ speed, Σ confidence, Σ request, count (finite steps)
+        self.payload_tracker = payload_tracker
+        self.payload_estimate_kg: float | None = None
+        try:
+            self._head_takes_payload = "payload_kg" in inspect.signature(head.predict).parameters
+        except (TypeError, ValueError):
+            self._head_takes_payload = False
 
     def _feature_index(self, names: Sequence[str]) -> np.ndarray:
         position = {n: i for i, n in enumerate(names)}
@@ -200,6 +227,9 @@ class ModelController:
         self._last_frame_ns = None
         self.last_prediction = (math.nan, math.nan)
         self._pred_sums = np.zeros(4)
+        self.payload_estimate_kg = None
+        if self.payload_tracker is not None:
+            self.payload_tracker.reset()
         self.regulator.reset()
         if self.async_encode and self._worker is None:
             self._worker = TokenWorker(self.encoder)
@@ -213,6 +243,13 @@ class ModelController:
             return  # same frame as last time (ages are rounded to the ns; allow 1 ms)
         self._last_frame_ns = frame_ns
         self.frames_encoded += 1
+        if self.payload_tracker is not None:
+            # the proprio vector ingest stores for this frame: the one at the frame's stamp
+            at_frame, _ = self.sensors.proprio(frame_ns)
+            if at_frame is not None:
+                x = np.asarray(at_frame, dtype=np.float64)[self._index]
+                if np.isfinite(x).all():
+                    self.payload_estimate_kg = self.payload_tracker.update(frame_ns, x)
         if self._worker is not None:
             self._worker.submit(frame_ns, image)
         else:
@@ -235,7 +272,12 @@ class ModelController:
         if self._tokens is not None and proprio is not None:
             x = np.asarray(proprio, dtype=np.float32)[self._index]
             if np.isfinite(x).all():
-                s, c = self.head.predict(self._tokens[1][None], x[None])
+                if self._head_takes_payload and self.payload_estimate_kg is not None:
+                    s, c = self.head.predict(  # type: ignore[call-arg]
+                        self._tokens[1][None], x[None], payload_kg=self.payload_estimate_kg
+                    )
+                else:
+                    s, c = self.head.predict(self._tokens[1][None], x[None])
                 speed, conf = float(np.asarray(s).reshape(-1)[0]), float(np.asarray(c).reshape(-1)[0])
             else:
                 speed = math.nan  # NaN inputs: the guard's NaN path, logged as such
@@ -261,8 +303,14 @@ class ModelController:
             "mean_confidence": float(self._pred_sums[1] / n) if self._pred_sums[3] else None,
             "mean_request_mps": float(self._pred_sums[2] / n) if self._pred_sums[3] else None,
             "frames_encoded": self.frames_encoded,
+            "payload_estimate_kg": self.payload_estimate_run_mean_kg,
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }
+
+    @property
+    def payload_estimate_run_mean_kg(self) -> float | None:
+        """Mean of the payload estimates of the current/last run (None without an estimator)."""
+        return None if self.payload_tracker is None else self.payload_tracker.run_mean_kg
 
     def __repr__(self) -> str:  # the simulator records repr(controller) as the run's spec
         return self.name
@@ -340,4 +388,5 @@ def make_model_controller(
         regulator=Regulator(config),
         async_encode=async_encode,
         name=f"model:{run_dir}",
+        payload_tracker=predictor.payload_tracker(),
     )

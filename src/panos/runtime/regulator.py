@@ -19,6 +19,14 @@ because every acceleration is felt as jerk by the IMUs.
 Smoothing: ``m`` is an EMA with time constant ``smoothing_tau_s`` (0.3 s: a few camera frames), so
 one noisy frame moves the request by a fraction of its error; σ uses ``spread_tau_s``. Non-finite
 predictions never enter the filters (the guard sees them and falls back).
+
+Look-ahead (fast down, slow up): the visual tokens already see the ground ahead, so the prediction
+drops *before* the robot reaches a harder patch (in the simulator 64 % of pebble falls happen in its
+first 3 m: being slow on arrival is what counts). The shaped request is therefore passed through an
+asymmetric follower: a lower request is taken at once, a higher one is approached with time constant
+``increase_tau_s`` (1 s), so the robot slows as soon as it sees rough ground and speeds up again only
+when the prediction has stayed high for a while — also after leaving a patch, when the camera no
+longer sees the ground under the hind feet. ``increase_tau_s = 0`` restores the symmetric filter.
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ class RegulatorConfig(BaseModel):
         smoothing_tau_s: EMA time constant of the speed and confidence estimates.
         spread_tau_s: EMA time constant of the prediction's variance.
         quantile_z: ``z`` in the module formula.
+        increase_tau_s: time constant of the request's rises (decreases are immediate); 0: off.
         limits: the safety guard's hard limits.
     """
 
@@ -51,6 +60,7 @@ class RegulatorConfig(BaseModel):
     smoothing_tau_s: float = Field(default=0.3, gt=0.0)
     spread_tau_s: float = Field(default=1.0, gt=0.0)
     quantile_z: float = Field(default=LOWER_QUANTILE_Z, ge=0.0)
+    increase_tau_s: float = Field(default=1.0, ge=0.0)
     limits: SafetyLimits = Field(default_factory=SafetyLimits)
 
 
@@ -98,6 +108,9 @@ class Regulator:
         self._speed = _Ema(period, self.config.smoothing_tau_s, self.config.spread_tau_s)
         self._conf = _Ema(period, self.config.smoothing_tau_s, self.config.spread_tau_s)
         self.last_request_mps = math.nan
+        tau_up = self.config.increase_tau_s
+        self._rise = 1.0 if tau_up <= 0 else 1.0 - math.exp(-period / tau_up)
+        self._held = math.nan
 
     def reset(self, initial_mps: float | None = None) -> None:
         """Start a new run: forget filters and command history (the intervention log is kept)."""
@@ -105,6 +118,7 @@ class Regulator:
         self._speed.reset()
         self._conf.reset()
         self.last_request_mps = math.nan
+        self._held = math.nan
 
     def request(self, speed_mps: float | None, confidence: float | None) -> float | None:
         """Update the filters with one prediction and return the shaped request (before the guard).
@@ -123,7 +137,13 @@ class Regulator:
         if math.isfinite(k):
             self._conf.update(min(max(k, 0.0), 1.0))
         kappa = self._conf.mean if math.isfinite(self._conf.mean) else 0.0  # unknown → no trust
-        return self._speed.mean * (1.0 - c * (1.0 - kappa)) - c * self.config.quantile_z * self._speed.std
+        shaped = self._speed.mean * (1.0 - c * (1.0 - kappa)) - c * self.config.quantile_z * self._speed.std
+        # Fast down, slow up (module docstring).
+        if not math.isfinite(self._held) or shaped <= self._held:
+            self._held = shaped
+        else:
+            self._held += self._rise * (shaped - self._held)
+        return self._held
 
     def step(
         self,

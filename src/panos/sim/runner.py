@@ -115,6 +115,9 @@ def run_course(
             "camera": use_camera,
         }
     )
+    if hasattr(ctrl, "payload_estimate_run_mean_kg"):
+        # A model controller's payload estimate, mean over the run (None: the head has no estimator).
+        metrics["payload_estimate_kg"] = ctrl.payload_estimate_run_mean_kg
     if out_dir is not None:
         run_dir = Path(out_dir)
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,13 @@ from panos.model.hazard import (
     row_exposure,
     safe_speeds,
 )
-from panos.model.payload import PayloadEstimator, fit_payload_estimator, mae_by_payload, window_features
+from panos.model.payload import (
+    PayloadEstimator,
+    fit_payload_estimator,
+    full_window,
+    mae_by_payload,
+    window_features,
+)
 from panos.model.signals import (
     NearMissThresholds,
     fell_within,
@@ -106,8 +112,14 @@ def fit_payload_hazard(
     if len(valid):
         mp, ma = window_features(a["proprio"][valid], a["stamp_ns"][valid], group[valid])
         mean_p[valid], mean_abs[valid] = mp, ma
+    full = np.zeros(n, bool)
+    if len(valid):
+        full[valid] = full_window(a["stamp_ns"][valid], group[valid])
+    fit_rows = train_rows[full[train_rows]]
+    if len(np.unique(tags[fit_rows][np.isfinite(tags[fit_rows])])) < 2:
+        fit_rows = train_rows  # short bags: every row (their windows are what there is)
     estimator = fit_payload_estimator(
-        data.proprio_features, mean_p[train_rows], mean_abs[train_rows], tags[train_rows], ridge=ridge
+        data.proprio_features, mean_p[fit_rows], mean_abs[fit_rows], tags[fit_rows], ridge=ridge
     )
     payload_est = np.full(n, np.nan)
     if estimator is not None:

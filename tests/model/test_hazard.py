@@ -1,0 +1,131 @@
+"""The fall hazard per metre: monotone, fitted on near misses and falls, bounded above, budgeted."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from panos.model.hazard import (
+    HazardConfig,
+    HazardInputs,
+    brier_score,
+    fall_shares,
+    fit_hazard,
+    fit_kmeans,
+    reliability_table,
+    row_exposure,
+    safe_speeds,
+)
+
+#: Per-context truth: log λ (falls per metre) = a + b·v + c·m; contexts 0 (easy) … 2 (rough).
+TRUTH = {0: (-11.0, 2.0, 0.0), 1: (-9.5, 3.0, 0.2), 2: (-10.0, 5.0, 0.6)}
+#: Near misses are this many times more frequent than falls, with the same shape.
+NEAR_PER_FALL = math.exp(4.0)
+
+
+def _world(n: int, seed: int = 0) -> tuple[HazardInputs, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, 3, n)
+    v = rng.uniform(0.3, 1.2, n)
+    m = rng.choice([0.0, 1.0, 2.0, 3.0, 4.0], n)
+    d = v * 0.1
+    a, b, c = (np.asarray([TRUTH[int(j)][i] for j in k]) for i in range(3))
+    lam = np.exp(a + b * v + c * m)
+    falls = (rng.random(n) < -np.expm1(-lam * d)).astype(float)
+    near = (rng.random(n) < -np.expm1(-lam * NEAR_PER_FALL * d)).astype(float)
+    return HazardInputs(cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near), lam
+
+
+@pytest.fixture(scope="module")
+def world() -> tuple[HazardInputs, np.ndarray]:
+    return _world(300_000)
+
+
+def test_fit_is_monotone_and_ranks_contexts(world: tuple[HazardInputs, np.ndarray]) -> None:
+    data, _ = world
+    assert data.falls.sum() > 30
+    config = HazardConfig(clusters=3)
+    model = fit_hazard(data, config)
+    assert model.labels == "falls+near-miss"
+    assert min(model.near_b) >= 0 and min(model.near_c) >= 0
+    assert model.gamma1 >= 0 and model.slope_v >= 0 and model.slope_m >= 0
+    v = np.linspace(0.3, 1.2, 10)
+    for k in range(3):
+        for m in (0.0, 4.0):
+            lam = model.hazard(np.full(10, k), v, np.full(10, m))
+            assert np.all(np.diff(lam) >= 0)
+        assert model.hazard(k, 0.8, 4.0) >= model.hazard(k, 0.8, 0.0)
+    # rough context riskier than easy at every speed; payload matters most where it should
+    assert model.hazard(2, 0.8, 2.0) > 10 * model.hazard(0, 0.8, 2.0)
+    assert model.near_c[2] > model.near_c[0]
+    # calibrated: expected falls on the fitting data match the recorded ones
+    lam = model.hazard(data.cluster, data.speed, data.payload)
+    assert (lam * data.exposure_m).sum() == pytest.approx(data.falls.sum(), rel=0.25)
+
+
+def test_safe_speeds_follow_context_payload_and_budget(world: tuple[HazardInputs, np.ndarray]) -> None:
+    data, _ = world
+    config = HazardConfig(clusters=3)
+    model = fit_hazard(data, config)
+    grid = {
+        (k, m): float(safe_speeds(model, np.asarray([k]), np.asarray([m]), 0.3, 1.2, config)[0])
+        for k in range(3)
+        for m in (0.0, 4.0)
+    }
+    assert grid[(0, 0.0)] > grid[(1, 0.0)] > grid[(2, 0.0)]
+    assert grid[(2, 0.0)] > grid[(2, 4.0)]  # the heavier load is slower on rough ground
+    # the truth's safe speed in context 1 at 0 kg under the per-metre budget, and the bound is
+    # conservative: the target never exceeds it by more than a grid step
+    a, b, _ = TRUTH[1]
+    truth_v = (math.log(config.budget_per_m) - a) / b
+    assert grid[(1, 0.0)] <= truth_v + config.speed_step
+    looser = config.model_copy(update={"fall_budget": 0.2})
+    assert safe_speeds(model, np.asarray([1]), np.asarray([0.0]), 0.3, 1.2, looser)[0] >= grid[(1, 0.0)]
+    assert config.budget_per_m == pytest.approx(-math.log(0.98) / 30.0)
+
+
+def test_falls_withheld_uses_the_prior_and_widens_the_bound(world: tuple[HazardInputs, np.ndarray]) -> None:
+    data, lam_true = world
+    with_falls = fit_hazard(data, HazardConfig(clusters=3))
+    config = HazardConfig(clusters=3, labels="near-miss", near_miss_log_ratio=-4.0)
+    near_only = fit_hazard(data, config)
+    assert near_only.labels == "near-miss" and near_only.gamma1 == 1.0
+    _, sd_falls = with_falls.log_hazard(np.asarray([2]), np.asarray([0.8]), np.asarray([2.0]))
+    _, sd_near = near_only.log_hazard(np.asarray([2]), np.asarray([0.8]), np.asarray([2.0]))
+    assert sd_near[0] == pytest.approx(1.0) and sd_near[0] > sd_falls[0]
+    # with the right prior ratio the near misses alone recover the hazard's shape
+    lam = near_only.hazard(data.cluster, data.speed, data.payload)
+    assert np.corrcoef(np.log(lam), np.log(lam_true))[0, 1] > 0.95
+    # without falls the target is slower (the wider bound), never faster, in the hardest context
+    slow = safe_speeds(near_only, np.asarray([2]), np.asarray([4.0]), 0.3, 1.2, config)[0]
+    fast = safe_speeds(with_falls, np.asarray([2]), np.asarray([4.0]), 0.3, 1.2, HazardConfig(clusters=3))[0]
+    assert slow <= fast
+
+
+def test_exposure_and_fall_shares() -> None:
+    stamps = np.array([0, 100, 200, 300, 0, 100]) * 1_000_000
+    group = np.array(["a"] * 4 + ["b"] * 2)
+    d = row_exposure(stamps, group, np.array([1.0, 1.0, 2.0, 2.0, 0.5, -1.0]))
+    assert d.tolist() == pytest.approx([0.1, 0.1, 0.2, 0.2, 0.05, 0.0])
+    ttf = np.array([0.35, 0.25, 0.15, 0.05, np.inf, np.inf])
+    shares = fall_shares(ttf, stamps, group, window_s=0.2)
+    assert shares.tolist() == pytest.approx([0.0, 0.0, 0.5, 0.5, 0.0, 0.0])
+
+
+def test_kmeans_separates_clear_clusters() -> None:
+    rng = np.random.default_rng(0)
+    pooled = np.concatenate([rng.normal(c, 0.1, (50, 6)) for c in (-2.0, 0.0, 2.0)])
+    km = fit_kmeans(pooled, 3, 4)
+    label = km.assign(pooled)
+    assert all(len(set(label[i * 50 : (i + 1) * 50])) == 1 for i in range(3))
+    assert len(set(label)) == 3
+
+
+def test_brier_and_reliability() -> None:
+    p = np.array([0.1, 0.1, 0.9, 0.9])
+    y = np.array([0, 0, 1, 1])
+    assert brier_score(p, y) == pytest.approx(0.01)
+    table = reliability_table(p, y, bins=2)
+    assert [t["observed"] for t in table] == [0.0, 1.0] and [t["n"] for t in table] == [2, 2]
