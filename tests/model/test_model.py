@@ -154,3 +154,51 @@ def test_falls_raise_risk_and_auc() -> None:
     assert fall_auc(risk, arrays["time_to_fall_s"]) == 1.0
     assert np.isnan(fall_auc(risk, np.full(4, np.nan)))  # no falls recorded: no AUC
     assert roc_auc(np.zeros(4), np.array([0, 1, 0, 1], bool)) == 0.5
+
+
+def test_panos_reads_the_payload_estimate_and_the_blind_heads_do_not() -> None:
+    torch.manual_seed(0)
+    dims = ModelDims(n_tokens=6, token_dim=5, proprio_dim=4, payload=True)
+    tokens = torch.randn(2, 6, 5)
+    proprio = torch.randn(2, 4)
+    heavy, light = torch.full((2,), 4.0), torch.zeros(2)
+    for variant in ("panos", "extero-only", "pca-vision"):
+        model = make_model(variant_config(variant), dims)
+        model.set_payload_estimator(
+            np.array([0.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]), 0.5, 2.0, 1.5
+        )
+        # the per-frame estimate (the ONNX path) is the linear estimator on |proprio|
+        per_frame = model(tokens, proprio).payload
+        assert per_frame is not None
+        torch.testing.assert_close(per_frame, 0.5 + proprio[:, 0].abs())
+        changed = not torch.allclose(model(tokens, proprio, heavy).speed, model(tokens, proprio, light).speed)
+        assert changed == (variant == "panos"), variant
+    assert "payload_w_abs" in make_model(variant_config("panos"), dims).state_dict()
+    assert "payload_w_abs" not in make_model(variant_config("panos"), DIMS).state_dict()  # old runs load
+
+
+def test_onnx_export_of_a_payload_aware_head(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import onnxruntime as ort
+
+    torch.manual_seed(0)
+    dims = ModelDims(n_tokens=6, token_dim=5, proprio_dim=4, payload=True)
+    model = make_model(variant_config("panos"), dims).eval()
+    model.set_payload_estimator(np.zeros(4), np.array([0.5, 0.5, 0.0, 0.0]), 1.0, 2.0, 1.0)
+    head = InferenceHead(model)
+    path = tmp_path / "h.onnx"
+    torch.onnx.export(
+        head,
+        (torch.zeros(2, 6, 5), torch.zeros(2, 4)),
+        str(path),
+        input_names=["tokens", "proprio"],
+        output_names=["speed", "confidence"],
+        dynamic_axes={"tokens": {0: "b"}, "proprio": {0: "b"}},
+        dynamo=False,
+    )
+    t, p = np.random.default_rng(0).normal(size=(3, 6, 5)).astype(np.float32), np.ones((3, 4), np.float32)
+    got = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"]).run(
+        None, {"tokens": t, "proprio": p}
+    )
+    with torch.no_grad():
+        want = head(torch.from_numpy(t), torch.from_numpy(p))
+    np.testing.assert_allclose(got[0], want[0].numpy(), atol=1e-5)
