@@ -10,6 +10,7 @@ import pytest
 from panos.model.hazard import (
     HazardConfig,
     HazardInputs,
+    HazardModel,
     brier_score,
     fall_shares,
     fit_hazard,
@@ -43,11 +44,17 @@ def world() -> tuple[HazardInputs, np.ndarray]:
     return _world(300_000)
 
 
-def test_fit_is_monotone_and_ranks_contexts(world: tuple[HazardInputs, np.ndarray]) -> None:
+@pytest.fixture(scope="module")
+def fitted(world: tuple[HazardInputs, np.ndarray]) -> HazardModel:
+    return fit_hazard(world[0], HazardConfig(clusters=3))
+
+
+def test_fit_is_monotone_and_ranks_contexts(
+    world: tuple[HazardInputs, np.ndarray], fitted: HazardModel
+) -> None:
     data, _ = world
     assert data.falls.sum() > 30
-    config = HazardConfig(clusters=3)
-    model = fit_hazard(data, config)
+    model = fitted
     assert model.labels == "falls+near-miss"
     assert min(model.near_b) >= 0 and min(model.near_c) >= 0
     assert model.gamma1 >= 0 and model.slope_v >= 0 and model.slope_m >= 0
@@ -65,10 +72,9 @@ def test_fit_is_monotone_and_ranks_contexts(world: tuple[HazardInputs, np.ndarra
     assert (lam * data.exposure_m).sum() == pytest.approx(data.falls.sum(), rel=0.25)
 
 
-def test_safe_speeds_follow_context_payload_and_budget(world: tuple[HazardInputs, np.ndarray]) -> None:
-    data, _ = world
+def test_safe_speeds_follow_context_payload_and_budget(fitted: HazardModel) -> None:
     config = HazardConfig(clusters=3)
-    model = fit_hazard(data, config)
+    model = fitted
     grid = {
         (k, m): float(safe_speeds(model, np.asarray([k]), np.asarray([m]), 0.3, 1.2, config)[0])
         for k in range(3)
@@ -86,9 +92,11 @@ def test_safe_speeds_follow_context_payload_and_budget(world: tuple[HazardInputs
     assert config.budget_per_m == pytest.approx(-math.log(0.98) / 30.0)
 
 
-def test_falls_withheld_uses_the_prior_and_widens_the_bound(world: tuple[HazardInputs, np.ndarray]) -> None:
+def test_falls_withheld_uses_the_prior_and_widens_the_bound(
+    world: tuple[HazardInputs, np.ndarray], fitted: HazardModel
+) -> None:
     data, lam_true = world
-    with_falls = fit_hazard(data, HazardConfig(clusters=3))
+    with_falls = fitted
     config = HazardConfig(clusters=3, labels="near-miss", near_miss_log_ratio=-4.0)
     near_only = fit_hazard(data, config)
     assert near_only.labels == "near-miss" and near_only.gamma1 == 1.0

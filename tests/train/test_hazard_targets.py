@@ -1,0 +1,69 @@
+"""A training run's payload estimator, hazard report and shared safe-speed targets."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+
+from panos.train.cli import build_config
+from panos.train.config import TrainConfig
+from panos.train.loop import train
+
+ConfigFn = Callable[..., TrainConfig]
+
+
+def test_report_has_payload_mae_and_hazard_calibration(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    result = train(
+        make_config(epochs=1, hazard={"clusters": 4}), [small_dataset], tmp_path / "run", progress=False
+    )
+    report = result.report
+    assert set(report["payload_mae_kg"]) == {"0", "4"}  # type: ignore[arg-type]
+    assert all(0 <= v < 1.5 for v in report["payload_mae_kg"].values())  # type: ignore[union-attr]
+    hazard = report["hazard"]
+    assert isinstance(hazard, dict) and hazard["labels"] == "falls+near-miss"
+    assert set(hazard["modes"]) == {"falls+near-miss", "near-miss"}
+    for r in hazard["modes"].values():
+        assert 0.0 <= r["brier"] <= 1.0 and 0.0 <= r["auc"] <= 1.0
+        assert sum(t["n"] for t in r["reliability"]) == r["held_out_sequences"]
+    assert "mean_target_change_mps" in hazard["falls_withheld_cost"]
+    assert (tmp_path / "run" / "hazard_reliability.png").stat().st_size > 0
+    saved = json.loads((tmp_path / "run" / "hazard.json").read_text())
+    assert set(saved["models"]) == {"falls+near-miss", "near-miss"}
+    config = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert config["data"]["payload_estimator"]["window_s"] == 1.0
+
+
+def test_every_variant_gets_the_same_targets(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    targets = {}
+    for variant in ("panos", "extero-only", "pca-vision"):
+        cfg = make_config(epochs=1, variant={"variant": variant}, hazard={"clusters": 4})
+        result = train(cfg, [small_dataset], tmp_path / variant, progress=False)
+        targets[variant] = result.report["val_target_mean"]
+    assert len(set(targets.values())) == 1
+
+
+def test_near_miss_labels_flag() -> None:
+    cfg = build_config(None, None, None, None, None, None, None, "near-miss")
+    assert cfg.hazard.labels == "near-miss"
+    assert build_config(None, None, None, None, None, None, None, "falls").hazard.labels == "falls+near-miss"
+    assert build_config(None, None, None, None, None, None, None).hazard.labels == "falls+near-miss"
+    with pytest.raises(typer.BadParameter):
+        build_config(None, None, None, None, None, None, None, "none")
+
+
+def test_near_miss_training_reports_its_mode(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    cfg = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss"})
+    report = train(cfg, [small_dataset], tmp_path / "run", progress=False).report
+    assert report["hazard"]["labels"] == "near-miss"  # type: ignore[index]
+    assert np.isfinite(report["val_target_mean"])  # type: ignore[arg-type]
