@@ -39,6 +39,8 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from panos.model.payload import group_runs
+
 _NS = 1_000_000_000
 
 
@@ -382,11 +384,8 @@ def row_exposure(
 ) -> np.ndarray:
     """Metres walked in each row's interval (to the next row of its group; the median dt for the last)."""
     stamps = np.asarray(stamp_ns, np.int64)
-    keys = np.asarray([str(g) for g in group])
     dt = np.zeros(len(stamps))
-    for key in np.unique(keys):
-        rows = np.flatnonzero(keys == key)
-        rows = rows[np.argsort(stamps[rows], kind="stable")]
+    for rows in group_runs(group, stamps):
         gaps = np.diff(stamps[rows]) / _NS
         fill = float(np.median(gaps)) if len(gaps) else 0.1
         dt[rows] = np.minimum(np.append(gaps, fill), max_dt_s)
@@ -399,16 +398,15 @@ def fall_shares(
     """Each recorded fall spread evenly over its group's rows in the ``window_s`` before it."""
     ttf = np.asarray(time_to_fall_s, np.float64)
     stamps = np.asarray(stamp_ns, np.int64)
-    keys = np.asarray([str(g) for g in group])
     out = np.zeros(len(ttf))
-    near = np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s)
-    if not near.any():
+    near = np.flatnonzero(np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s))
+    if not len(near):
         return out
-    fall_at = stamps + np.where(near, ttf, 0.0) * _NS
-    event = np.asarray([f"{keys[i]}@{round(fall_at[i] / 1e8)}" for i in range(len(ttf))])
-    for e in np.unique(event[near]):
-        rows = np.flatnonzero(near & (event == e))
-        out[rows] = 1.0 / len(rows)
+    fall_at = stamps[near] + ttf[near] * _NS
+    # one event per group and fall time (to 0.1 s: the rows of one fall agree on it to the ns)
+    event = np.asarray([f"{group[i]}@{round(f / 1e8)}" for i, f in zip(near, fall_at, strict=True)])
+    _, inverse, counts = np.unique(event, return_inverse=True, return_counts=True)
+    out[near] = 1.0 / counts[inverse]
     return out
 
 

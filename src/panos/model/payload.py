@@ -71,6 +71,14 @@ def feature_masks(proprio_features: Sequence[str]) -> tuple[np.ndarray, np.ndarr
     return lin, mag
 
 
+def group_runs(group: np.ndarray, stamp_ns: np.ndarray) -> list[np.ndarray]:
+    """Row indices of each group, each sorted by stamp (one sort for all groups)."""
+    _, inverse = np.unique(np.asarray([str(g) for g in group]), return_inverse=True)
+    order = np.lexsort((np.asarray(stamp_ns, np.int64), inverse))
+    cuts = np.flatnonzero(np.diff(inverse[order])) + 1
+    return [r for r in np.split(order, cuts) if len(r)]
+
+
 def trailing_mean(
     values: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLOAD_WINDOW_S
 ) -> np.ndarray:
@@ -88,11 +96,8 @@ def trailing_mean(
     x = np.nan_to_num(np.asarray(values, np.float64), nan=0.0)
     stamps = np.asarray(stamp_ns, np.int64)
     out = np.empty_like(x)
-    keys = np.asarray([str(g) for g in group])
     window = int(window_s * _NS)
-    for key in np.unique(keys):
-        rows = np.flatnonzero(keys == key)
-        rows = rows[np.argsort(stamps[rows], kind="stable")]
+    for rows in group_runs(group, stamps):
         t = stamps[rows]
         csum = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x[rows], axis=0)])
         start = np.searchsorted(t, t - window, side="right")
@@ -108,11 +113,9 @@ def full_window(stamp_ns: np.ndarray, group: np.ndarray, window_s: float = PAYLO
     full windows only (they are still estimated, with their larger error, at run time).
     """
     stamps = np.asarray(stamp_ns, np.int64)
-    keys = np.asarray([str(g) for g in group])
     start = np.zeros(len(stamps), np.int64)
-    for key in np.unique(keys):
-        rows = keys == key
-        start[rows] = stamps[rows].min()
+    for rows in group_runs(group, stamps):
+        start[rows] = stamps[rows[0]]
     return np.asarray(stamps - start >= 0.9 * window_s * _NS)
 
 

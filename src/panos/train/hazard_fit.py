@@ -42,6 +42,7 @@ from panos.model.payload import (
     PayloadEstimator,
     fit_payload_estimator,
     full_window,
+    group_runs,
     mae_by_payload,
     window_features,
 )
@@ -127,8 +128,8 @@ def fit_payload_hazard(
     bags = np.asarray([str(b) for b in a["bag"]])
     source = payload_est if estimator is not None else tags
     bag_payload = np.full(n, np.nan)
-    for b in np.unique(bags[valid]):
-        rows = valid[bags[valid] == b]
+    for rows in group_runs(bags[valid], a["stamp_ns"][valid]):
+        rows = valid[rows]
         vals = source[rows]
         bag_payload[rows] = float(np.nanmean(vals)) if np.isfinite(vals).any() else 0.0
     bag_payload = np.nan_to_num(bag_payload, nan=0.0)
