@@ -15,8 +15,8 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   (with the part that the payload and speed explain regressed out, since a load raises it on easy
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
   Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
-* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m·m`` with ``γ1, s_v, s_m ≥
-  0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each fall spread
+* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m`` with ``γ1, s_v,
+  s_m,k ≥ 0`` and ``δ_k``, ``s_m,k`` shrunk (to 0 and to their mean), fitted by Poisson likelihood on the recorded falls (each fall spread
   over the rows of the ``fall_window_s`` before it). λ is monotone non-decreasing in speed and
   payload by construction.
 * **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
@@ -179,8 +179,11 @@ class HazardModel(BaseModel):
     delta: list[float]
     slope_v: float
     slope_m: float
+    """Mean over contexts of the direct payload slope ``s_m,k``."""
+    slope_m_k: list[float]
+    """Direct payload slope per context ``s_m,k ≥ 0`` (per kg, log scale), shrunk to their mean."""
     cov: list[list[float]]
-    """Posterior covariance of (γ0, γ1, δ_1..K, s_v, s_m) in the Laplace approximation."""
+    """Posterior covariance of (γ0, γ1, δ_1..K, s_v, s_m,1..K) in the Laplace approximation."""
     falls_fitted: float
     near_misses_fitted: float
     exposure_m: float
@@ -192,15 +195,15 @@ class HazardModel(BaseModel):
         return np.asarray(a + b * np.asarray(v, np.float64) + c * np.asarray(m, np.float64))
 
     def _design(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
-        """Gradient of ``log λ`` w.r.t. (γ0, γ1, δ, s_v, s_m) per row: (N, K + 4)."""
+        """Gradient of ``log λ`` w.r.t. (γ0, γ1, δ, s_v, s_m,k) per row: (N, 2K + 3)."""
         k = np.asarray(cluster, np.int64)
-        n = len(k)
-        g = np.zeros((n, self.clusters + 4))
+        n, kk = len(k), self.clusters
+        g = np.zeros((n, 2 * kk + 3))
         g[:, 0] = 1.0
         g[:, 1] = self.log_near(k, v, m) - self.ell_mean
         g[np.arange(n), 2 + k] = 1.0
-        g[:, -2] = np.asarray(v, np.float64)
-        g[:, -1] = np.asarray(m, np.float64)
+        g[:, 2 + kk] = np.asarray(v, np.float64)
+        g[np.arange(n), 3 + kk + k] = np.asarray(m, np.float64)
         return g
 
     def log_hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -209,7 +212,7 @@ class HazardModel(BaseModel):
             np.asarray(cluster), np.asarray(v, np.float64), np.asarray(m, np.float64)
         )
         k, vv, mm = k.ravel(), vv.ravel(), mm.ravel()
-        theta = np.asarray([self.gamma0, self.gamma1, *self.delta, self.slope_v, self.slope_m])
+        theta = np.asarray([self.gamma0, self.gamma1, *self.delta, self.slope_v, *self.slope_m_k])
         g = self._design(k, vv, mm)
         mean = g @ theta
         sd = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", g, np.asarray(self.cov), g), 0.0))
@@ -287,7 +290,7 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         ell_mean = float((log_mu[moving] * d[moving]).sum() / d[moving].sum()) if bool(moving.any()) else 0.0
         ell = log_mu - ell_mean
 
-    n_params = k_n + 4
+    n_params = 2 * k_n + 3
     falls_total = float(y_fall.sum())
     if config.labels == "near-miss" or falls_total < 1.0:
         # Falls withheld (or none recorded): the fall rate is the near-miss rate times the prior ratio.
@@ -298,33 +301,39 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         cov[0, 0] = config.near_miss_log_ratio_sd**2
         labels = "near-miss"
     else:
-        # Stage 2: falls calibrate the near-miss rate (γ0, γ1 ≥ 0) plus shrunk per-cluster offsets and
-        # small non-negative direct speed/payload slopes.
+        # Stage 2: falls calibrate the near-miss rate (γ0, γ1 ≥ 0) plus shrunk per-cluster offsets, a
+        # small non-negative direct speed slope and per-cluster non-negative payload slopes (payload
+        # matters almost only on the roughest ground: DESIGN §6).
         g0 = torch.tensor(math.log(falls_total / max(total_d, 1e-6)), dtype=torch.float64, requires_grad=True)
         g1r = torch.tensor(_inv_softplus(1.0), dtype=torch.float64, requires_grad=True)
         dl = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
         svr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
-        smr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+        smr = torch.full((k_n,), _inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
 
         def fall_nll_of(theta_t: torch.Tensor) -> torch.Tensor:
-            g0_, g1_, dl_, sv_, sm_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n], theta_t[-2], theta_t[-1]
-            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_ * m
+            g0_, g1_, dl_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n]
+            sv_, sm_ = theta_t[2 + k_n], theta_t[3 + k_n :]
+            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_[k] * m
             nll = (torch.exp(log_lam) * d).sum() - (y_fall * (log_lam + torch.log(d + tiny))).sum()
-            # Priors: offsets shrunk like the near-miss deviations; γ1 near 1; direct slopes small.
-            prior = 0.5 * config.shrinkage * (dl_**2).sum() + 0.5 * (g1_ - 1.0) ** 2 + 0.5 * (sv_**2 + sm_**2)
+            # Priors: offsets and payload slopes shrunk like the near-miss deviations; γ1 near 1;
+            # direct slopes small (unit sd).
+            sm_bar = sm_.mean()
+            prior = (
+                0.5 * config.shrinkage * ((dl_**2).sum() + ((sm_ - sm_bar) ** 2).sum())
+                + 0.5 * (g1_ - 1.0) ** 2
+                + 0.5 * (sv_**2 + sm_bar**2)
+            )
             return nll + prior
 
+        def constrained() -> torch.Tensor:
+            return torch.cat([g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)])
+
         def stage2() -> torch.Tensor:
-            theta_t = torch.cat(
-                [g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)[None]]
-            )
-            return fall_nll_of(theta_t) / max(len(v), 1)
+            return fall_nll_of(constrained()) / max(len(v), 1)
 
         _lbfgs([g0, g1r, dl, svr, smr], stage2)
         with torch.no_grad():
-            theta_t = torch.cat(
-                [g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)[None]]
-            ).detach()
+            theta_t = constrained().detach()
         hess = torch.autograd.functional.hessian(fall_nll_of, theta_t).numpy()
         hess = 0.5 * (hess + hess.T) + 1e-6 * np.eye(n_params)
         cov = np.linalg.pinv(hess)
@@ -340,8 +349,9 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         gamma0=float(theta[0]),
         gamma1=float(theta[1]),
         delta=[float(x) for x in theta[2 : 2 + k_n]],
-        slope_v=float(theta[-2]),
-        slope_m=float(theta[-1]),
+        slope_v=float(theta[2 + k_n]),
+        slope_m=float(np.mean(theta[3 + k_n :])),
+        slope_m_k=[float(x) for x in theta[3 + k_n :]],
         cov=cov.tolist(),
         falls_fitted=falls_total,
         near_misses_fitted=float(z_near.sum()),

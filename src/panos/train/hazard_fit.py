@@ -253,6 +253,7 @@ def hazard_report(
                 "gamma1": model.gamma1,
                 "slope_v": model.slope_v,
                 "slope_m": model.slope_m,
+                "slope_m_k": model.slope_m_k,
                 "near_b": model.near_b,
                 "near_c": model.near_c,
                 "falls_fitted": model.falls_fitted,
