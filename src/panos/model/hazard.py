@@ -16,9 +16,9 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
   Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
 * **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m`` with ``γ1, s_v,
-  s_m,k ≥ 0`` and ``δ_k``, ``s_m,k`` shrunk (to 0 and to their mean), fitted by Poisson likelihood on the recorded falls (each fall spread
-  over the rows of the ``fall_window_s`` before it). λ is monotone non-decreasing in speed and
-  payload by construction.
+  s_m,k ≥ 0`` and ``δ_k``, ``s_m,k`` shrunk (to 0 and to their mean), fitted by Poisson likelihood
+  on the recorded falls (each fall spread over the rows of the ``fall_window_s`` before it). λ is
+  monotone non-decreasing in speed and payload by construction.
 * **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
   penalised likelihood) gives ``sd(log λ)``; the target uses the upper bound ``log λ + z·sd``.
 * **Falls withheld** (``labels: near-miss``, the usual case on a robot): the fall stage is not
