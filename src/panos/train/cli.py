@@ -164,10 +164,15 @@ def predict_command(
     if as_json:
         typer.echo(json.dumps(records))
         return
-    table = Table("index", "bag", "stamp_ns", "speed m/s", "confidence")
+    table = Table("index", "bag", "stamp_ns", "speed m/s", "confidence", "payload kg")
     for r in records:
         table.add_row(
-            str(r["index"]), str(r["bag"]), str(r["stamp_ns"]), f"{r['speed']}", f"{r['confidence']}"
+            str(r["index"]),
+            str(r["bag"]),
+            str(r["stamp_ns"]),
+            f"{r['speed']}",
+            f"{r['confidence']}",
+            f"{r['payload_kg']}",
         )
     Console().print(table)
 
