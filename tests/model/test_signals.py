@@ -21,3 +21,27 @@ def test_fit_non_negative_logistic_recovers_risky_signals_and_never_rewards_one(
 def test_fell_within_counts_only_recorded_falls_inside_the_horizon() -> None:
     ttf = np.array([0.0, 1.5, 2.0, 2.5, np.inf, np.nan, -0.1])
     assert fell_within(ttf, 2.0).tolist() == [True, True, True, False, False, False, False]
+
+
+def test_steady_command_waits_for_a_held_command() -> None:
+    from panos.model.signals import steady_command
+
+    stamps = np.arange(40) * 100_000_000  # 10 Hz
+    command = np.where(np.arange(40) < 20, 0.5, 0.9)
+    steady = steady_command(command, stamps, [np.arange(40)], hold_s=1.0)
+    assert not steady[:10].any() and steady[10:20].all()  # 1 s after the start
+    assert not steady[20:30].any() and steady[30:].all()  # 1 s after the change
+
+
+def test_near_misses_ignore_transients_where_not_steady() -> None:
+    from panos.model.signals import NearMissThresholds, near_miss_events
+
+    arrays = {
+        "slip": np.array([0.0, 0.0, 0.5]),
+        "v_applied": np.array([0.1, 0.1, 0.5]),
+        "v_command": np.array([0.9, 0.9, 0.5]),
+        "effort_std": np.zeros(3),
+    }
+    th = NearMissThresholds(slip=0.3, tracking=0.5, effort=1.0)
+    got = near_miss_events(arrays, np.zeros(3), th, steady=np.array([False, True, False]))
+    assert got.tolist() == [0.0, 1.0, 1.0]  # transient tracking error ignored; a slip burst always counts

@@ -322,11 +322,51 @@ def fit_near_miss_thresholds(
 
 
 def near_miss_events(
-    arrays: Mapping[str, np.ndarray], payload: np.ndarray, thresholds: NearMissThresholds
+    arrays: Mapping[str, np.ndarray],
+    payload: np.ndarray,
+    thresholds: NearMissThresholds,
+    steady: np.ndarray | None = None,
 ) -> np.ndarray:
-    """0/1 (N,): a slip burst, a stumble (tracking error) or an unexplained effort spread."""
+    """0/1 (N,): a slip burst, a stumble (tracking error) or an unexplained effort spread.
+
+    Args:
+        arrays: dataset columns.
+        payload: (N,) payload covariate, kg.
+        thresholds: fitted on the training rows.
+        steady: (N,) bool, the command has been held for a while: tracking error and effort spread
+            count only there, since speeding up from a standstill or to a new command lags and
+            strains the legs on any ground (None: everywhere).
+    """
     with np.errstate(invalid="ignore"):
         slip = np.asarray(arrays["slip"], np.float64) > thresholds.slip
         track = tracking_error(arrays) > thresholds.tracking
         effort = _effort_residual(arrays, payload, thresholds.effort_coef) > thresholds.effort
+    if steady is not None:
+        track &= steady
+        effort &= steady
     return np.asarray(slip | track | effort, np.float64)
+
+
+def steady_command(
+    command: np.ndarray, stamp_ns: np.ndarray, runs: list[np.ndarray], hold_s: float = 1.0, tol: float = 0.05
+) -> np.ndarray:
+    """Bool (N,): the command has stayed within ``tol`` m/s of its current value for ``hold_s``.
+
+    Args:
+        command: (N,) commanded speed (NaN: unknown, never steady).
+        stamp_ns: (N,) stamps.
+        runs: row indices of each bag segment in time order (``panos.model.payload.group_runs``).
+        hold_s: how long the command must have been held.
+        tol: change below which the command counts as held.
+    """
+    cmd = np.asarray(command, np.float64)
+    stamps = np.asarray(stamp_ns, np.int64)
+    out = np.zeros(len(cmd), bool)
+    for rows in runs:
+        c = cmd[rows]
+        changed = np.ones(len(rows), bool)
+        changed[1:] = ~(np.abs(np.diff(c)) <= tol)
+        last_change = stamps[rows][np.maximum.accumulate(np.where(changed, np.arange(len(rows)), 0))]
+        # the segment start counts as a change (the robot starts from rest or a reset)
+        out[rows] = np.isfinite(c) & (stamps[rows] - last_change >= hold_s * 1e9)
+    return out

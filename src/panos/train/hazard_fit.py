@@ -52,6 +52,7 @@ from panos.model.signals import (
     fit_near_miss_thresholds,
     near_miss_events,
     roc_auc,
+    steady_command,
 )
 from panos.train.data import SequenceData
 
@@ -152,13 +153,20 @@ def fit_payload_hazard(
     cluster[valid] = kmeans.assign(pooled)
     out.kmeans, out.cluster = kmeans, cluster
 
-    train_arrays = {k: v[train_rows] for k, v in a.items()}
-    thresholds = fit_near_miss_thresholds(train_arrays, bag_payload[train_rows], config.near_miss_quantile)
+    runs = group_runs(group[valid], a["stamp_ns"][valid])
+    steady = np.zeros(n, bool)
+    if runs:
+        steady[valid] = steady_command(_command_speed(a)[valid], a["stamp_ns"][valid], runs)
+    # thresholds from steady walking only: start-up transients are not the ground's doing
+    steady_train = train_rows[steady[train_rows]] if steady[train_rows].any() else train_rows
+    thresholds = fit_near_miss_thresholds(
+        {k: v[steady_train] for k, v in a.items()}, bag_payload[steady_train], config.near_miss_quantile
+    )
     out.thresholds = thresholds
     speed = _command_speed(a)
     exposure = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, config.fall_window_s)
-    near = near_miss_events(a, bag_payload, thresholds)
+    near = near_miss_events(a, bag_payload, thresholds, steady)
     inputs = HazardInputs(
         cluster=cluster[train_rows],
         speed=speed[train_rows],
