@@ -15,10 +15,11 @@ the same risk.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
 
 #: Weight of each sensed signal in the risk. Slip leads (it ranks terrain × speed best); tracking
 #: error and effort_std carry the payload, which slip gets backwards.
@@ -265,3 +266,107 @@ def fall_auc(score: np.ndarray, time_to_fall_s: np.ndarray, horizon_s: float = 2
     ttf = np.asarray(time_to_fall_s, np.float64)
     keep = ~np.isnan(ttf) & np.isfinite(score)
     return roc_auc(score[keep], fell_within(ttf, horizon_s)[keep])
+
+
+class NearMissThresholds(BaseModel):
+    """Where each sensed signal marks a near miss (fitted on the training split)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    slip: float = math.inf
+    """Mean foot slip speed above which the row is a slip burst, m/s."""
+    tracking: float = math.inf
+    """Positive tracking error above which the legs did not deliver the command (a stumble), m/s."""
+    effort: float = math.inf
+    """Threshold on the effort-spread residual (what payload and speed do not explain)."""
+    effort_coef: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """``effort_std ≈ c0 + c1·payload + c2·speed`` on the training rows; the residual is the signal."""
+    quantile: float = 0.98
+
+
+def _effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef: list[float]) -> np.ndarray:
+    n = len(arrays["slip"])
+    effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
+    speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
+    m = np.nan_to_num(np.asarray(payload, np.float64), nan=0.0)
+    return np.asarray(effort - (coef[0] + coef[1] * m + coef[2] * speed))
+
+
+def fit_near_miss_thresholds(
+    arrays: Mapping[str, np.ndarray], payload: np.ndarray, quantile: float = 0.98
+) -> NearMissThresholds:
+    """Per-signal ``quantile`` thresholds; the effort spread is first regressed on payload and speed,
+    because a load raises it on easy ground as much as rough ground does (DESIGN §6)."""
+    n = len(arrays["slip"])
+    effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
+    speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
+    m = np.nan_to_num(np.asarray(payload, np.float64), nan=0.0)
+    ok = np.isfinite(effort)
+    coef = [0.0, 0.0, 0.0]
+    if ok.sum() > 3:
+        x = np.stack([np.ones(int(ok.sum())), m[ok], speed[ok]], axis=1)
+        coef = [float(c) for c in np.linalg.lstsq(x, effort[ok], rcond=None)[0]]
+
+    def q(values: np.ndarray) -> float:
+        finite = np.asarray(values, np.float64)
+        finite = finite[np.isfinite(finite)]
+        return float(np.quantile(finite, quantile)) if finite.size else math.inf
+
+    return NearMissThresholds(
+        slip=q(arrays["slip"]),
+        tracking=q(tracking_error(arrays)),
+        effort=q(_effort_residual(arrays, payload, coef)),
+        effort_coef=coef,
+        quantile=quantile,
+    )
+
+
+def near_miss_events(
+    arrays: Mapping[str, np.ndarray],
+    payload: np.ndarray,
+    thresholds: NearMissThresholds,
+    steady: np.ndarray | None = None,
+) -> np.ndarray:
+    """0/1 (N,): a slip burst, a stumble (tracking error) or an unexplained effort spread.
+
+    Args:
+        arrays: dataset columns.
+        payload: (N,) payload covariate, kg.
+        thresholds: fitted on the training rows.
+        steady: (N,) bool, the command has been held for a while: tracking error and effort spread
+            count only there, since speeding up from a standstill or to a new command lags and
+            strains the legs on any ground (None: everywhere).
+    """
+    with np.errstate(invalid="ignore"):
+        slip = np.asarray(arrays["slip"], np.float64) > thresholds.slip
+        track = tracking_error(arrays) > thresholds.tracking
+        effort = _effort_residual(arrays, payload, thresholds.effort_coef) > thresholds.effort
+    if steady is not None:
+        track &= steady
+        effort &= steady
+    return np.asarray(slip | track | effort, np.float64)
+
+
+def steady_command(
+    command: np.ndarray, stamp_ns: np.ndarray, runs: list[np.ndarray], hold_s: float = 1.0, tol: float = 0.05
+) -> np.ndarray:
+    """Bool (N,): the command has stayed within ``tol`` m/s of its current value for ``hold_s``.
+
+    Args:
+        command: (N,) commanded speed (NaN: unknown, never steady).
+        stamp_ns: (N,) stamps.
+        runs: row indices of each bag segment in time order (``panos.model.payload.group_runs``).
+        hold_s: how long the command must have been held.
+        tol: change below which the command counts as held.
+    """
+    cmd = np.asarray(command, np.float64)
+    stamps = np.asarray(stamp_ns, np.int64)
+    out = np.zeros(len(cmd), bool)
+    for rows in runs:
+        c = cmd[rows]
+        changed = np.ones(len(rows), bool)
+        changed[1:] = ~(np.abs(np.diff(c)) <= tol)
+        last_change = stamps[rows][np.maximum.accumulate(np.where(changed, np.arange(len(rows)), 0))]
+        # the segment start counts as a change (the robot starts from rest or a reset)
+        out[rows] = np.isfinite(c) & (stamps[rows] - last_change >= hold_s * 1e9)
+    return out

@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import typer
 
@@ -31,6 +31,7 @@ def build_config(
     backbone: str | None,
     model_path: str | None,
     device: str | None,
+    hazard_labels: str | None = None,
 ) -> TrainConfig:
     """A :class:`TrainConfig` from an optional file, with command-line overrides on top."""
     from panos.config import load_config
@@ -53,6 +54,15 @@ def build_config(
                 update["loss"] = PaperLossConfig()
             case _:
                 raise UsageError(f"unknown loss {loss!r}", "--loss", "choose default or paper")
+    if hazard_labels is not None:
+        if hazard_labels not in ("falls+near-miss", "near-miss", "falls"):
+            raise UsageError(
+                f"unknown hazard labels {hazard_labels!r}",
+                "--hazard-labels",
+                "choose falls+near-miss (alias falls) or near-miss",
+            )
+        labels = "falls+near-miss" if hazard_labels == "falls" else hazard_labels
+        update["hazard"] = config.hazard.model_copy(update={"labels": labels})
     if epochs is not None:
         update["epochs"] = epochs
     if device is not None:
@@ -86,6 +96,11 @@ def train_command(
     resume_or_start: bool = typer.Option(
         False, "--resume-or-start", help="Continue the run in --out if it has a checkpoint, else start it."
     ),
+    hazard_labels: str | None = typer.Option(
+        None,
+        "--hazard-labels",
+        help="falls+near-miss (default) | near-miss: fit the fall hazard with the recorded falls withheld.",
+    ),
 ) -> None:
     """Train a speed head; writes config.json, model.safetensors, metrics, curves and report.json.
 
@@ -95,7 +110,7 @@ def train_command(
     from panos.data.store import SCHEMA_FILE
     from panos.train.checkpoint import prepare_run_dir
 
-    cfg = build_config(config, variant, loss, epochs, backbone, model_path, device)
+    cfg = build_config(config, variant, loss, epochs, backbone, model_path, device, hazard_labels)
     seen: set[str] = set()
     for dataset in datasets:
         if os.path.realpath(dataset) in seen:  # the same rows twice would weigh them double, silently
@@ -134,6 +149,8 @@ def train_command(
     result = train(cfg, datasets, out, resume=point is not None)
     report = result.report
     final = report.get("final", {})
+    hazard = report.get("hazard")
+    modes: dict[str, Any] = hazard.get("modes", {}) if isinstance(hazard, dict) else {}
     typer.echo(f"trained {cfg.variant.variant}/{cfg.loss.loss} → {out}", err=True)
     typer.echo(
         json.dumps(
@@ -141,6 +158,11 @@ def train_command(
                 "final": final,
                 "sequences": report.get("sequences"),
                 "risk_auc_vs_falls": report.get("risk_auc_vs_falls"),
+                "payload_mae_kg": report.get("payload_mae_kg"),
+                "hazard": {
+                    mode: {k: r.get(k) for k in ("brier", "auc", "val_target_mean_mps")}
+                    for mode, r in modes.items()
+                },
             },
             indent=1,
         ),
@@ -176,15 +198,18 @@ def predict_command(
     data = Dataset(dataset)
     predictor.data.check_features(data.proprio_features, where=str(dataset))
     tokens = _dataset_tokens(predictor, dataset)
-    arrays = data.arrays(["bag", "stamp_ns", "proprio"])
+    arrays = data.arrays(["bag", "segment", "stamp_ns", "proprio"])
     speed = np.full(len(data), np.nan)
     confidence = np.full(len(data), np.nan)
     finite = np.isfinite(arrays["proprio"]).all(axis=1)
+    payload = _payload_estimates(predictor, arrays, finite)
     for lo in range(0, len(data), batch_size):
         rows = np.arange(lo, min(lo + batch_size, len(data)))
         rows = rows[finite[rows]]  # a NaN input gets no prediction rather than a made-up one
         if len(rows):
-            speed[rows], confidence[rows] = predictor.predict(tokens[rows], arrays["proprio"][rows])
+            speed[rows], confidence[rows] = predictor.predict(
+                tokens[rows], arrays["proprio"][rows], None if payload is None else payload[rows]
+            )
     records = [
         {
             "index": i,
@@ -192,6 +217,9 @@ def predict_command(
             "stamp_ns": int(arrays["stamp_ns"][i]),
             "speed": None if not np.isfinite(speed[i]) else round(float(speed[i]), 5),
             "confidence": None if not np.isfinite(confidence[i]) else round(float(confidence[i]), 5),
+            "payload_kg": None
+            if payload is None or not np.isfinite(payload[i])
+            else round(float(payload[i]), 4),
         }
         for i in range(len(data))
     ]
@@ -201,12 +229,41 @@ def predict_command(
     from rich.console import Console
     from rich.table import Table
 
-    table = Table("index", "bag", "stamp_ns", "speed m/s", "confidence")
+    table = Table("index", "bag", "stamp_ns", "speed m/s", "confidence", "payload kg")
     for r in records:
         table.add_row(
-            str(r["index"]), str(r["bag"]), str(r["stamp_ns"]), f"{r['speed']}", f"{r['confidence']}"
+            str(r["index"]),
+            str(r["bag"]),
+            str(r["stamp_ns"]),
+            f"{r['speed']}",
+            f"{r['confidence']}",
+            f"{r['payload_kg']}",
         )
     Console().print(table)
+
+
+def _payload_estimates(
+    predictor: SpeedPredictor, arrays: dict[str, np.ndarray], finite: np.ndarray
+) -> np.ndarray | None:
+    """The 1-s payload estimate of each row (the window training used), NaN where proprio is not finite."""
+    import numpy as np
+
+    from panos.model.payload import window_features
+
+    est = predictor.data.payload_estimator
+    if est is None:
+        return None
+    out = np.full(len(finite), np.nan)
+    rows = np.flatnonzero(finite)
+    if len(rows):
+        group = np.asarray(
+            [f"{b}#{s}" for b, s in zip(arrays["bag"][rows], arrays["segment"][rows], strict=True)]
+        )
+        mean_p, mean_abs = window_features(
+            arrays["proprio"][rows], arrays["stamp_ns"][rows], group, est.window_s
+        )
+        out[rows] = est.estimate(mean_p, mean_abs)
+    return out
 
 
 def export_command(
