@@ -199,6 +199,12 @@ def test_model_jobs_are_planned_with_caution(tmp_path: Path) -> None:
     with_budget = ev.train_config_for("panos", cfg.train, 0.02, train_fields={"fall_budget_per_course": None})
     assert with_budget["fall_budget_per_course"] == 0.02
     assert "fall_budget_per_course" not in ev.train_config_for("panos", cfg.train, 0.02, train_fields={})
+    # ... and otherwise the hazard model's course budget: the one the installed TrainConfig has
+    shared = ev.train_config_for("panos", cfg.train, 0.015)
+    assert shared["hazard"]["fall_budget"] == 0.015
+    from panos.train.config import TrainConfig
+
+    assert TrainConfig.model_validate(shared).hazard.fall_budget == 0.015
 
 
 def test_seed_groups_and_calibration_jobs(tmp_path: Path) -> None:

@@ -34,12 +34,17 @@ pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.75]
 fall_budget_per_course: 0.02
 collect:
-  courses: [mixed]
+  # Per-patch teleop on the `teleop` training course (never benchmarked; no data from mixed or
+  # mixed-b), payloads 0-4 kg (4.5 kg unseen), 500-s bags: the first 2 bags per payload of
+  # panos/sim/plans/collect-full.yaml (same course, seeds, operator), i.e. 83 min of simulated
+  # teleop. The plan that powers every terrain x payload x band cell (~100 crossings) is 18 bags per
+  # payload (12.5 h); docs/course.md sizes it.
+  courses: [teleop]
   payloads_kg: [0.0, 1.0, 2.0, 3.0, 4.0]
-  bags_per_payload: 4
-  duration_s: 120.0
-  speed_range_mps: [0.3, 1.2]
-  seed: 1000
+  bags_per_payload: 2
+  duration_s: 500.0
+  speed_range_mps: [0.2, 1.2]
+  seed: 5000
   operator: per-patch
 train:
   epochs: 30

@@ -324,4 +324,8 @@ def train_config_for(
             train_fields = TrainConfig.model_fields
         if TRAIN_BUDGET_FIELD in train_fields:
             cfg[TRAIN_BUDGET_FIELD] = fall_budget
+        elif "hazard" in train_fields:  # the hazard model's course budget (panos.model.hazard)
+            hazard = dict(cfg.get("hazard") or {})
+            hazard.setdefault("fall_budget", fall_budget)
+            cfg["hazard"] = hazard
     return cfg
