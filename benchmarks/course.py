@@ -310,8 +310,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--stages",
-        default="sweep,floor,second",
-        help="comma-separated, run in this order: floor,sweep,second,tune",
+        default="sweep,floor,second,second-floor",
+        help="comma-separated, run in this order: sweep, floor, second, second-floor, tune",
     )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")
