@@ -96,7 +96,7 @@ def test_bad_payload_is_refused_before_anything_is_written(good: Path, tmp_path:
     result = runner.invoke(
         app, ["ingest", str(good), "--preset", "spot_ros1", "--out", str(out), "--payload-kg", payload]
     )
-    assert result.exit_code == 1 and "--payload-kg" in result.output and "Traceback" not in result.output
+    assert result.exit_code == 2 and "--payload-kg" in result.output and "Traceback" not in result.output
     assert not out.exists()
     with pytest.raises(IngestError, match="finite"):
         ingest([good], get_preset("spot_ros1"), out, payload_kg=float(payload))

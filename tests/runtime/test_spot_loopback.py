@@ -85,7 +85,8 @@ def test_spot_over_grpc_tls(fake_spot: FakeSpot, run_factory: Callable[[str], Pa
     ahead = np.array([_ts(v.end_time) - tt for tt, _, v in vel])
     assert np.all(ahead > 0.0) and np.all(ahead <= 0.5)  # Spot stops by itself if PANOS stalls
     assert all(req.lease.resource == "body" for _, req, _ in vel)  # commands carry the taken lease
-    assert len(x) / (t[-1] - t[0]) >= 35.0  # 50 Hz control (the SDK needs ≥ 20 Hz)
+    # 50 Hz control; the requirement is ≥ 20 Hz (a loaded machine does not always hold 50)
+    assert len(x) / (t[-1] - t[0]) >= 20.0
     assert x.min() >= LIM.v_min_mps - EPS and x.max() <= LIM.v_max_mps + EPS
     d = np.diff(x)
     assert d.max() <= LIM.accel_step_mps + EPS

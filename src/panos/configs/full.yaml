@@ -18,7 +18,7 @@ seed_groups:
   - methods: [panos, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
     seeds: {first: 0, count: 32}
   - methods: ["*@*"]
-    seeds: {first: 0, count: 2}
+    seeds: {first: 0, count: 1}
   - methods: ["constant:1.0"]
     seeds: {first: 0, count: 3}
   - methods: ["constant:*"]

@@ -208,7 +208,8 @@ class CostModel:
         model_rtf: real-time factor of a model run (camera, tokens, head): 2.0–2.8× today, the
             measured wall times of the first full benchmark (16–18 s per mixed run) fit 2.8.
         model_speed_mps: assumed mean speed of a model run.
-        collect_rtf: real-time factor of teleop collection with camera.
+        collect_rtf: real-time factor of teleop collection with camera (6–8× per core measured with
+            the cap-mesh camera, ``benchmarks/results/sim.md``).
         train_s_per_variant: training wall time of one variant (30 epochs, patchstats).
         overhead_s: per-run set-up (world build, process start).
     """
@@ -216,7 +217,7 @@ class CostModel:
     constant_rtf: float = 13.0
     model_rtf: float = 2.8
     model_speed_mps: float = 0.65
-    collect_rtf: float = 4.5
+    collect_rtf: float = 6.0
     train_s_per_variant: float = 120.0
     overhead_s: float = 1.5
 
