@@ -277,6 +277,7 @@ def coverage(root: str | Path, config: CoverageConfig | None = None) -> dict[str
                         }
                     )
     collect: list[dict[str, Any]] = []
+    driven_anywhere = seqs.sum(axis=(0, 2)) > 0
     targets = []
     for c in range(k):
         for p in range(shape[2]):
@@ -303,7 +304,10 @@ def coverage(root: str | Path, config: CoverageConfig | None = None) -> dict[str
                 }
             )
             for b in band:
-                # A band bin past the fastest speed driven anywhere has no evidence at all.
+                # A bin no context was ever driven at lies outside the operator's (and the robot's
+                # commanded) range: asking for it would be asking for speeds the platform never gets.
+                if b >= shape[1] or not driven_anywhere[b]:
+                    continue
                 n_pass, n_seq = (int(passes[c, b, p]), int(seqs[c, b, p])) if b < shape[1] else (0, 0)
                 n_fall, n_miss = (int(falls[c, b, p]), int(misses[c, b, p])) if b < shape[1] else (0, 0)
                 if n_pass < cfg.min_passes or n_seq < cfg.min_sequences:

@@ -648,10 +648,12 @@ def make_model_controller(
         )
     run_head: Head = predictor
     # The exported graph takes (tokens, proprio) only: a payload-aware head would estimate the payload
-    # from one instantaneous proprio vector there instead of the 1-s window it is fed here, so "auto"
-    # keeps such a head on torch (``head="onnx"`` still forces the graph).
-    if head == "auto" and not predictor.has_payload_estimator:
-        run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
+    # from one instantaneous proprio vector there instead of the 1-s window it is fed here (and the
+    # run's payload estimate would not be reported), so "auto" keeps a run with a payload estimator on
+    # torch; ``head="onnx"`` still forces the graph.
+    if head == "auto":
+        if not predictor.has_payload_estimator:
+            run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
     elif head == "onnx":
         from panos.runtime.onnx_head import OnnxHead
 
