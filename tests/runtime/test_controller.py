@@ -235,3 +235,24 @@ def test_payload_estimate_is_tracked_per_frame_and_fed_to_the_head() -> None:
     assert ctrl.payload_estimate_run_mean_kg == pytest.approx(2.0)
     ctrl.reset(None)
     assert ctrl.payload_estimate_kg is None and ctrl.payload_estimate_run_mean_kg is None
+
+
+@pytest.mark.parametrize("estimator", [True, False])
+@pytest.mark.parametrize("head", ["auto", "torch", "onnx"])
+def test_every_head_choice_builds_a_controller_for_a_trained_run(
+    run_factory, monkeypatch: pytest.MonkeyPatch, head: str, estimator: bool
+) -> None:
+    """A run with a payload estimator stays on torch under "auto"; "onnx" forces the exported graph."""
+    from panos.model.predictor import SpeedPredictor
+    from panos.runtime.controller import make_model_controller
+    from panos.runtime.onnx_head import OnnxHead
+    from panos.train.export import export_onnx
+
+    run = run_factory("sim")
+    if head == "onnx":
+        export_onnx(run, run / "model.onnx")
+    monkeypatch.setattr(SpeedPredictor, "has_payload_estimator", property(lambda self: estimator))
+    ctrl = make_model_controller(run, head=head)
+    assert isinstance(ctrl.head, OnnxHead) == (head == "onnx" or (head == "auto" and not estimator))
+    with pytest.raises(ValueError, match="head must be"):
+        make_model_controller(run, head="tensorrt")
