@@ -104,11 +104,12 @@ def test_cells_passes_falls_near_misses_and_collect_next(tmp_path: Path) -> None
     assert target["target_speed_mps"] == [0.6, 0.8]
     thin = {(c["context"], c["speed_mps"][0], c["payload"]) for c in report["collect_next"]}
     assert (dark, 0.8, "0") in thin and (dark, 0.2, "0") not in thin
-    # bright ground held at 0.45 and 1.55 m/s (the rows between passes): its target is the fastest,
-    # and nothing faster was ever driven there
+    # bright ground held at 0.45 and 1.55 m/s (the rows between passes): its target is the fastest;
+    # nothing faster was ever driven anywhere, so no faster bin is asked for (outside the operator's range)
     bright_target = next(t for t in report["targets"] if t["context"] == bright and t["payload"] == "0")
     assert bright_target["target_speed_mps"] == [1.4, 1.6]
-    assert (bright, 1.6, "0") in thin and (bright, 0.4, "0") not in thin
+    assert (bright, 1.6, "0") not in thin and (bright, 0.4, "0") not in thin
+    assert all(c["speed_mps"][0] < 1.6 for c in report["collect_next"])
 
 
 def test_cli_writes_a_heatmap_and_json(tmp_path: Path) -> None:
