@@ -87,7 +87,11 @@ def plot_pareto(data: ReportData, path: Path) -> None:
     panels: list[float | None] = [*data.payloads, None]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.8 * len(panels), 4.2), squeeze=False)
     families = sorted({p.family for p in data.pareto})
-    colours = {f: ("0.45" if f == "constant" else f"C{i}") for i, f in enumerate(families)}
+    # The constant sweep is grey; every other family gets a colour of the default cycle but its grey
+    # (C7), so no method is mistaken for the sweep.
+    palette = [f"C{i}" for i in range(10) if i != 7]
+    others = [f for f in families if f != "constant"]
+    colours = {f: palette[i % len(palette)] for i, f in enumerate(others)} | {"constant": "0.45"}
     for ax, payload in zip(axes[0], panels, strict=True):
         for family in families:
             pts = sorted(
