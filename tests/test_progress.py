@@ -99,4 +99,6 @@ def test_a_closed_stream_does_not_stop_the_work() -> None:
     with bar:
         sink.close()
         bar.update(1)
-        bar.update(2)
+        bar.update(2)  # printing to the closed stream must neither raise nor lose the update
+    assert bar._state["x"][:2] == (2.0, 2.0)
+    assert sink.closed
