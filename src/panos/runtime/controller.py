@@ -48,6 +48,24 @@ class SensorMismatchError(RuntimeError):
         self.missing = list(missing)
 
 
+def feature_index(trained: Sequence[str], names: Sequence[str], preset: str | None = None) -> np.ndarray:
+    """Positions in ``names`` (the live sensors' features) of the ``trained`` proprio features.
+
+    Raises:
+        SensorMismatchError: some trained feature is missing (named, with the sensors' preset).
+    """
+    position = {n: i for i, n in enumerate(names)}
+    missing = [f for f in trained if f not in position]
+    if missing:
+        trained_on = f" (preset {preset!r})" if preset else ""
+        raise SensorMismatchError(
+            f"the sensors{trained_on} lack {len(missing)} proprio feature(s) the model was trained "
+            f"on: {missing[:8]}; run the model on the robot (preset) it was trained for",
+            missing,
+        )
+    return np.array([position[f] for f in trained], dtype=np.intp)
+
+
 @dataclass
 class Decision:
     """One control step as the live view and the flight recorder show it.
@@ -292,17 +310,8 @@ class ModelController:
         return None if topics is None else set(topics)
 
     def _feature_index(self, names: Sequence[str]) -> np.ndarray:
-        position = {n: i for i, n in enumerate(names)}
-        missing = [f for f in self.proprio_features if f not in position]
-        if missing:
-            preset = getattr(getattr(self.sensors, "preset", None), "name", None)
-            trained_on = f" (preset {preset!r})" if preset else ""
-            raise SensorMismatchError(
-                f"the sensors{trained_on} lack {len(missing)} proprio feature(s) the model was trained "
-                f"on: {missing[:8]}; run the model on the robot (preset) it was trained for",
-                missing,
-            )
-        return np.array([position[f] for f in self.proprio_features], dtype=np.intp)
+        preset = getattr(getattr(self.sensors, "preset", None), "name", None)
+        return feature_index(self.proprio_features, names, preset)
 
     @property
     def caution(self) -> float:
@@ -637,15 +646,10 @@ def make_model_controller(
 
     predictor = SpeedPredictor.from_run(run_dir, device=device)
     preset = predictor.preset
-    have = set(OnlineSensors(preset).feature_names)
-    missing = [f for f in predictor.proprio_features if f not in have]
-    if missing:  # refused before anything (the ONNX export) is written into the run
-        raise SensorMismatchError(
-            f"the sensors (preset {getattr(preset, 'name', preset)!r}) lack {len(missing)} proprio "
-            f"feature(s) the model was trained on: {missing[:8]}; run the model on the robot (preset) "
-            "it was trained for",
-            missing,
-        )
+    # refused before anything (the ONNX export) is written into the run
+    feature_index(
+        predictor.proprio_features, OnlineSensors(preset).feature_names, str(getattr(preset, "name", preset))
+    )
     run_head: Head = predictor
     # The exported graph takes (tokens, proprio) only: a payload-aware head would estimate the payload
     # from one instantaneous proprio vector there instead of the 1-s window it is fed here (and the
