@@ -56,8 +56,11 @@ class HazardConfig(BaseModel):
     """Allowed probability of a fall over one course."""
     course_length_m: float = Field(default=30.0, gt=0.0)
     """Length of the course the budget is for; the per-metre budget is their ratio."""
-    clusters: int = Field(default=8, ge=1)
-    """k-means contexts of the pooled visual tokens."""
+    clusters: int = Field(default=16, ge=1)
+    """k-means contexts of the pooled visual tokens. 16, not 8: with 8, no context of the full
+    benchmark's training data was concrete alone (concrete shared its clusters with the gravel or
+    pebble seen ahead), and held-out calibration was worse (Brier 0.00945 vs 0.00938, AUC 0.909 vs
+    0.916 on its three held-out bags; 24 clusters: 0.00943, 0.910). See docs/model.md."""
     context_dims: int = Field(default=16, ge=1)
     """Principal components of the pooled tokens the clusters are found in."""
     shrinkage: float = Field(default=4.0, ge=0.0)
