@@ -8,6 +8,8 @@ never redone (the benchmark is resumable).
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import math
 import os
@@ -70,10 +72,28 @@ class RunJob:
         return {
             "controller": self.controller,
             "model_run": _relative(self.model_run, self.root) if self.model_run else None,
+            # the weights, not only their folder: a model retrained in place redoes its runs
+            "model_sha256": weights_digest(self.model_run) if self.model_run else None,
             "caution": self.caution,
             "regulator": regulator,
             "sim": self.sim,
         }
+
+
+def weights_digest(model_run: str) -> str | None:
+    """SHA-256 of a trained run's ``model.safetensors`` (None before it exists)."""
+    path = Path(model_run) / "model.safetensors"
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return _digest(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _digest(path: str, mtime_ns: int, size: int) -> str:
+    # keyed on mtime and size too, so a file rewritten in place is hashed again
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _relative(path: str, root: str) -> str:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from panos.config import atomic_write_text
 from panos.eval.config import EvaluateConfig
@@ -25,6 +26,35 @@ def model_run_dir(root: Path, training: str) -> Path:
 def is_trained(run: Path) -> bool:
     """A finished training run (final weights and config present)."""
     return (run / "model.safetensors").is_file() and (run / "config.json").is_file()
+
+
+def stored_settings_differ(run: Path, wanted: dict[str, Any]) -> bool:
+    """The run's saved config was made with other training settings than ``wanted``.
+
+    Both sides are validated by today's ``TrainConfig`` (defaults resolved) and compared without the
+    fitted ``data`` section, so a changed default (say the hazard's ``clusters``) counts as a change,
+    and a run without a saved config does not (a checkpointed run checks its own settings on resume).
+    """
+    from panos.train.config import TrainConfig
+
+    path = run / "config.json"
+    if not path.is_file():
+        return False
+    try:
+        stored = TrainConfig.model_validate(json.loads(path.read_text(encoding="utf-8")))
+    except ValueError:
+        return True
+    want = TrainConfig.model_validate(wanted)
+    return bool(
+        stored.model_dump(mode="json", exclude={"data"}) != want.model_dump(mode="json", exclude={"data"})
+    )
+
+
+def set_aside(run: Path) -> Path:
+    """Move a stale run out of the way (kept, never deleted) and return where it went."""
+    target = run.with_name(f"{run.name}.stale-{time.strftime('%Y%m%d-%H%M%S')}")
+    run.rename(target)
+    return target
 
 
 def collect_plans(config: EvaluateConfig) -> list[CollectPlan]:
@@ -72,6 +102,11 @@ def ensure_models(
 ) -> dict[str, Path]:
     """Trained run directory per training key, producing the missing ones."""
     runs = {t: model_run_dir(root, t) for t in sorted(set(trainings))}
+    wanted = {t: train_config_for(t, config.train, config.fall_budget_per_course) for t in runs}
+    for t, run in runs.items():
+        if stored_settings_differ(run, wanted[t]):
+            # trained (or started) with other settings: its model and its runs are not this config's
+            set_aside(run)
     missing = [t for t, run in runs.items() if not is_trained(run)]
     if not missing:
         return runs
@@ -111,7 +146,7 @@ def ensure_models(
             t,
             str(dataset),
             str(runs[t]),
-            train_config_for(t, config.train, config.fall_budget_per_course),
+            wanted[t],
             threads,
         )
         for t in missing

@@ -1,0 +1,57 @@
+"""A model trained with other settings is set aside and its runs are redone."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from panos.eval.jobs import RunJob, weights_digest
+from panos.eval.training import set_aside, stored_settings_differ
+from panos.train.config import TrainConfig
+
+
+def _trained_run(path: Path, config: dict) -> Path:
+    path.mkdir(parents=True)
+    (path / "config.json").write_text(json.dumps(TrainConfig.model_validate(config).model_dump(mode="json")))
+    (path / "model.safetensors").write_bytes(b"weights-1")
+    return path
+
+
+def test_a_changed_setting_or_default_is_detected(tmp_path: Path) -> None:
+    wanted = {"epochs": 3, "hazard": {"ucb_z": 0.0}}
+    run = _trained_run(tmp_path / "panos", wanted)
+    assert not stored_settings_differ(run, wanted)
+    assert stored_settings_differ(run, {"epochs": 4, "hazard": {"ucb_z": 0.0}})
+    # a default that moved in the code: the stored run says clusters 8, today's default is not 8
+    stored = json.loads((run / "config.json").read_text())
+    stored["hazard"]["clusters"] = TrainConfig().hazard.clusters + 1
+    (run / "config.json").write_text(json.dumps(stored))
+    assert stored_settings_differ(run, wanted)
+    assert not stored_settings_differ(tmp_path / "never-trained", wanted)
+
+
+def test_set_aside_keeps_the_old_run(tmp_path: Path) -> None:
+    run = _trained_run(tmp_path / "panos", {"epochs": 1})
+    moved = set_aside(run)
+    assert not run.exists()
+    assert (moved / "model.safetensors").read_bytes() == b"weights-1"
+    assert moved.name.startswith("panos.stale-")
+
+
+def test_run_identity_follows_the_weights(tmp_path: Path) -> None:
+    run = _trained_run(tmp_path / "train" / "panos", {"epochs": 1})
+    job = RunJob(
+        method="panos",
+        controller="model",
+        course="mixed",
+        payload_kg=0.0,
+        seed=0,
+        out_dir=str(tmp_path / "runs" / "x"),
+        root=str(tmp_path),
+        model_run=str(run),
+    )
+    before = job.identity
+    assert before["model_sha256"] == weights_digest(str(run))
+    (run / "model.safetensors").write_bytes(b"weights-2, retrained")
+    assert job.identity["model_sha256"] != before["model_sha256"]
+    assert job.identity["model_run"] == before["model_run"]
