@@ -129,13 +129,13 @@ def test_run_evaluation_with_fake_sim_is_resumable(tmp_path: Path, fake_sim: Fak
     result = ev.run_evaluation(cfg, tmp_path, jobs=1, progress=lambda *a: seen.append(a))
     n_sweep = 3 * 2 * 2
     assert len(fake_sim.calls) == n_sweep + 2 * 2 * 2  # sweep, then oracle and oracle-terrain
-    # With payload, odd seeds fall on pebble above 0.7: oracle = 0.6, terrain schedule slows there.
+    # 2 seeds cannot show a 2 % budget (0/n cells are not safe): the slowest speed, flagged.
     refs = result.data.references
     assert not refs.calibrated  # no calibration seeds: picked from the evaluation sweep, and said so
-    assert refs.oracle[("test", 3.0)].speeds == [0.6] * 4
-    assert refs.terrain[("test", 3.0)].speeds == [1.0, 1.0, 1.0, 0.6]
-    assert refs.terrain[("test", 0.0)].speeds == [1.0] * 4
-    assert "schedule:1,1,1,0.6" in fake_sim.calls
+    assert refs.oracle[("test", 3.0)].speeds == [0.3] * 4 and not refs.oracle[("test", 3.0)].within_budget
+    assert refs.terrain[("test", 0.0)].speeds == [0.3] * 4
+    assert "schedule:0.3,0.3,0.3,0.3" in fake_sim.calls
+    assert "**Not within budget**" in (tmp_path / "report.md").read_text()
     for name in (
         "results.json",
         "results.csv",

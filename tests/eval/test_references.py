@@ -1,4 +1,5 @@
-"""Monotone reference derivation from a synthetic hazard table."""
+"""Monotone reference derivation from synthetic hazard tables: the old isotonic MLE and the
+Jeffreys posterior pooled upwards (0/n cells are not safe)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import numpy as np
 import pytest
 
 from panos.eval import references as rf
-from panos.eval.statistics import HazardCell
+from panos.eval.statistics import HazardCell, beta_cdf, beta_quantile
 
 
 def test_pava_pools_violators_and_skips_unknowns() -> None:
@@ -42,9 +43,12 @@ def _table() -> dict[tuple[str, float, float], HazardCell]:
     return table
 
 
-def test_references_keep_the_budget_and_the_blind_one_is_slower() -> None:
-    layout = [("concrete", "concrete", 6.0), ("pebble", "pebble", 6.0), ("concrete2", "concrete", 6.0)]
-    refs = rf.derive_references(_table(), {"c": layout}, [0.0, 4.0], budget=0.02)
+LAYOUT = [("concrete", "concrete", 6.0), ("pebble", "pebble", 6.0), ("concrete2", "concrete", 6.0)]
+
+
+def test_old_rule_references_keep_the_budget_and_the_blind_one_is_slower() -> None:
+    layout = LAYOUT
+    refs = rf.derive_references(_table(), {"c": layout}, [0.0, 4.0], budget=0.02, rule="isotonic-mle")
     # The 0 kg pebble dip at 0.9 is pooled with 0.75 (monotone): neither keeps a 2 % budget.
     assert refs.terrain[("c", 0.0)].speeds == [1.2, 0.6, 1.2]
     assert refs.terrain[("c", 4.0)].speeds == [1.2, 0.45, 1.2]
@@ -56,13 +60,128 @@ def test_references_keep_the_budget_and_the_blind_one_is_slower() -> None:
     assert gap == pytest.approx(6.0 / 0.45 - 6.0 / 0.6)  # the ceiling of payload awareness here
     assert refs.blind[("c", 4.0)].time_s == pytest.approx(refs.terrain[("c", 4.0)].time_s)
     # A looser budget allows faster pebble where the evidence says so.
-    loose = rf.derive_references(_table(), {"c": layout}, [0.0, 4.0], budget=0.2)
+    loose = rf.derive_references(_table(), {"c": layout}, [0.0, 4.0], budget=0.2, rule="isotonic-mle")
     assert loose.terrain[("c", 4.0)].speeds[1] == 0.6
 
 
 def test_longer_patches_are_riskier() -> None:
-    model = rf.fit_hazard(_table())
+    model = rf.fit_hazard(_table(), rule="isotonic-mle")
     i, j = model.speeds.index(0.6), model.payloads.index(4.0)
     p6, _ = model.patch("pebble", 6.0, i, j)
     p12, _ = model.patch("pebble", 12.0, i, j)
     assert p6 == pytest.approx(6 / 40) and p12 == pytest.approx(1 - (1 - 6 / 40) ** 2)
+
+
+def _cell(v: float, k: int, n: int) -> HazardCell:
+    """``k`` falls in ``n`` 6-m crossings at ``v`` m/s."""
+    return HazardCell(crossings=n, falls=k, metres=6.0 * n, time_s=6.0 / v * (n - k), timed=n - k)
+
+
+def _grid(
+    falls: dict[tuple[float, float], tuple[int, int]], terrain: str = "pebble"
+) -> dict[tuple[str, float, float], HazardCell]:
+    """A one-terrain table from ``(speed, payload) → (falls, crossings)``."""
+    return {(terrain, v, p): _cell(v, k, n) for (v, p), (k, n) in falls.items()}
+
+
+def test_beta_cdf_and_quantile() -> None:
+    assert beta_cdf(0.3, 1.0, 1.0) == pytest.approx(0.3)  # uniform
+    assert beta_cdf(0.2, 1.0, 3.0) == pytest.approx(1 - 0.8**3)
+    assert beta_cdf(0.5, 0.5, 0.5) == pytest.approx(0.5)
+    # Jeffreys posterior after 0 falls in 8 crossings: Beta(0.5, 8.5).
+    x = beta_quantile(0.9, 0.5, 8.5)
+    assert beta_cdf(x, 0.5, 8.5) == pytest.approx(0.9, abs=1e-9)
+    assert 0.5 / 9 < x < 1.0
+    with pytest.raises(ValueError):
+        beta_quantile(1.0, 1.0, 1.0)
+
+
+def test_zero_fall_cells_are_not_safe() -> None:
+    model = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}))
+    h = model.hazard["pebble"]
+    # The faster cell stands on its own 0/8 (Jeffreys mean 0.5/9); the slower one may pool the
+    # faster, at-least-as-hazardous cell: 0/16 → 0.5/17. Neither is zero.
+    assert h[1, 0] == pytest.approx(0.5 / 9) and h[0, 0] == pytest.approx(0.5 / 17)
+    old = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), rule="isotonic-mle")
+    assert np.all(old.hazard["pebble"] == 0.0)
+    upper = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), quantile=0.9)
+    assert np.all(upper.hazard["pebble"] > h)  # an upper credible level is more cautious
+    with pytest.raises(ValueError, match="unknown hazard rule"):
+        rf.fit_hazard(_table(), rule="nope")
+
+
+def test_pooling_only_upwards_never_flatters_the_fastest_safe_looking_cell() -> None:
+    # Ten slow cells without a fall and one fast cell 0/8 below a dangerous one: an isotonic
+    # block would pool the fast 0/8 with the slow zeros; upward pooling keeps its own evidence.
+    cells = {(0.1 * i, 0.0): (0, 40) for i in range(1, 11)} | {(1.1, 0.0): (0, 8), (1.2, 0.0): (6, 8)}
+    h = rf.fit_hazard(_grid(cells)).hazard["pebble"]
+    assert h[10, 0] == pytest.approx(0.5 / 9)
+    assert h[0, 0] == pytest.approx(0.5 / (400 + 8 + 1))  # slow cells pool everything above them
+
+
+def test_estimates_are_monotone_in_speed_and_payload() -> None:
+    rng = np.random.default_rng(1)
+    speeds, payloads = [0.3, 0.45, 0.6, 0.75, 0.9, 1.2], [0.0, 3.0, 4.5]
+    cells = {}
+    for i, v in enumerate(speeds):
+        for j, p in enumerate(payloads):
+            n = int(rng.integers(3, 20))
+            cells[(v, p)] = (int(rng.binomial(n, min(0.9, 0.02 * (i + 1) * (j + 1)))), n)
+    for q in (None, 0.75):
+        h = rf.fit_hazard(_grid(cells), quantile=q).hazard["pebble"]
+        assert np.all(np.diff(h, axis=0) >= -1e-12) and np.all(np.diff(h, axis=1) >= -1e-12)
+        assert np.all(h > 0)
+
+
+def test_more_evidence_gives_tighter_estimates() -> None:
+    def est(n: int, q: float | None) -> float:
+        return float(rf.fit_hazard(_grid({(0.3, 0.0): (0, n)}), quantile=q).hazard["pebble"][0, 0])
+
+    for q in (None, 0.5, 0.9):
+        values = [est(n, q) for n in (8, 32, 128, 512)]
+        assert values == sorted(values, reverse=True) and values[-1] < 0.01
+    # The same rate on four times the crossings: a tighter upper level, a closer mean.
+    a = rf.fit_hazard(_grid({(0.3, 0.0): (1, 20)}), quantile=0.9).hazard["pebble"][0, 0]
+    b = rf.fit_hazard(_grid({(0.3, 0.0): (4, 80)}), quantile=0.9).hazard["pebble"][0, 0]
+    assert b < a
+
+
+def test_the_chosen_plans_keep_the_budget_under_the_model() -> None:
+    # Plenty of evidence: slow pebble and all of concrete never fell in thousands of crossings.
+    cells = {}
+    for v in (0.3, 0.6, 0.9, 1.2):
+        for p in (0.0, 4.0):
+            cells[("concrete", v, p)] = (0, 4000)
+            k = 0 if v <= 0.6 else (40 if p == 0.0 and v == 0.9 else 400)
+            cells[("pebble", v, p)] = (k, 2000)
+    table = {key: _cell(key[1], k, n) for key, (k, n) in cells.items()}
+    for q in (None, 0.9):
+        refs = rf.derive_references(table, {"c": LAYOUT}, [0.0, 4.0], budget=0.02, quantile=q)
+        assert refs.rule == "jeffreys" and refs.quantile == q
+        assert refs.model is not None
+        for plans in (refs.oracle, refs.terrain, refs.blind):
+            for (_course, payload), plan in plans.items():
+                assert plan.within_budget and plan.fall_prob <= 0.02
+                j = refs.model.payloads.index(payload)
+                choice = [refs.model.speeds.index(v) for v in plan.speeds]
+                prob, _ = rf._evaluate(refs.model, LAYOUT, choice, j)
+                assert prob == pytest.approx(plan.fall_prob)
+        # Faster than the slowest constant where the evidence allows it.
+        assert refs.terrain[("c", 0.0)].speeds == [1.2, 0.6, 1.2]
+        assert refs.terrain[("c", 0.0)].time_s < refs.oracle[("c", 0.0)].time_s
+
+
+def test_no_plan_within_budget_takes_the_slowest_and_says_so() -> None:
+    # 8 crossings per cell: even 0/8 everywhere cannot show a 2 % course budget on three patches.
+    table = {
+        (t, v, p): HazardCell(crossings=8, falls=0, metres=48.0, time_s=48.0 / v, timed=8)
+        for t in ("concrete", "pebble")
+        for v in (0.3, 0.6, 1.2)
+        for p in (0.0, 4.0)
+    }
+    refs = rf.derive_references(table, {"c": LAYOUT}, [0.0, 4.0], budget=0.02)
+    for plans in (refs.oracle, refs.terrain, refs.blind):
+        for plan in plans.values():
+            assert not plan.within_budget and plan.speeds == [0.3] * 3 and plan.fall_prob > 0.02
+    old = rf.derive_references(table, {"c": LAYOUT}, [0.0, 4.0], budget=0.02, rule="isotonic-mle")
+    assert old.terrain[("c", 0.0)].speeds == [1.2] * 3 and old.terrain[("c", 0.0)].fall_prob == 0.0

@@ -146,15 +146,27 @@ def _data(rows: list[dict[str, Any]]) -> rp.ReportData:
 
 
 def test_references_from_the_sweep(rows: list[dict[str, Any]]) -> None:
-    refs = _data(rows).references
+    # 3 seeds cannot show a 2 % course budget (a 0/3 cell is not safe): every reference is the
+    # slowest constant, flagged, and the report says so.
+    data = _data(rows)
+    for plans in (data.references.oracle, data.references.terrain, data.references.blind):
+        assert all(p.speeds == [0.3] * 5 and not p.within_budget for p in plans.values())
+    text = tables.references_markdown(data)
+    assert "**Not within budget**" in text and "oracle-terrain on mixed at 3 kg" in text
+    # With a budget this little evidence can show, the schedules slow exactly where runs fell.
+    cfg = _cfg(fall_budget_per_course=0.5)
+    records = records_from_rows(rows)
+    refs = derive(cfg, records)
     assert refs.oracle[("mixed", 0.0)].speeds == [1.2] * 5
-    assert refs.oracle[("mixed", 3.0)].speeds == [0.6] * 5
+    assert refs.oracle[("mixed", 3.0)].speeds == [1.0] * 5
     # With payload, gravel fell at 1.2 and pebble at 0.9+: the schedule slows exactly there.
     assert refs.terrain[("mixed", 3.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
     assert refs.terrain[("mixed", 0.0)].speeds == [1.2] * 5
-    # Blind: safe at every payload, so the loaded schedule at 0 kg too.
-    assert refs.blind[("mixed", 0.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
+    # Blind: within budget at every payload (5 kg the worst), so slower than either at 0 kg.
+    assert refs.blind[("mixed", 0.0)].speeds == [1.2, 1.2, 0.9, 0.6, 1.2]
     assert refs.blind[("mixed", 0.0)].time_s > refs.terrain[("mixed", 0.0)].time_s
+    assert all(p.within_budget and p.fall_prob <= 0.5 for p in refs.terrain.values())
+    assert rp.references_json(refs)["rule"] == "jeffreys"
 
 
 def test_excess_jerk_fit(rows: list[dict[str, Any]]) -> None:

@@ -145,6 +145,10 @@ class EvaluateConfig(BaseModel):
         pareto_methods: trained methods swept over ``caution_levels``.
         fall_budget_per_course: the tolerated fall probability per course run, shared by the
             references, the learned methods' training and the targets.
+        reference_quantile: the references' per-crossing hazard is the Jeffreys posterior of the
+            calibration evidence (:mod:`panos.eval.references`); None takes its mean (the
+            predictive fall probability, calibrated out of sample: ``docs/evaluation.md``), a
+            level in (0, 1) that upper credible quantile instead (more conservative references).
         targets: the targets evaluated in ``targets.md``.
         regulator: overrides of the regulator/safety settings for all model methods.
         sim: keyword overrides passed to the simulator's ``run_course``.
@@ -172,6 +176,7 @@ class EvaluateConfig(BaseModel):
     caution_levels: list[float] = Field(default_factory=list)
     pareto_methods: list[str] = Field(default_factory=lambda: ["panos"])
     fall_budget_per_course: float = Field(default=0.02, gt=0.0, lt=1.0)
+    reference_quantile: float | None = Field(default=None, gt=0.0, lt=1.0)
     targets: list[TargetSpec] = Field(default_factory=list)
     regulator: dict[str, Any] = Field(default_factory=dict)
     sim: dict[str, Any] = Field(default_factory=dict)

@@ -195,7 +195,12 @@ def derive(config: EvaluateConfig, records: Sequence[RunRecord]) -> References:
     evidence, calibrated = reference_evidence(config, records)
     table = hazard_table(evidence, config.sweep_speeds_mps)
     return derive_references(
-        table, course_layouts(config.courses), config.payloads_kg, config.fall_budget_per_course, calibrated
+        table,
+        course_layouts(config.courses),
+        config.payloads_kg,
+        config.fall_budget_per_course,
+        calibrated,
+        quantile=config.reference_quantile,
     )
 
 

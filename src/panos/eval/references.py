@@ -3,10 +3,18 @@
 Input: the per-crossing hazard table (:func:`panos.eval.statistics.hazard_table`) of constant-speed
 runs on *calibration* seeds, disjoint from the seeds the references are scored on.
 
-1. Per terrain, the falls per crossing over the grid commanded speed × payload are made monotone
-   non-decreasing in both (weighted pool-adjacent-violators along speed, then along payload,
-   repeated until stable, then a running maximum that guarantees monotonicity). Cells without a
-   crossing are unknown and never chosen.
+1. Per terrain and cell of the grid commanded speed × payload, the falls per crossing ``h`` are
+   estimated so that a cell without a fall is *not* safe (rule ``jeffreys``, the default): the
+   Jeffreys Beta(½, ½) posterior of ``h`` given the falls ``K`` and crossings ``N`` pooled over the
+   cells at least as hazardous (same or faster speed, same or heavier payload: ``h`` is assumed
+   non-decreasing in both), over the rectangle of them that gives the lowest estimate. Pooling
+   only upwards can overstate a cell's hazard but never understate it — which matters because a
+   reference is the *fastest* speed that looks safe, exactly where pooling with slower cells (the
+   blocks of an isotonic fit) would flatter it. The estimate is the posterior mean (the Bayes
+   predictive probability of a fall on the next crossing), or its ``quantile`` (an upper credible
+   level); a running maximum keeps the surface monotone. The old rule ``isotonic-mle`` (weighted
+   pool-adjacent-violators, 0/n → 0) is kept for comparison (``benchmarks/references.py``).
+   Cells without a crossing are unknown and never chosen.
 2. A patch of length ``L`` of a terrain whose calibration crossings averaged ``L_ref`` fails with
    ``1 − (1 − h)^(L / L_ref)``; a course run falls with ``1 − Π (1 − p_patch)``.
 3. ``oracle``: per course × payload the fastest constant speed whose course fall probability keeps
@@ -14,7 +22,7 @@ runs on *calibration* seeds, disjoint from the seeds the references are scored o
    within the budget (Lagrangian search over the summed ``−ln(1 − p)``). ``oracle-terrain-blind``:
    one schedule per course that keeps the budget at every benchmark payload (the hazard taken at
    its worst payload). Their time gap is the most payload awareness can gain on the course.
-Where no speed keeps the budget the slowest one is taken (and the predicted fall rate says so).
+Where no speed keeps the budget the slowest one is taken, flagged ``within_budget = False``.
 """
 
 from __future__ import annotations
@@ -25,10 +33,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from panos.eval.statistics import HazardCell, HazardKey
+from panos.eval.statistics import HazardCell, HazardKey, beta_quantile
 
 #: (patch name, terrain, length m) per patch of a course.
 Layout = Sequence[tuple[str, str, float]]
+
+#: Hazard estimators: the Jeffreys posterior pooled upwards (default), the old isotonic MLE.
+RULES = ("jeffreys", "isotonic-mle")
 
 
 def pava(values: Sequence[float], weights: Sequence[float]) -> list[float]:
@@ -74,6 +85,44 @@ def monotone_surface(rates: np.ndarray, weights: np.ndarray, sweeps: int = 50) -
     return np.where(known, fit, np.nan)
 
 
+def posterior_hazard(falls: float, crossings: float, quantile: float | None = None) -> float:
+    """Jeffreys Beta(½ + falls, ½ + crossings − falls) posterior of a per-crossing hazard: its mean
+    (``quantile`` None), else that quantile. 0 falls in ``n`` crossings gives ``0.5 / (n + 1)``."""
+    a, b = falls + 0.5, crossings - falls + 0.5
+    return a / (a + b) if quantile is None else beta_quantile(quantile, a, b)
+
+
+def upward_pooled_surface(
+    falls: np.ndarray, crossings: np.ndarray, quantile: float | None = None
+) -> np.ndarray:
+    """Per cell (speeds × payloads) the lowest posterior estimate over the rectangles of cells at
+    least as hazardous (rows ≥ i, columns ≥ j, anchored at the cell), then a running maximum along
+    both axes (which only raises estimates). Cells without a crossing stay NaN."""
+    ns, nj = crossings.shape
+    # Cumulative sums over the anchored rectangles, from the far corner.
+    n_up = crossings[::-1, ::-1].cumsum(0).cumsum(1)[::-1, ::-1]
+    k_up = falls[::-1, ::-1].cumsum(0).cumsum(1)[::-1, ::-1]
+    est = np.zeros((ns, nj))
+    for i in range(ns):
+        for j in range(nj):
+            if crossings[i, j] <= 0:
+                continue
+            best = math.inf
+            for i2 in range(i, ns):
+                for j2 in range(j, nj):
+                    # Rectangle [i..i2] × [j..j2] by inclusion–exclusion of the upward sums.
+                    n = n_up[i, j] - _at(n_up, i2 + 1, j) - _at(n_up, i, j2 + 1) + _at(n_up, i2 + 1, j2 + 1)
+                    k = k_up[i, j] - _at(k_up, i2 + 1, j) - _at(k_up, i, j2 + 1) + _at(k_up, i2 + 1, j2 + 1)
+                    best = min(best, posterior_hazard(k, n, quantile))
+            est[i, j] = best
+    est = np.maximum.accumulate(np.maximum.accumulate(est, axis=0), axis=1)
+    return np.where(crossings > 0, est, np.nan)
+
+
+def _at(a: np.ndarray, i: int, j: int) -> float:
+    return float(a[i, j]) if i < a.shape[0] and j < a.shape[1] else 0.0
+
+
 @dataclass
 class HazardModel:
     """Monotone per-crossing hazard per terrain on a speed × payload grid.
@@ -84,6 +133,8 @@ class HazardModel:
         hazard: terrain → fitted falls per crossing (speeds × payloads; NaN unknown).
         seconds_per_metre: terrain → mean crossing time per metre (NaN unknown).
         ref_length_m: terrain → mean length of its calibration crossings.
+        rule: the hazard estimator (one of :data:`RULES`).
+        quantile: the posterior quantile of rule ``jeffreys`` (None: the posterior mean).
     """
 
     speeds: list[float]
@@ -91,6 +142,8 @@ class HazardModel:
     hazard: dict[str, np.ndarray]
     seconds_per_metre: dict[str, np.ndarray]
     ref_length_m: dict[str, float]
+    rule: str = "jeffreys"
+    quantile: float | None = None
 
     def patch(self, terrain: str, length_m: float, i_speed: int, i_payload: int) -> tuple[float, float]:
         """(fall probability, expected time s) of one patch at grid speed/payload indices."""
@@ -104,8 +157,21 @@ class HazardModel:
         return p, t
 
 
-def fit_hazard(table: Mapping[HazardKey, HazardCell]) -> HazardModel:
-    """The monotone hazard model of a hazard table."""
+def fit_hazard(
+    table: Mapping[HazardKey, HazardCell], rule: str = "jeffreys", quantile: float | None = None
+) -> HazardModel:
+    """The monotone hazard model of a hazard table.
+
+    Args:
+        table: the calibration hazard table.
+        rule: ``jeffreys`` (0/n cells are not safe; the default) or ``isotonic-mle`` (the old rule).
+        quantile: the posterior quantile used by ``jeffreys`` (None: the posterior mean).
+
+    Raises:
+        ValueError: an unknown rule.
+    """
+    if rule not in RULES:
+        raise ValueError(f"unknown hazard rule {rule!r}; known: {', '.join(RULES)}")
     speeds = sorted({k[1] for k in table})
     payloads = sorted({k[2] for k in table})
     hazard: dict[str, np.ndarray] = {}
@@ -124,12 +190,14 @@ def fit_hazard(table: Mapping[HazardKey, HazardCell]) -> HazardModel:
                 n[i, j], k[i, j], s[i, j] = c.crossings, c.falls, c.seconds_per_metre
                 metres += c.metres
                 crossings += c.crossings
-        with np.errstate(invalid="ignore", divide="ignore"):
+        if rule == "jeffreys":
+            hazard[terrain] = upward_pooled_surface(k, n, quantile)
+        else:
             rates = np.where(n > 0, k / np.maximum(n, 1), np.nan)
-        hazard[terrain] = monotone_surface(rates, n)
+            hazard[terrain] = monotone_surface(rates, n)
         spm[terrain] = s
         ref[terrain] = metres / crossings if crossings else math.nan
-    return HazardModel(speeds, payloads, hazard, spm, ref)
+    return HazardModel(speeds, payloads, hazard, spm, ref, rule, quantile if rule == "jeffreys" else None)
 
 
 @dataclass
@@ -221,6 +289,8 @@ class References:
         budget: the course-level fall budget they keep.
         model: the monotone hazard model they come from.
         calibrated: the hazard came from calibration seeds disjoint from the scored ones.
+        rule: the hazard estimator (:data:`RULES`).
+        quantile: the posterior quantile of rule ``jeffreys`` (None: the posterior mean).
     """
 
     oracle: dict[tuple[str, float], Plan] = field(default_factory=dict)
@@ -229,6 +299,8 @@ class References:
     budget: float = 0.02
     model: HazardModel | None = None
     calibrated: bool = True
+    rule: str = "jeffreys"
+    quantile: float | None = None
 
 
 def derive_references(
@@ -237,13 +309,16 @@ def derive_references(
     payloads: Sequence[float],
     budget: float,
     calibrated: bool = True,
+    quantile: float | None = None,
+    rule: str = "jeffreys",
 ) -> References:
     """``oracle``, ``oracle-terrain`` and ``oracle-terrain-blind`` for each course and payload.
 
-    Payloads without calibration evidence are left out.
+    Payloads without calibration evidence are left out; ``rule`` and ``quantile`` go to
+    :func:`fit_hazard`.
     """
-    model = fit_hazard(table)
-    refs = References(budget=budget, model=model, calibrated=calibrated)
+    model = fit_hazard(table, rule, quantile)
+    refs = References(budget=budget, model=model, calibrated=calibrated, rule=rule, quantile=model.quantile)
     idx = [model.payloads.index(p) for p in payloads if p in model.payloads]
     if not model.speeds or not idx:
         return refs

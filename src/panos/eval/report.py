@@ -140,7 +140,12 @@ def build_report_data(
 
 def references_json(refs: References) -> dict[str, Any]:
     """The references' plans for ``results.json``."""
-    out: dict[str, Any] = {"budget": refs.budget, "calibrated": refs.calibrated}
+    out: dict[str, Any] = {
+        "budget": refs.budget,
+        "calibrated": refs.calibrated,
+        "rule": refs.rule,
+        "quantile": refs.quantile,
+    }
     for name, plans in ((ORACLE, refs.oracle), (ORACLE_TERRAIN, refs.terrain), (ORACLE_BLIND, refs.blind)):
         out[name] = [{"course": c, "payload_kg": p, **asdict(plan)} for (c, p), plan in sorted(plans.items())]
     return out

@@ -144,6 +144,7 @@ def references_markdown(data: ReportData) -> str:
     """The references' speeds, predicted fall probability and measured time per course × payload."""
     refs = data.references
     body = []
+    over: list[str] = []
     for name, plans in ((ORACLE, refs.oracle), (ORACLE_TERRAIN, refs.terrain), (ORACLE_BLIND, refs.blind)):
         for (course, payload), plan in sorted(plans.items()):
             runs = [r for r in data.runs_of(name) if r.cell == (course, payload)]
@@ -157,13 +158,15 @@ def references_markdown(data: ReportData) -> str:
                     f"{payload:g}",
                     ", ".join(f"{v:g}" for v in plan.speeds),
                     f"{100 * plan.fall_prob:.2f}%" + ("" if plan.within_budget else " (over budget)"),
-                    fmt(plan.time_s, 1),
                     fmt_rate(k, len(runs)),
+                    fmt(plan.time_s, 1),
                     fmt(measured, 1),
                 ]
             )
-    header = ["reference", "course", "payload kg", "per-patch speeds m/s", "predicted falls", "predicted s"]
-    header += ["measured falls [95 % CI]", "measured s"]
+            if not plan.within_budget:
+                over.append(f"{name} on {course} at {payload:g} kg")
+    header = ["reference", "course", "payload kg", "per-patch speeds m/s", "predicted falls"]
+    header += ["measured falls [95 % CI]", "predicted s", "measured s"]
     gap_rows = []
     for (course, payload), plan in sorted(refs.terrain.items()):
         blind = refs.blind.get((course, payload))
@@ -179,9 +182,25 @@ def references_markdown(data: ReportData) -> str:
         if refs.calibrated
         else "the evaluation sweep itself (no calibration seeds: scored on the seeds they were picked from)"
     )
+    estimate = (
+        "0/n cells taken as hazard 0"
+        if refs.rule == "isotonic-mle"
+        else "Jeffreys posterior "
+        + ("mean" if refs.quantile is None else f"{100 * refs.quantile:g} % quantile")
+        + " of each cell's hazard, pooled over the cells at least as hazardous"
+    )
+    warning = (
+        "\n\n**Not within budget** (no schedule keeps it under the model; the slowest speed is "
+        "taken): " + "; ".join(over) + "."
+        if over
+        else ""
+    )
     return (
-        f"Derived from the monotone hazard model of {source}; course fall budget "
-        f"{100 * refs.budget:.1f}%.\n\n"
+        f"Derived from the monotone hazard model ({refs.rule}: {estimate}) of {source}; course fall "
+        f"budget {100 * refs.budget:.1f}%. Predicted falls are the model's course fall probability, "
+        "measured falls those of the reference's own evaluation runs."
+        + warning
+        + "\n\n"
         + table(header, body)
         + "\n\nCeiling of payload awareness (oracle-terrain-blind − oracle-terrain time, s):\n\n"
         + table(["course", "payload kg", "predicted", "measured (all eval runs)"], gap_rows)
