@@ -31,6 +31,7 @@ from panos.eval.targets import TargetSpec, evaluate_target
         ("name: x\nseed_groups: [{methods: [panso], seeds: [1]}]\n", "'panso' matches no method"),
         ("name: x\nseed_groups: [{courses: [mixd], seeds: [1]}]\n", "unknown course 'mixd'"),
         ("name: x\ncalibration_seeds: [3]\n", "disjoint"),
+        ("name: x\nreference_quantile: 1.0\n", "reference_quantile"),
         (
             "name: x\ntargets: [{kind: fall_rate_max, method: panos, payloads: [2.0]}]\n",
             "not an evaluation payload",
@@ -131,4 +132,6 @@ def test_gap_closed() -> None:
 def test_config_seed_shorthand_and_defaults() -> None:
     cfg = EvaluateConfig.model_validate({"name": "x", "courses": ["test"], "seeds": {"first": 3, "count": 2}})
     assert cfg.seeds == [3, 4] and cfg.fall_budget_per_course == 0.02
+    assert cfg.reference_quantile is None  # the Jeffreys posterior mean (docs/evaluation.md)
+    assert load_evaluate_config().reference_quantile is None
     assert cfg.collect.operator == "random" and cfg.collect.operator_options == {}

@@ -33,6 +33,9 @@ careful_caution: 1.0
 pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.75]
 fall_budget_per_course: 0.02
+# The references' hazard: the Jeffreys posterior mean (null), calibrated out of sample
+# (benchmarks/references.py); a level in (0, 1) takes that upper credible quantile instead.
+reference_quantile: null
 collect:
   # Per-patch teleop on the `teleop` training course (never benchmarked; no data from mixed or
   # mixed-b), payloads 0-4 kg (4.5 kg unseen), 500-s bags: the first 2 bags per payload of
