@@ -1,0 +1,120 @@
+"""What a benchmark's training data says about the fall hazard, per terrain × commanded speed band.
+
+Diagnosis only: each row's terrain comes from its bag's ``/sim/events`` patch events, which the
+model never sees. For a trained run of ``panos evaluate`` it prints, per terrain and speed band,
+the metres walked, the recorded falls (each spread over the ``fall_window_s`` before it, hence
+fractions), falls per 100 m against the budget, and the near misses per 100 m by signal, as the
+run's hazard fit defines them.
+
+Run: ``python -m benchmarks.hazard_data REPORT_DIR [--run panos]`` (e.g. ``/work/bench/full``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def _ends(kind: object, ev: dict[str, object]) -> bool:
+    return kind in ("fall", "reset") or (kind == "patch" and ev.get("phase") == "exit")
+
+
+def patch_intervals(bag: Path) -> list[tuple[int, int, str]]:
+    """(enter ns, leave ns, terrain) of every patch crossing of one simulator bag."""
+    from rosbags.highlevel import AnyReader
+
+    from panos.data.msgs import make_typestore
+    from panos.sim.messages import TOPIC_EVENTS
+
+    events = []
+    with AnyReader([bag], default_typestore=make_typestore(ros2=True, spot_flavour="ros1")) as reader:
+        conns = [c for c in reader.connections if c.topic == TOPIC_EVENTS]
+        for conn, ns, raw in reader.messages(connections=conns):
+            events.append((ns, json.loads(reader.deserialize(raw, conn.msgtype).data)))
+    out, open_ = [], None
+    for ns, ev in sorted(events, key=lambda e: e[0]):
+        kind = ev.get("event")
+        if kind == "patch" and ev.get("phase") == "enter":
+            open_ = (ns, str(ev.get("terrain")))
+        elif open_ is not None and (
+            kind in ("fall", "reset") or (kind == "patch" and ev.get("phase") == "exit")
+        ):
+            out.append((open_[0], ns, open_[1]))
+            open_ = None
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("report", type=Path, help="a panos evaluate report directory")
+    ap.add_argument("--run", default="panos", help="trained run under REPORT/train/models")
+    args = ap.parse_args()
+
+    from panos.features.backbones import backbone_from_config
+    from panos.model.hazard import fall_shares, row_exposure
+    from panos.model.payload import group_runs
+    from panos.model.signals import _effort_residual, steady_command, tracking_error
+    from panos.train.config import TrainConfig
+    from panos.train.data import load_sequences, split_rows
+    from panos.train.hazard_fit import _command_speed, _groups, fit_payload_hazard
+
+    run = args.report / "train" / "models" / args.run
+    dataset = args.report / "train" / "dataset"
+    cfg = TrainConfig.model_validate(json.loads((run / "config.json").read_text()))
+    data = load_sequences([dataset], backbone_from_config(cfg.backbone, device="cpu"), extract=False)
+    split = split_rows(data.arrays["bag"], data.arrays["segment"], data.valid, cfg.val_fraction, cfg.seed)
+    fit = fit_payload_hazard(data, split.train, cfg.hazard, ridge=cfg.payload_ridge, seed=cfg.seed)
+    a = data.arrays
+    bags = np.asarray([str(b) for b in a["bag"]])
+    terrain = np.full(len(bags), "-", dtype=object)
+    schema = json.loads((dataset / "schema.json").read_text())
+    for record in schema["bags"]:
+        rows = np.flatnonzero(bags == record["name"])
+        for t0, t1, name in patch_intervals(Path(record["path"])):
+            terrain[rows[(a["stamp_ns"][rows] >= t0) & (a["stamp_ns"][rows] < t1)]] = name
+    group = _groups(data)
+    speed = _command_speed(a)
+    metres = row_exposure(a["stamp_ns"], group, a["v_applied"])
+    falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, cfg.hazard.fall_window_s)
+    valid = np.flatnonzero(data.valid)
+    steady = np.zeros(len(bags), bool)
+    steady[valid] = steady_command(
+        speed[valid], a["stamp_ns"][valid], group_runs(group[valid], a["stamp_ns"][valid])
+    )
+    th = fit.thresholds
+    assert th is not None
+    with np.errstate(invalid="ignore"):
+        signals = {
+            "slip": np.asarray(a["slip"], np.float64) > th.slip,
+            "tracking": (tracking_error(a) > th.tracking) & steady,
+            "effort": (_effort_residual(a, fit.bag_payload, th.effort_coef) > th.effort) & steady,
+        }
+    print(
+        f"budget: {100 * cfg.hazard.budget_per_m:.3f} falls per 100 m ({cfg.hazard.fall_budget:.0%} per "
+        f"{cfg.hazard.course_length_m:g} m); {len(schema['bags'])} bags"
+    )
+    header = "| terrain | band (m/s) | metres | falls | falls / 100 m | near misses / 100 m ({}) |"
+    print(header.format(", ".join(signals)))
+    print("|---|---|---:|---:|---:|---|")
+    edges = [0.0, 0.375, 0.625, 0.925, 1.3]
+    for name in sorted({str(t) for t in terrain[valid]} - {"-"}):
+        for lo, hi in itertools.pairwise(edges):
+            rows = valid[(terrain[valid] == name) & (speed[valid] >= lo) & (speed[valid] < hi)]
+            m = float(metres[rows].sum())
+            if m < 1.0:
+                continue
+            near = ", ".join(
+                f"{100 * signals[k][rows].sum() / m:.1f}" for k in ("slip", "tracking", "effort")
+            )
+            print(
+                f"| {name} | {lo:.2f}–{hi:.2f} | {m:.0f} | {falls[rows].sum():.1f} | "
+                f"{100 * falls[rows].sum() / m:.2f} | {near} |"
+            )
+
+
+if __name__ == "__main__":
+    main()
