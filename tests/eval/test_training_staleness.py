@@ -55,3 +55,7 @@ def test_run_identity_follows_the_weights(tmp_path: Path) -> None:
     (run / "model.safetensors").write_bytes(b"weights-2, retrained")
     assert job.identity["model_sha256"] != before["model_sha256"]
     assert job.identity["model_run"] == before["model_run"]
+    constant = RunJob(
+        method="constant:0.3", controller="constant", course="mixed", payload_kg=0.0, seed=0, out_dir="x"
+    )
+    assert "model_sha256" not in constant.identity  # runs stored before the digest existed stay valid

@@ -69,15 +69,18 @@ class RunJob:
             from panos.runtime.controller import regulator_config
 
             regulator = regulator_config(self.caution, **self.regulator).model_dump()
-        return {
+        identity = {
             "controller": self.controller,
             "model_run": _relative(self.model_run, self.root) if self.model_run else None,
-            # the weights, not only their folder: a model retrained in place redoes its runs
-            "model_sha256": weights_digest(self.model_run) if self.model_run else None,
             "caution": self.caution,
             "regulator": regulator,
             "sim": self.sim,
         }
+        if self.model_run:
+            # the weights, not only their folder: a model retrained in place redoes its runs (a key
+            # only model runs carry, so the other runs' stored identities stay valid)
+            identity["model_sha256"] = weights_digest(self.model_run)
+        return identity
 
 
 def weights_digest(model_run: str) -> str | None:
