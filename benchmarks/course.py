@@ -158,6 +158,18 @@ def hazard(rows: Iterable[dict[str, Any]]) -> Any:
     return crossings_from_runs(rows, speed_of="controller")
 
 
+def _kinds(cells: list[dict[str, Any]]) -> str:
+    """Tip-overs and stalls apart: a stall is a robot stopped upright (the walking policy's standing
+    attractor at a slow command with a wedged foot), a tip-over is the ground winning."""
+    reasons: Counter[str] = Counter()
+    for c in cells:
+        reasons.update(c["fall_reasons"])
+    n = sum(c["runs"] for c in cells)
+    stalls = reasons.get("stalled", 0)
+    tips = sum(reasons.values()) - stalls
+    return f"tip-overs {tips}/{n} ({_ci(tips, n)}), stalls {stalls}/{n}"
+
+
 def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
     """The tuning claims, each PASS/FAIL/PENDING with its evidence."""
     cells = summary["cells"]
@@ -171,8 +183,21 @@ def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
     ok_pooled = n >= 192 and k <= 1
     verdict = "PASS" if (ok or ok_pooled) else ("PENDING" if n < 192 else "FAIL")
     out["constant:0.3 falls in <= 0.5 % of runs on mixed (>= 192 runs, 0/3/4.5 kg)"] = (
-        f"{verdict}: {k}/{n} ({per}; 95 % interval {_ci(k, n)})"
+        f"{verdict}: {k}/{n} ({per}; 95 % interval {_ci(k, n)}); {_kinds(bench)}"
     )
+    second = [
+        c
+        for c in cells
+        if c["course"] == "mixed-b" and c["speed"] == FLOOR_SPEED and c["payload_kg"] in BENCH_PAYLOADS
+    ]
+    if second:
+        n2 = sum(c["runs"] for c in second)
+        k2 = sum(c["falls"] for c in second)
+        per2 = ", ".join(f"{c['payload_kg']:g} kg {c['falls']}/{c['runs']}" for c in second)
+        out["constant:0.3 on the second layout mixed-b (0/3/4.5 kg)"] = (
+            f"{'PASS' if k2 == 0 else 'FAIL'}: {k2}/{n2} ({per2}; 95 % interval {_ci(k2, n2)}); "
+            f"{_kinds(second)}"
+        )
 
     def pooled(terrain: str, lo: float, hi: float, payloads: tuple[float, ...]) -> tuple[int, int]:
         fk = fn = 0
@@ -341,11 +366,13 @@ def main() -> None:
     if todo:
         from tqdm import tqdm
 
-        with cache.open("a") as fh, ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             for row in tqdm(pool.map(_one, todo), total=len(todo), desc="course"):
                 rows.append(row)
-                fh.write(json.dumps(row) + "\n")
-                fh.flush()
+                # opened per row: a handle held for the whole run keeps writing into a file that a
+                # checkout or a copy has replaced, and those rows are lost
+                with cache.open("a") as fh:
+                    fh.write(json.dumps(row) + "\n")
                 if time.monotonic() > deadline:
                     print(f"time budget reached after {len(rows)} runs; re-run to resume")
                     pool.shutdown(cancel_futures=True)
