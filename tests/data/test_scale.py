@@ -87,7 +87,7 @@ def test_auto_decode_uses_processes_for_long_bags(tmp_path: Path, monkeypatch: p
 
     monkeypatch.setattr(ingest_module._Decoder, "__init__", spy)
     monkeypatch.setattr(ingest_module, "PROCESS_DECODE_FRAMES", 10)
-    monkeypatch.setattr(ingest_module, "_image_workers", lambda: 2)
+    monkeypatch.setattr(ingest_module, "available_cores", lambda: 2)
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True)
     assert ingest([bag.path], get_preset("spot_ros1"), tmp_path / "ds").sequences == 15
     assert seen == ["processes"]
@@ -112,9 +112,8 @@ def test_decode_workers_do_not_import_the_callers_main_module(tmp_path: Path) ->
         "from panos.data.presets import get_preset\n"
         f"if __name__ != '__main__':\n    open({str(marker)!r}, 'a').write(__name__)\n"
         "m.PROCESS_DECODE_FRAMES = 1\n"
-        "m._image_workers = lambda: 2\n"
         f"r = m.ingest([{str(bag)!r}], get_preset('spot_ros1'), {str(tmp_path / 'ds')!r},\n"
-        "             decode='processes')\n"
+        "             decode='processes', jobs=2)\n"
         "print(r.bags[0].sequences, r.bags[0].error)\n"
     )
     out = subprocess.run(
@@ -122,3 +121,140 @@ def test_decode_workers_do_not_import_the_callers_main_module(tmp_path: Path) ->
     )
     assert out.stdout.split() == ["15", "None"]
     assert not marker.exists()
+
+
+def _everything(root: Path) -> tuple[dict[str, np.ndarray], list[bytes], list[tuple[str, int]]]:
+    ds = Dataset(root)
+    arrays = ds.arrays(["bag", "segment", "stamp_ns", "v_applied", "proprio", "slip"])
+    images = [img for _, batch in ds.iter_images() for img in batch]
+    shards = [(s.bag, s.rows) for s in ds.schema.shards]
+    return arrays, images, shards
+
+
+def test_every_jobs_setting_writes_the_dataset_of_a_one_process_ingest(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    bags = [
+        write_bag(tmp_path / "a.bag", "spot_ros1", 2.0, compressed=True, textured_images=True).path,
+        write_bag(tmp_path / "b.bag", "spot_ros1", 1.0, compressed=True, image_wh=(64, 48)).path,
+        write_bag(tmp_path / "c.bag", "spot_ros1", 1.5, compressed=True).path,
+    ]
+    preset = get_preset("spot_ros1")
+
+    def no_processes(*_args: object, **_kwargs: object) -> None:
+        raise AssertionError("--jobs 1 started a process")
+
+    with monkeypatch.context() as patch:  # --jobs 1: one process, frames decoded inline
+        patch.setattr(ingest_module, "ProcessPoolExecutor", no_processes)
+        patch.setattr(ingest_module, "_process_pool", no_processes)
+        patch.setattr(ingest_module, "ThreadPoolExecutor", no_processes)
+        serial = ingest(bags, preset, tmp_path / "jobs1", shard_rows=8, jobs=1)
+    assert serial.sequences == 30 + 15 + 22
+    want_arrays, want_images, want_shards = _everything(tmp_path / "jobs1")
+    assert len(want_shards) > 3  # several shards per bag: their order is checked too
+    for jobs in (2, 3, 4):  # fewer cores than bags, as many, more (then the bags decode on threads)
+        report = ingest(bags, preset, tmp_path / f"jobs{jobs}", shard_rows=8, jobs=jobs)
+        assert [b.sequences for b in report.bags] == [b.sequences for b in serial.bags]
+        got_arrays, got_images, got_shards = _everything(tmp_path / f"jobs{jobs}")
+        assert got_shards == want_shards
+        assert got_images == want_images
+        for key, want in want_arrays.items():
+            np.testing.assert_array_equal(got_arrays[key], want, err_msg=f"{key} with jobs={jobs}")
+        assert Dataset(tmp_path / f"jobs{jobs}").bag_names() == ["a", "b", "c"]
+
+
+@pytest.mark.parametrize(
+    ("jobs", "bags", "layout"),
+    [
+        (1, 3, (1, 1)),
+        (2, 1, (1, 2)),
+        (2, 2, (2, 1)),
+        (2, 5, (2, 1)),
+        (3, 2, (2, 1)),
+        (4, 2, (2, 2)),
+        (8, 1, (1, 8)),
+    ],
+)
+def test_core_layout_spreads_the_cores_over_the_bags(jobs: int, bags: int, layout: tuple[int, int]) -> None:
+    assert ingest_module.core_layout(jobs, bags) == layout
+
+
+def test_jobs_below_one_is_refused(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 0.5, compressed=True).path
+    with pytest.raises(ingest_module.IngestError, match="--jobs 0"):
+        ingest([bag], get_preset("spot_ros1"), tmp_path / "ds", jobs=0)
+    with pytest.raises(ingest_module.IngestError, match="--jobs 0"):
+        ingest_module.core_layout(0, 2)
+
+
+def _camera_messages(bag: Path, count: int) -> list[object]:
+    from panos.data.bagio import BagSource
+
+    preset = get_preset("spot_ros1")
+    topic = preset.streams["camera"].topic + "/compressed"
+    with BagSource(bag, preset.spot_flavour) as source:
+        return [msg for _, _, msg in source.messages([topic])][:count]
+
+
+def test_frames_decoded_while_the_workers_start_are_the_workers_bytes(tmp_path: Path) -> None:
+    from panos.data.images import frame_to_jpeg
+
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 2.0, compressed=True, textured_images=True).path
+    msgs = _camera_messages(bag, 30)
+    decoder = ingest_module._Decoder(32, "processes", workers=1)
+    try:
+        futures = [decoder.submit(m) for m in msgs]  # the first ones before the worker is up
+        decoder._ready.wait(60)
+        futures += [decoder.submit(m) for m in msgs]  # these on the worker
+        assert decoder.mode == "processes" and decoder._pool is not None
+        got = [f.result() for f in futures]
+    finally:
+        decoder.close()
+        ingest_module._close_pools()
+    want = [frame_to_jpeg(m, 32) for m in msgs]
+    assert got == want + want
+
+
+def test_decoding_falls_back_to_threads_when_no_process_starts(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from panos.data.images import frame_to_jpeg
+
+    def refuse(_workers: int) -> None:
+        raise OSError("no processes here")
+
+    monkeypatch.setattr(ingest_module, "_process_pool", refuse)
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
+    msgs = _camera_messages(bag, 5)
+    decoder = ingest_module._Decoder(32, "processes", workers=2)
+    try:
+        decoder._ready.wait(60)
+        got = [decoder.submit(m).result() for m in msgs]
+        assert decoder.mode == "threads"
+    finally:
+        decoder.close()
+    assert got == [frame_to_jpeg(m, 32) for m in msgs]
+
+
+def test_ingest_without_jobs_uses_the_available_cores(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    seen: list[tuple[str, int]] = []
+    original = ingest_module._Decoder.__init__
+
+    def spy(self: object, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
+        seen.append((mode, workers))
+        original(self, size, mode, workers, max_in_flight)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ingest_module._Decoder, "__init__", spy)
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
+    for cores, want in ((1, ("inline", 1)), (3, ("threads", 3))):  # a short bag: threads, not processes
+        monkeypatch.setattr(ingest_module, "available_cores", lambda cores=cores: cores)
+        seen.clear()
+        out = tmp_path / f"ds{cores}"
+        result = runner.invoke(app, ["ingest", str(bag), "--preset", "spot_ros1", "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        assert seen == [want] and len(Dataset(out)) == 15
+    help_text = runner.invoke(app, ["ingest", "--help"], env={"COLUMNS": "200"}).output
+    words = " ".join(help_text.replace("│", " ").split())  # rich draws the help in a box
+    assert "Default: the cores available to this process." in words

@@ -36,13 +36,17 @@ def ingest_command(
     payload_kg: Annotated[float | None, typer.Option(help="Payload tag of these bags, kg.")] = None,
     image_size: Annotated[int, typer.Option(help="Stored image side, pixels.")] = 224,
     jobs: Annotated[
-        int,
+        int | None,
         typer.Option(
             "--jobs",
             min=1,
-            help="Bags read in parallel, one process each (rows keep the order of the bags given).",
+            show_default=False,
+            help="CPU cores (processes) to use in all: several bags are read in parallel, one process "
+            "each; one bag's frames are decoded on that many processes; 1: everything in one process. "
+            "Rows and their order are the same whatever it is. Default: the cores available to "
+            "this process.",
         ),
-    ] = 1,
+    ] = None,
     json_out: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""

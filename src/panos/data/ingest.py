@@ -11,6 +11,11 @@ new ``segment``; nothing is interpolated across one.
 Rows are written in shards of ``shard_rows`` (memory stays flat however long the bag), each shard and
 the schema atomically (:class:`~panos.data.store.DatasetWriter`); a bag is marked complete only after
 its last shard, so a killed ingest never leaves a dataset that looks whole.
+
+``jobs`` is the number of cores ingest may use (:func:`ingest`; by default all this process may run
+on). Decoding, resizing and re-encoding the camera frames is most of the work; several bags are read
+in parallel, one process each, and a single bag's frames are decoded on worker processes while the
+main process reads and aligns. Which of these runs never changes the rows or their order.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import math
 import multiprocessing
 import multiprocessing.context
 import os
+import threading
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor, wait
@@ -51,17 +57,30 @@ _NS = 1_000_000_000
 DEFAULT_SHARD_ROWS = 128
 
 
-def _image_workers() -> int:
-    """Threads for frame decoding: the cores this process may use, at most 4."""
+def available_cores() -> int:
+    """The CPU cores this process may run on (its affinity mask, which a container or ``taskset``
+    narrows), at least 1: the default of ``--jobs``."""
     try:
         cores = len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         cores = os.cpu_count() or 1
-    return max(1, min(4, cores))
+    return max(1, cores)
 
 
 class IngestError(ValueError):
     """A bag that cannot be ingested (missing topic, wrong type); the message says which and why."""
+
+
+def core_layout(jobs: int, bags: int) -> tuple[int, int]:
+    """How ``jobs`` cores are spread over ``bags`` bags: ``(bags read at once, cores per bag)``.
+
+    Bags go in parallel, one process each, up to ``jobs`` at once; cores left over when there are
+    fewer bags than cores go to the bags' frame decoding (a lone bag gets them all).
+    """
+    if jobs < 1:
+        raise IngestError(f"--jobs {jobs}: must be at least 1")
+    procs = max(1, min(jobs, bags))
+    return procs, jobs // procs
 
 
 @dataclass
@@ -282,6 +301,11 @@ class _Decoder:
 
     At most ``max_in_flight`` frames are decoding at once (submitting more waits for the oldest), so
     memory does not depend on how far reading runs ahead of decoding, whatever the bag's length.
+
+    Worker processes take ~0.5 s to start (the forkserver imports numpy and Pillow), as long as a
+    20 s bag's whole decoding on two cores. They are started on a thread, and until every one of them
+    is up the frames are decoded inline, so the start costs no time: this process decodes while the
+    other core starts the workers.
     """
 
     def __init__(self, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
@@ -291,28 +315,48 @@ class _Decoder:
         self.workers = workers
         self._flight: deque[Future[bytes]] = deque()
         self._pool: Executor | None = None
+        self._ready = threading.Event()
+        self._starter: threading.Thread | None = None
         if mode == "threads":
             self._pool = ThreadPoolExecutor(max_workers=workers)
         elif mode == "processes":
-            self._pool = _process_pool(workers)
+            self._starter = threading.Thread(target=self._start_processes, name="panos-decode-start")
+            self._starter.start()
+
+    def _start_processes(self) -> None:
+        try:
+            pool = _process_pool(self.workers)
+            # One trivial task per worker: it returns once that worker is forked and listening.
+            for started in [pool.submit(abs, 0) for _ in range(self.workers)]:
+                started.result()
+            self._pool = pool
+        except (RuntimeError, OSError):  # no processes here (e.g. an unguarded script): threads
+            self._pool = None
+        finally:
+            self._ready.set()
+
+    @staticmethod
+    def _inline(msg: Any, size: int) -> Future[bytes]:
+        done: Future[bytes] = Future()
+        try:
+            done.set_result(frame_to_jpeg(msg, size))
+        except ImageDecodeError as exc:
+            done.set_exception(exc)
+        return done
 
     def submit(self, msg: Any) -> Future[bytes]:
         """Start decoding one frame; the future raises :class:`ImageDecodeError` for a bad one."""
+        if self.mode == "processes":
+            if not self._ready.is_set():
+                return self._inline(msg, self.size)
+            if self._pool is None:
+                self.mode, self._pool = "threads", ThreadPoolExecutor(max_workers=self.workers)
         if self._pool is None:
-            done: Future[bytes] = Future()
-            try:
-                done.set_result(frame_to_jpeg(msg, self.size))
-            except ImageDecodeError as exc:
-                done.set_exception(exc)
-            return done
+            return self._inline(msg, self.size)
         while len(self._flight) >= self.max_in_flight:
             wait([self._flight.popleft()])
         if self.mode == "processes":
-            try:
-                future = self._pool.submit(payload_to_jpeg, frame_payload(msg), self.size)
-            except (RuntimeError, OSError):  # no processes here (e.g. an unguarded script): threads
-                self.mode, self._pool = "threads", ThreadPoolExecutor(max_workers=self.workers)
-                future = self._pool.submit(frame_to_jpeg, msg, self.size)
+            future = self._pool.submit(payload_to_jpeg, frame_payload(msg), self.size)
         else:
             future = self._pool.submit(frame_to_jpeg, msg, self.size)
         self._flight.append(future)
@@ -320,6 +364,8 @@ class _Decoder:
 
     def close(self) -> None:
         """Stop the threads (a process pool is shared by the call and closed by it)."""
+        if self._starter is not None:
+            self._starter.join()  # before the call closes the pools, never after
         if self.mode == "threads" and self._pool is not None:
             self._pool.shutdown(wait=True)
 
@@ -451,10 +497,17 @@ def ingest(
     payload_kg: float | None = None,
     shard_rows: int = DEFAULT_SHARD_ROWS,
     log: Callable[[str], None] | None = None,
-    jobs: int = 1,
+    jobs: int | None = None,
     decode: str = "auto",
 ) -> IngestReport:
     """Ingest ``bags`` into the dataset at ``out`` (created, or appended to).
+
+    ``jobs`` is the number of CPU cores (processes) ingest may use in all. With several bags and
+    ``jobs`` >= 2, up to ``jobs`` bags are read at once, one process each; a bag process left more
+    than one core (``jobs`` > bags) decodes its frames on that many worker processes. With one bag,
+    its frames are decoded on ``jobs`` worker processes while this process reads and aligns (reading
+    takes a fraction of a core). ``jobs=1`` does everything in this process, frames decoded inline.
+    The rows are the same and in the order of ``bags`` whatever ``jobs`` is.
 
     Args:
         bags: ROS 1 ``.bag`` files and/or ROS 2 bag directories (or ``.mcap``/``.db3`` files).
@@ -463,11 +516,12 @@ def ingest(
         payload_kg: payload tag for every bag; else the bag's metadata (sim) or unknown (NaN).
         shard_rows: rows per Parquet shard.
         log: receives one line per notable event (warnings, bag summaries).
-        jobs: bags read in parallel, each in its own process (1: one at a time, frames decoded on
-            the cores). Rows keep the order of ``bags`` whatever finishes first.
-        decode: where frames are decoded with ``jobs=1``: ``auto`` (worker processes for bags of at
-            least :data:`PROCESS_DECODE_FRAMES` frames, else threads), ``processes``, ``threads`` or
-            ``inline`` (benchmarks compare them).
+        jobs: CPU cores to use (above); None (default): the cores this process may run on
+            (:func:`available_cores`).
+        decode: where a bag's frames are decoded: ``auto`` (inline with one core; with more, worker
+            processes for bags of at least :data:`PROCESS_DECODE_FRAMES` frames, else threads),
+            or ``processes``, ``threads``, ``inline`` (benchmarks and tests compare them; a pool has
+            as many workers as the bag has cores, at least one).
 
     Raises:
         DatasetError: the dataset exists with another preset or other feature names.
@@ -475,6 +529,8 @@ def ingest(
     """
     say = log or (lambda _msg: None)
     payload_kg = check_payload(payload_kg)
+    if jobs is None:
+        jobs = available_cores()
     if jobs < 1:
         raise IngestError(f"--jobs {jobs}: must be at least 1")
     if decode not in ("auto", "processes", "threads", "inline"):
@@ -506,13 +562,24 @@ def ingest(
         if jobs == 1 or len(plans) <= 1:
             for plan in plans:
                 sink = _Sink(writer.root, writer.arrow, writer)
-                _run_plan(plan, preset, sink, payload_kg, shard_rows, decode=decode)
+                _run_plan(plan, preset, sink, payload_kg, shard_rows, decode, jobs)
             for result in report.bags:
                 told(result)
         else:
-            with ProcessPoolExecutor(max_workers=min(jobs, len(plans)), mp_context=_mp_context()) as pool:
+            procs, cores = core_layout(jobs, len(plans))
+            with ProcessPoolExecutor(max_workers=procs, mp_context=_mp_context()) as pool:
                 futures = [
-                    pool.submit(_bag_worker, plan, preset, writer.root, writer.arrow, payload_kg, shard_rows)
+                    pool.submit(
+                        _bag_worker,
+                        plan,
+                        preset,
+                        writer.root,
+                        writer.arrow,
+                        payload_kg,
+                        shard_rows,
+                        decode,
+                        cores,
+                    )
                     for plan in plans
                 ]
                 done = {id(p.result): f for p, f in zip(plans, futures, strict=True)}
@@ -552,10 +619,15 @@ def _bag_worker(
     arrow: Any,
     payload_kg: float | None,
     shard_rows: int,
+    decode: str,
+    cores: int,
 ) -> _BagOutcome:
-    """One bag of a ``--jobs`` ingest, in a worker process: shards written, nothing listed."""
+    """One bag of a parallel ingest, in a worker process: shards written, nothing listed."""
     sink = _Sink(root, arrow, None)
-    return _run_plan(plan, preset, sink, payload_kg, shard_rows, decode="inline")
+    try:
+        return _run_plan(plan, preset, sink, payload_kg, shard_rows, decode, cores)
+    finally:
+        _close_pools()  # this bag's own decode workers, if it had cores for them
 
 
 def _run_plan(
@@ -565,11 +637,12 @@ def _run_plan(
     payload_kg: float | None,
     shard_rows: int,
     decode: str,
+    cores: int,
 ) -> _BagOutcome:
     result = plan.result
     outcome = _BagOutcome(result=result)
     try:
-        _ingest_one(plan, preset, sink, payload_kg, shard_rows, outcome, decode)
+        _ingest_one(plan, preset, sink, payload_kg, shard_rows, outcome, decode, cores)
     except (BagError, IngestError, DatasetError) as exc:
         result.error = str(exc)
     except Exception as exc:  # unforeseen damage in one bag must not stop the others
@@ -635,6 +708,7 @@ def _ingest_one(
     shard_rows: int,
     outcome: _BagOutcome,
     decode: str,
+    cores: int,
 ) -> None:
     path, result, name = plan.path, plan.result, plan.name
     with BagSource(path, preset.spot_flavour) as source:
@@ -666,9 +740,11 @@ def _ingest_one(
         sink.begin(record, outcome)
         frames_hint = summary.count if summary is not None else 0
         if decode == "auto":
-            cores = _image_workers()
-            decode = "processes" if cores > 1 and frames_hint >= PROCESS_DECODE_FRAMES else "threads"
-        decoder = _Decoder(resolved.image_size, decode, workers=_image_workers())
+            if cores < 2:
+                decode = "inline"
+            else:
+                decode = "processes" if frames_hint >= PROCESS_DECODE_FRAMES else "threads"
+        decoder = _Decoder(resolved.image_size, decode, workers=max(1, cores))
         payload_value = math.nan if payload is None else payload
         sensors = OnlineSensors(resolved)
         camera = resolved.streams["camera"]
