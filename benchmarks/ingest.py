@@ -1,32 +1,37 @@
-"""Ingest at the scale of real logs: throughput against a plain ``rosbags`` read, memory against bag
-length, and ``--jobs`` on two bags.
+"""Ingest at the scale of real logs, side by side in one run: throughput against a plain ``rosbags``
+read, peak memory against bag length, and ``--jobs`` on two bags.
 
-Run: ``.venv/bin/python -m benchmarks.ingest [--seconds 20]``. Writes ``benchmarks/results/ingest.json``.
+Run: ``nice -n 10 .venv/bin/python -m benchmarks.ingest [--seconds 20] [--out FILE]``. Writes
+``benchmarks/results/ingest.json``, unless the machine was busy (1-min load average above
+:data:`BUSY_LOAD` at any start or end of a measurement): then ``results/ingest-loaded.json``, so a
+measurement on a busy machine never replaces one taken on an idle machine (``--out`` writes where
+told, whatever the load).
 
 The bags imitate a Spot with a RealSense (``spot_ros1`` preset, ROS 1 ``.bag``): 640×480 JPEG
 frames of ~140 kB at 15 Hz on ``/camera/color/image_raw/compressed``, joint states at 100 Hz, feet
 and odometry at 50 Hz, commands at 20 Hz. Three lengths: 1×, 4× and 16× ``--seconds``.
 
-Each measurement runs in its own subprocess (imports are not timed; peak memory is that run's own):
+Each measurement runs in its own subprocess (imports are not timed; peak memory is that run's own),
+and records the 1-min load average at its start and end (``load_start``, ``load_end``):
 
 - ``plain``: ``rosbags``' ``AnyReader`` over the bag, deserialising every message: the floor any
   reader pays;
-- ``ingest``: ``panos.data.ingest.ingest`` of the same bag, as ``panos ingest`` runs it (frames
-  decoded at reduced scale on worker processes); peak RSS of the ingest process itself
-  (``VmHWM``) and, sampled every 0.1 s, the memory of the ingest process plus its decode workers
-  together (summed PSS, so pages the workers share are counted once);
-- ``ingest_threads``: the same with the frames decoded on threads of the ingest process (how ingest
-  ran before), for the 1× bag;
-- ``jobs``: two 4× bags into one dataset with ``--jobs 1`` and ``--jobs 2``.
+- ``ingest`` (per bag length): ``panos.data.ingest.ingest`` of the bag as ``panos ingest`` runs it
+  by default, ``--jobs`` = the cores available (``cpu_count`` in the summary): the main process
+  reads and aligns, the frames are decoded at reduced scale on that many worker processes; peak RSS
+  of the ingest process itself (``VmHWM``) and, sampled every 0.1 s, of the ingest process plus its
+  workers together (summed PSS, pages they share counted once);
+- ``ingest_jobs1`` (per bag length): the same with ``--jobs 1``: one process, frames decoded inline;
+- ``jobs``: two 4× bags into one dataset with ``--jobs 1`` (one after the other, one process) and
+  ``--jobs 2`` (one process per bag).
 
-CPU seconds are recorded too (the ingest process, its decode workers, the plain read), and from them
-the ratio two idle cores would give (``ratio_vs_plain_cpu_2cores``: plain CPU over max(ingest main
-CPU, total ingest CPU / 2)), since on a shared machine wall times mostly measure the neighbours.
+CPU seconds are recorded too (the ingest process, its workers, the plain read), and from them what two
+idle cores would give (``*_cpu_2cores``: the work cannot go faster than its busiest process, nor than
+all its CPU shared by two cores), since on a shared machine wall times mostly measure the neighbours.
 
-Targets (issue 12): ingest ≥ 0.2 × the plain read's speed (same bag, same run); peak RSS of the 16×
-bag ≤ 1.1 × that of the 1× bag and ≤ 200 MB; ``--jobs 2`` ≥ 1.7 × faster than one bag after the
-other on 2 cores. The machine's load average is recorded with every run: on a shared machine the
-timings are only comparable within one run.
+Targets (issue 12): ingest ≥ 0.2 × the plain read's speed (same bag, same run, default ``--jobs``);
+peak RSS of the 16× bag ≤ 1.1 × that of the 1× bag and ≤ 200 MB; ``--jobs 2`` ≥ 1.7 × faster than
+``--jobs 1`` on two bags on 2 cores.
 """
 
 from __future__ import annotations
@@ -44,6 +49,9 @@ from pathlib import Path
 from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results" / "ingest.json"
+#: Above this 1-min load average the machine counts as busy (the figures are then not comparable to
+#: an idle machine's, and not written to :data:`RESULTS`).
+BUSY_LOAD = 1.5
 HEAVY_MODULES = ("torch", "transformers", "matplotlib")
 
 
@@ -154,8 +162,7 @@ def _worker(mode: str, bags: list[Path], out: Path, jobs: int) -> dict[str, Any]
                     n += 1
             result: dict[str, Any] = {"messages": n}
         else:
-            decode = "threads" if mode == "ingest_threads" else "auto"
-            report = ingest(bags, get_preset("spot_ros1"), out, jobs=jobs, decode=decode)
+            report = ingest(bags, get_preset("spot_ros1"), out, jobs=jobs or None)
             result = {
                 "sequences": report.sequences,
                 "errors": [b.error for b in report.bags if b.error],
@@ -164,6 +171,7 @@ def _worker(mode: str, bags: list[Path], out: Path, jobs: int) -> dict[str, Any]
     result["seconds"] = time.perf_counter() - t0
     result["cpu_self_s"] = _cpu_s("self") - cpu0
     result["cpu_workers_s"] = sum(tree.child_cpu.values())
+    result["cpu_busiest_worker_s"] = max(tree.child_cpu.values(), default=0.0)
     result["maxrss_mb"] = _status_kb("self", "VmHWM") / 1024
     result["tree_peak_rss_mb"] = tree.peak_kb / 1024
     result["import_s"] = import_s
@@ -171,7 +179,9 @@ def _worker(mode: str, bags: list[Path], out: Path, jobs: int) -> dict[str, Any]
     return result
 
 
-def _run(mode: str, bags: list[Path], out: Path, jobs: int = 1) -> dict[str, Any]:
+def _run(mode: str, bags: list[Path], out: Path, jobs: int = 0) -> dict[str, Any]:
+    """One measurement in a subprocess (``jobs`` 0: ingest's default); the load around it included."""
+    load_start = os.getloadavg()[0]
     proc = subprocess.run(
         [
             sys.executable,
@@ -189,7 +199,9 @@ def _run(mode: str, bags: list[Path], out: Path, jobs: int = 1) -> dict[str, Any
         env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
     shutil.rmtree(out, ignore_errors=True)
-    return json.loads(proc.stdout.strip().splitlines()[-1])  # type: ignore[no-any-return]
+    result: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    result["load_start"], result["load_end"] = load_start, os.getloadavg()[0]
+    return result
 
 
 def _write(path: Path, seconds: float) -> tuple[float, int]:
@@ -209,10 +221,57 @@ def _write(path: Path, seconds: float) -> tuple[float, int]:
     return _bag_bytes(path) / 1e6, len(truth.camera_stamps_ns)
 
 
+def _cpu_2cores(run: dict[str, Any]) -> float:
+    """Seconds two idle cores would take: neither less than the busiest process's CPU nor than all
+    the CPU shared by two."""
+    total = run["cpu_self_s"] + run["cpu_workers_s"]
+    return max(run["cpu_self_s"], run["cpu_busiest_worker_s"], total / 2)
+
+
+def _ingest_row(plain: dict[str, Any], ing: dict[str, Any], size_mb: float) -> dict[str, Any]:
+    return {
+        "seconds": ing["seconds"],
+        "mb_s": size_mb / ing["seconds"],
+        "frames_s": ing["sequences"] / ing["seconds"],
+        "sequences": ing["sequences"],
+        "complete": ing["complete"],
+        "errors": ing["errors"],
+        "maxrss_mb": ing["maxrss_mb"],
+        "tree_peak_rss_mb": ing["tree_peak_rss_mb"],
+        "ratio_vs_plain": plain["seconds"] / ing["seconds"],
+        "cpu_main_s": ing["cpu_self_s"],
+        "cpu_workers_s": ing["cpu_workers_s"],
+        "ratio_vs_plain_cpu_2cores": plain["cpu_self_s"] / _cpu_2cores(ing),
+        "import_s": ing["import_s"],
+        "heavy_modules_imported": ing["heavy_modules_imported"],
+        "load_start": ing["load_start"],
+        "load_end": ing["load_end"],
+    }
+
+
+def _write_pair_bag(path: Path, seconds: float) -> None:
+    from tests.data.bagfactory import write_bag
+
+    write_bag(  # another grain: other content, so the second bag is not skipped as a duplicate
+        path,
+        "spot_ros1",
+        seconds,
+        image_wh=(640, 480),
+        compressed=True,
+        textured_images=True,
+        grain=15,
+        image_pool=30,
+        chunk_bytes=1 << 20,
+    )
+
+
 def main() -> None:
     """Write the bags, time each mode, print the table and write the JSON."""
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seconds", type=float, default=20.0, help="length of the 1x bag")
+    parser.add_argument("--out", type=Path, default=None, help="where to write the JSON (any load)")
     parser.add_argument("--worker", nargs=4, metavar=("MODE", "BAGS", "OUT", "JOBS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -220,15 +279,18 @@ def main() -> None:
         print(json.dumps(_worker(mode, [Path(b) for b in bags.split(",")], Path(out), int(jobs))))
         return
 
+    from panos.data.ingest import available_cores
+
+    cores = available_cores()
     tmp = Path(tempfile.mkdtemp(prefix="panos-bench-"))
-    loads: list[float] = [os.getloadavg()[0]]
     try:
         rows: dict[str, Any] = {}
         for label, factor in (("1x", 1), ("4x", 4), ("16x", 16)):
             bag = tmp / f"rs_{label}.bag"
             size_mb, frames = _write(bag, factor * args.seconds)
             plain = _run("plain", [bag], tmp / "unused")
-            ing = _run("ingest", [bag], tmp / f"ds_{label}")
+            default = _run("ingest", [bag], tmp / f"ds_{label}")
+            jobs1 = _run("ingest", [bag], tmp / f"ds_{label}_1", jobs=1)
             row = {
                 "bag_seconds": factor * args.seconds,
                 "bag_mb": size_mb,
@@ -236,108 +298,114 @@ def main() -> None:
                 "plain_s": plain["seconds"],
                 "plain_mb_s": size_mb / plain["seconds"],
                 "plain_maxrss_mb": plain["maxrss_mb"],
-                "ingest_s": ing["seconds"],
-                "ingest_mb_s": size_mb / ing["seconds"],
-                "ingest_frames_s": ing["sequences"] / ing["seconds"],
-                "ingest_sequences": ing["sequences"],
-                "ingest_complete": ing["complete"],
-                "ingest_errors": ing["errors"],
-                "ingest_maxrss_mb": ing["maxrss_mb"],
-                "ingest_tree_peak_rss_mb": ing["tree_peak_rss_mb"],
-                "ratio_vs_plain": plain["seconds"] / ing["seconds"],
                 "plain_cpu_s": plain["cpu_self_s"],
-                "ingest_cpu_main_s": ing["cpu_self_s"],
-                "ingest_cpu_workers_s": ing["cpu_workers_s"],
-                # What 2 idle cores would take: the main process cannot go faster than its own CPU
-                # time, and all the work shares two cores. Comparable across loads, unlike wall time.
-                "ratio_vs_plain_cpu_2cores": plain["cpu_self_s"]
-                / max(ing["cpu_self_s"], (ing["cpu_self_s"] + ing["cpu_workers_s"]) / 2),
-                "import_s": ing["import_s"],
-                "heavy_modules_imported": ing["heavy_modules_imported"],
+                "plain_load": [plain["load_start"], plain["load_end"]],
+                # as panos ingest runs by default: --jobs = the available cores
+                "ingest_default_jobs": {"jobs": cores, **_ingest_row(plain, default, size_mb)},
+                "ingest_jobs1": {"jobs": 1, **_ingest_row(plain, jobs1, size_mb)},
             }
-            if label == "1x":
-                old = _run("ingest_threads", [bag], tmp / "ds_threads")
-                row["ingest_threads_s"] = old["seconds"]
-                row["ratio_vs_plain_threads"] = plain["seconds"] / old["seconds"]
             rows[label] = row
-            loads.append(os.getloadavg()[0])
             if label != "4x":
                 bag.unlink()
             print(f"{label}: {json.dumps(row)}", flush=True)
-        # --jobs: two 4x bags (the second one different content: another image pool seed)
-        first = tmp / "rs_4x.bag"
-        second = tmp / "rs_4x_b"
-        from tests.data.bagfactory import write_bag
-
-        write_bag(
-            second.with_suffix(".bag"),
-            "spot_ros1",
-            4 * args.seconds,
-            image_wh=(640, 480),
-            compressed=True,
-            textured_images=True,
-            grain=15,
-            image_pool=30,
-            chunk_bytes=1 << 20,
-        )
-        pair = [first, second.with_suffix(".bag")]
+        pair = [tmp / "rs_4x.bag", tmp / "rs_4x_b.bag"]
+        _write_pair_bag(pair[1], 4 * args.seconds)
         jobs1 = _run("ingest", pair, tmp / "ds_jobs1", jobs=1)
-        threads1 = _run("ingest_threads", pair, tmp / "ds_jobs1t", jobs=1)
         jobs2 = _run("ingest", pair, tmp / "ds_jobs2", jobs=2)
-        loads.append(os.getloadavg()[0])
         jobs = {
             "bags": 2,
             "bag_seconds": 4 * args.seconds,
             "jobs1_s": jobs1["seconds"],
-            "jobs1_threads_s": threads1["seconds"],
             "jobs2_s": jobs2["seconds"],
             "speedup_jobs2_vs_jobs1": jobs1["seconds"] / jobs2["seconds"],
-            "speedup_jobs2_vs_threads_serial": threads1["seconds"] / jobs2["seconds"],
+            "speedup_jobs2_vs_jobs1_cpu_2cores": _cpu_2cores(jobs1) / _cpu_2cores(jobs2),
+            "jobs1_cpu_s": jobs1["cpu_self_s"] + jobs1["cpu_workers_s"],
+            "jobs2_cpu_s": jobs2["cpu_self_s"] + jobs2["cpu_workers_s"],
             "sequences": [jobs1["sequences"], jobs2["sequences"]],
             "jobs2_tree_peak_rss_mb": jobs2["tree_peak_rss_mb"],
+            "jobs1_load": [jobs1["load_start"], jobs1["load_end"]],
+            "jobs2_load": [jobs2["load_start"], jobs2["load_end"]],
         }
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    growth = rows["16x"]["ingest_maxrss_mb"] / rows["1x"]["ingest_maxrss_mb"]
-    tree_growth = rows["16x"]["ingest_tree_peak_rss_mb"] / rows["1x"]["ingest_tree_peak_rss_mb"]
-    ratio = rows["16x"]["ratio_vs_plain"]
+    ingest_1x, ingest_16x = rows["1x"]["ingest_default_jobs"], rows["16x"]["ingest_default_jobs"]
+    growth = ingest_16x["maxrss_mb"] / ingest_1x["maxrss_mb"]
+    tree_growth = ingest_16x["tree_peak_rss_mb"] / ingest_1x["tree_peak_rss_mb"]
+    loads = [
+        load
+        for r in rows.values()
+        for load in (
+            *r["plain_load"],
+            *(r[k][e] for k in ("ingest_default_jobs", "ingest_jobs1") for e in ("load_start", "load_end")),
+        )
+    ] + [*jobs["jobs1_load"], *jobs["jobs2_load"]]
+    ratios = {k: r["ingest_default_jobs"]["ratio_vs_plain"] for k, r in rows.items()}
     summary = {
-        "throughput_ratio_vs_plain": {k: r["ratio_vs_plain"] for k, r in rows.items()},
-        "throughput_ratio_vs_plain_threads_1x": rows["1x"]["ratio_vs_plain_threads"],
-        "throughput_ratio_vs_plain_cpu_2cores": {k: r["ratio_vs_plain_cpu_2cores"] for k, r in rows.items()},
+        "jobs_default": cores,
+        "throughput_ratio_vs_plain": ratios,
+        "throughput_ratio_vs_plain_jobs1": {k: r["ingest_jobs1"]["ratio_vs_plain"] for k, r in rows.items()},
+        "throughput_ratio_vs_plain_cpu_2cores": {
+            k: r["ingest_default_jobs"]["ratio_vs_plain_cpu_2cores"] for k, r in rows.items()
+        },
         "throughput_target": 0.2,
-        "throughput_ok": min(r["ratio_vs_plain"] for r in rows.values()) >= 0.2,
+        "throughput_ok": min(ratios.values()) >= 0.2,
         "rss_growth_16x": growth,
         "rss_growth_16x_with_workers": tree_growth,
-        "rss_16x_mb": rows["16x"]["ingest_maxrss_mb"],
-        "rss_16x_with_workers_mb": rows["16x"]["ingest_tree_peak_rss_mb"],
-        "memory_ok": growth <= 1.1 and rows["16x"]["ingest_maxrss_mb"] <= 200,
+        "rss_mb": {k: r["ingest_default_jobs"]["maxrss_mb"] for k, r in rows.items()},
+        "rss_with_workers_mb": {k: r["ingest_default_jobs"]["tree_peak_rss_mb"] for k, r in rows.items()},
+        "rss_jobs1_mb": {k: r["ingest_jobs1"]["maxrss_mb"] for k, r in rows.items()},
+        "memory_ok": growth <= 1.1 and ingest_16x["maxrss_mb"] <= 200,
         "jobs": jobs,
         "jobs_ok": jobs["speedup_jobs2_vs_jobs1"] >= 1.7,
-        "heavy_modules_imported": sorted({m for r in rows.values() for m in r["heavy_modules_imported"]}),
+        "heavy_modules_imported": sorted(
+            {
+                m
+                for r in rows.values()
+                for k in ("ingest_default_jobs", "ingest_jobs1")
+                for m in r[k]["heavy_modules_imported"]
+            }
+        ),
         "load_average_1min": loads,
-        "machine_loaded": max(loads) > 0.75 * (os.cpu_count() or 1),
+        "max_load": max(loads),
+        "machine_loaded": max(loads) > BUSY_LOAD,
         "python": sys.version.split()[0],
         "cpu_count": os.cpu_count(),
+        "cores_available": cores,
     }
     result = {"runs": rows, "summary": summary}
-    head = ("bag", "s", "MB", "plain s", "ingest s", "ratio", "RSS MB", "+workers")
+    head = ("bag", "s", "MB", "plain s", "ingest s", "ratio", "jobs1 s", "ratio", "RSS MB", "+workers")
     print(" ".join(f"{h:>9}" for h in head))
     for label, r in rows.items():
-        cells = (r["bag_seconds"], r["bag_mb"], r["plain_s"], r["ingest_s"], r["ratio_vs_plain"])
-        mem = (r["ingest_maxrss_mb"], r["ingest_tree_peak_rss_mb"])
+        d, one = r["ingest_default_jobs"], r["ingest_jobs1"]
+        cells = (
+            r["bag_seconds"],
+            r["bag_mb"],
+            r["plain_s"],
+            d["seconds"],
+            d["ratio_vs_plain"],
+            one["seconds"],
+            one["ratio_vs_plain"],
+        )
+        mem = (d["maxrss_mb"], d["tree_peak_rss_mb"])
         print(
             f"{label:>9} " + " ".join(f"{v:>9.2f}" for v in cells) + " " + " ".join(f"{v:>9.0f}" for v in mem)
         )
     print(
-        f"ingest / plain read: {ratio:.2f}x on 16x (target >= 0.2); peak RSS 16x / 1x: {growth:.2f}; "
-        f"--jobs 2 vs 1 on two bags: {jobs['speedup_jobs2_vs_jobs1']:.2f}x; load {loads}"
+        f"ingest (--jobs {cores}) / plain read: {ratios} (target >= 0.2); peak RSS 16x / 1x: {growth:.2f}; "
+        f"--jobs 2 vs 1 on two bags: {jobs['speedup_jobs2_vs_jobs1']:.2f}x "
+        f"(from CPU time, on 2 idle cores: {jobs['speedup_jobs2_vs_jobs1_cpu_2cores']:.2f}x); "
+        f"load {min(loads):.1f}-{max(loads):.1f}"
     )
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    target = args.out or RESULTS
+    if args.out is None and summary["machine_loaded"]:
+        target = RESULTS.with_name("ingest-loaded.json")
+        print(f"busy machine (load up to {max(loads):.1f} > {BUSY_LOAD}): not replacing {RESULTS.name}")
+    target.parent.mkdir(parents=True, exist_ok=True)
     from panos.config import atomic_write_json
 
-    atomic_write_json(RESULTS, result)
+    atomic_write_json(target, result)
+    print(f"wrote {target}")
 
 
 if __name__ == "__main__":

@@ -409,9 +409,11 @@ class _NoMainContext(multiprocessing.context.ForkServerContext):
     Process = _NoMainProcess  # type: ignore[assignment]
 
 
-def _mp_context() -> multiprocessing.context.BaseContext:
+def _mp_context(preload: Sequence[str] = ("panos.data.images",)) -> multiprocessing.context.BaseContext:
+    """The context of ingest's processes; ``preload``: modules the forkserver imports once for all
+    of its children (when this call starts it)."""
     ctx = _NoMainContext()
-    ctx.set_forkserver_preload(["panos.data.images"])
+    ctx.set_forkserver_preload(list(preload))
     return ctx
 
 
@@ -567,7 +569,9 @@ def ingest(
                 told(result)
         else:
             procs, cores = core_layout(jobs, len(plans))
-            with ProcessPoolExecutor(max_workers=procs, mp_context=_mp_context()) as pool:
+            # Bag processes run this module: imported once in the forkserver, not once per bag.
+            context = _mp_context(("panos.data.images", "panos.data.ingest"))
+            with ProcessPoolExecutor(max_workers=procs, mp_context=context) as pool:
                 futures = [
                     pool.submit(
                         _bag_worker,
