@@ -95,25 +95,38 @@ class JointStateExtractor:
         n = len(joints)
         self.units = ("rad",) * n + ("rad/s",) * n + ("N*m",) * n
         self.proprio = (True,) * (3 * n)
-        self._maps: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray]] = {}
+        self._maps: dict[tuple[str, ...], tuple[np.ndarray, np.ndarray, bool]] = {}
+        self._last_names: list[str] | None = None
+        self._last_map: tuple[np.ndarray, np.ndarray, bool] | None = None
 
-    def _mapping(self, names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
-        # Cached per name list: drivers publish the same list every time, so this runs once.
-        got = self._maps.get(names)
+    def _mapping(self, names: list[str]) -> tuple[np.ndarray, np.ndarray, bool]:
+        # Drivers publish the same name list every time: compared as a list (no tuple built per
+        # message), the mapping is computed once per distinct list.
+        if names == self._last_names and self._last_map is not None:
+            return self._last_map
+        key = tuple(names)
+        got = self._maps.get(key)
         if got is None:
             where = {name.rsplit("/", 1)[-1]: i for i, name in enumerate(names)}
             pairs = [(where[j], k) for k, j in enumerate(self.joints) if j in where]
             src = np.array([p[0] for p in pairs], dtype=np.intp)
             dst = np.array([p[1] for p in pairs], dtype=np.intp)
-            got = self._maps[names] = (src, dst)
+            # every joint, in the preset's order: the blocks are copied whole, no index arrays
+            identity = (
+                len(pairs) == len(self.joints) and all(a == b for a, b in pairs) and len(names) == len(pairs)
+            )
+            got = self._maps[key] = (src, dst, identity)
+        self._last_names, self._last_map = list(names), got
         return got
 
     def __call__(self, msg: Any, stamp_ns: int, latest: LatestFn) -> np.ndarray:
-        src, dst = self._mapping(tuple(msg.name))
+        src, dst, identity = self._mapping(msg.name)
         n = len(self.joints)
+        blocks = [np.asarray(values, dtype=np.float64) for values in (msg.position, msg.velocity, msg.effort)]
+        if identity and all(len(b) == n for b in blocks):
+            return np.concatenate(blocks)
         out = np.full(3 * n, np.nan)
-        for block, values in enumerate((msg.position, msg.velocity, msg.effort)):
-            arr = np.asarray(values, dtype=np.float64)
+        for block, arr in enumerate(blocks):
             if len(arr) and len(src) and arr.shape[0] > src.max():
                 out[block * n + dst] = arr[src]
         return out
@@ -158,18 +171,20 @@ class SpotFeetTerrainExtractor:
 
     def __call__(self, msg: Any, stamp_ns: int, latest: LatestFn) -> np.ndarray:
         n = len(self.feet)
-        per = np.full((n, 11), np.nan)
         states = msg.states[:n]
-        for i, state in enumerate(states):
-            terrain = state.terrain
-            per[i] = (
-                *_xyz(state.foot_position_rt_body),
-                1.0 if state.contact == _CONTACT_MADE else 0.0,
-                float(terrain.ground_mu_est),
-                *_xyz(terrain.foot_slip_distance_rt_frame),
-                *_xyz(terrain.foot_slip_velocity_rt_frame),
-            )
-        speeds = np.linalg.norm(per[:, 8:11], axis=1)
+        per = np.full((n, 11), np.nan)
+        if states:  # one array from plain floats: a numpy assignment per foot costs more than the maths
+            per[: len(states)] = [
+                (
+                    *_xyz(state.foot_position_rt_body),
+                    1.0 if state.contact == _CONTACT_MADE else 0.0,
+                    float(state.terrain.ground_mu_est),
+                    *_xyz(state.terrain.foot_slip_distance_rt_frame),
+                    *_xyz(state.terrain.foot_slip_velocity_rt_frame),
+                )
+                for state in states
+            ]
+        speeds = np.sqrt(np.square(per[:, 8:11]).sum(axis=1))
         valid = per[:, 3] == 1.0
         slip = _slip_mean(speeds, valid, unknown=len(states) == 0)
         return np.append(per.reshape(-1), slip)

@@ -48,8 +48,10 @@ def window_mean(samples: list[np.ndarray]) -> np.ndarray:
     """
     if len(samples) == 1:
         return np.asarray(samples[0], np.float64)
-    stacked = np.stack(samples).astype(np.float64)
+    stacked = np.stack(samples).astype(np.float64, copy=False)
     finite = np.isfinite(stacked)
+    if finite.all():  # the usual case; the same sum and division as below, without the masking
+        return stacked.sum(axis=0) / len(samples)
     count = finite.sum(axis=0)
     total = np.where(finite, stacked, 0.0).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
