@@ -1,8 +1,8 @@
 """Ingest at the scale of real logs, side by side in one run: throughput against a plain ``rosbags``
 read, peak memory against bag length, and ``--jobs`` on two bags.
 
-Run: ``nice -n 10 .venv/bin/python -m benchmarks.ingest [--seconds 20] [--out FILE]``. Writes
-``benchmarks/results/ingest.json``, unless the machine was busy (1-min load average above
+Run: ``.venv/bin/python -m benchmarks.ingest [--seconds 20] [--factors 1,4,16] [--out FILE]``.
+Writes ``benchmarks/results/ingest.json``, unless the machine was busy (1-min load average above
 :data:`BUSY_LOAD` at any start or end of a measurement): then ``results/ingest-loaded.json``, so a
 measurement on a busy machine never replaces one taken on an idle machine (``--out`` writes where
 told, whatever the load).
@@ -272,6 +272,12 @@ def main() -> None:
     )
     parser.add_argument("--seconds", type=float, default=20.0, help="length of the 1x bag")
     parser.add_argument("--out", type=Path, default=None, help="where to write the JSON (any load)")
+    parser.add_argument(
+        "--factors",
+        default="1,4,16",
+        help="bag lengths, in multiples of --seconds (1 and the largest compared)",
+    )
+    parser.add_argument("--pair-factor", type=int, default=4, help="length of the two --jobs bags")
     parser.add_argument("--worker", nargs=4, metavar=("MODE", "BAGS", "OUT", "JOBS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -285,7 +291,9 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="panos-bench-"))
     try:
         rows: dict[str, Any] = {}
-        for label, factor in (("1x", 1), ("4x", 4), ("16x", 16)):
+        factors = [int(f) for f in args.factors.split(",")]
+        for factor in factors:
+            label = f"{factor}x"
             bag = tmp / f"rs_{label}.bag"
             size_mb, frames = _write(bag, factor * args.seconds)
             plain = _run("plain", [bag], tmp / "unused")
@@ -305,16 +313,18 @@ def main() -> None:
                 "ingest_jobs1": {"jobs": 1, **_ingest_row(plain, jobs1, size_mb)},
             }
             rows[label] = row
-            if label != "4x":
+            if factor != args.pair_factor:
                 bag.unlink()
             print(f"{label}: {json.dumps(row)}", flush=True)
-        pair = [tmp / "rs_4x.bag", tmp / "rs_4x_b.bag"]
-        _write_pair_bag(pair[1], 4 * args.seconds)
+        pair = [tmp / f"rs_{args.pair_factor}x.bag", tmp / f"rs_{args.pair_factor}x_b.bag"]
+        if not pair[0].exists():
+            _write(pair[0], args.pair_factor * args.seconds)
+        _write_pair_bag(pair[1], args.pair_factor * args.seconds)
         jobs1 = _run("ingest", pair, tmp / "ds_jobs1", jobs=1)
         jobs2 = _run("ingest", pair, tmp / "ds_jobs2", jobs=2)
         jobs = {
             "bags": 2,
-            "bag_seconds": 4 * args.seconds,
+            "bag_seconds": args.pair_factor * args.seconds,
             "jobs1_s": jobs1["seconds"],
             "jobs2_s": jobs2["seconds"],
             "speedup_jobs2_vs_jobs1": jobs1["seconds"] / jobs2["seconds"],
@@ -329,7 +339,8 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    ingest_1x, ingest_16x = rows["1x"]["ingest_default_jobs"], rows["16x"]["ingest_default_jobs"]
+    shortest, longest = f"{min(factors)}x", f"{max(factors)}x"
+    ingest_1x, ingest_16x = rows[shortest]["ingest_default_jobs"], rows[longest]["ingest_default_jobs"]
     growth = ingest_16x["maxrss_mb"] / ingest_1x["maxrss_mb"]
     tree_growth = ingest_16x["tree_peak_rss_mb"] / ingest_1x["tree_peak_rss_mb"]
     loads = [
@@ -350,8 +361,9 @@ def main() -> None:
         },
         "throughput_target": 0.2,
         "throughput_ok": min(ratios.values()) >= 0.2,
-        "rss_growth_16x": growth,
+        "rss_growth_16x": growth,  # longest over shortest bag (the keys name the default lengths)
         "rss_growth_16x_with_workers": tree_growth,
+        "rss_growth_bags": [shortest, longest],
         "rss_mb": {k: r["ingest_default_jobs"]["maxrss_mb"] for k, r in rows.items()},
         "rss_with_workers_mb": {k: r["ingest_default_jobs"]["tree_peak_rss_mb"] for k, r in rows.items()},
         "rss_jobs1_mb": {k: r["ingest_jobs1"]["maxrss_mb"] for k, r in rows.items()},
@@ -392,7 +404,8 @@ def main() -> None:
             f"{label:>9} " + " ".join(f"{v:>9.2f}" for v in cells) + " " + " ".join(f"{v:>9.0f}" for v in mem)
         )
     print(
-        f"ingest (--jobs {cores}) / plain read: {ratios} (target >= 0.2); peak RSS 16x / 1x: {growth:.2f}; "
+        f"ingest (--jobs {cores}) / plain read: {ratios} (target >= 0.2); peak RSS {longest} / {shortest}: "
+        f"{growth:.2f}; "
         f"--jobs 2 vs 1 on two bags: {jobs['speedup_jobs2_vs_jobs1']:.2f}x "
         f"(from CPU time, on 2 idle cores: {jobs['speedup_jobs2_vs_jobs1_cpu_2cores']:.2f}x); "
         f"load {min(loads):.1f}-{max(loads):.1f}"
