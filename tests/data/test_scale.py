@@ -205,14 +205,39 @@ def test_frames_decoded_while_the_workers_start_are_the_workers_bytes(tmp_path: 
     try:
         futures = [decoder.submit(m) for m in msgs]  # the first ones before the worker is up
         decoder._ready.wait(60)
-        futures += [decoder.submit(m) for m in msgs]  # these on the worker
+        futures += [decoder.submit(m) for m in msgs]  # these on the worker, BATCH_FRAMES a task
+        decoder.flush()  # the last, partial batch
         assert decoder.mode == "processes" and decoder._pool is not None
-        got = [f.result() for f in futures]
+        got = [f.result(timeout=60) for f in futures]
     finally:
         decoder.close()
         ingest_module._close_pools()
     want = [frame_to_jpeg(m, 32) for m in msgs]
     assert got == want + want
+
+
+def test_a_bad_frame_fails_alone_in_its_batch(tmp_path: Path) -> None:
+    from types import SimpleNamespace
+
+    from panos.data.images import ImageDecodeError, frame_to_jpeg
+
+    bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
+    good = _camera_messages(bag, 3)
+    bad = SimpleNamespace(format="jpeg", data=np.frombuffer(b"not a jpeg", np.uint8))
+    msgs = [good[0], bad, good[1], good[2]]
+    assert len(msgs) == ingest_module.BATCH_FRAMES  # one batch: the bad frame shares it
+    decoder = ingest_module._Decoder(32, "processes", workers=1)
+    try:
+        decoder._ready.wait(60)
+        futures = [decoder.submit(m) for m in msgs]
+        decoder.flush()
+        with pytest.raises(ImageDecodeError, match="cannot decode"):
+            futures[1].result(timeout=60)
+        got = [futures[i].result(timeout=60) for i in (0, 2, 3)]
+    finally:
+        decoder.close()
+        ingest_module._close_pools()
+    assert got == [frame_to_jpeg(m, 32) for m in good]
 
 
 def test_decoding_falls_back_to_threads_when_no_process_starts(

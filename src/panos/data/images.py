@@ -122,3 +122,15 @@ def payload_to_jpeg(payload: tuple[str, dict[str, Any]], size: int) -> bytes:
     fields = dict(fields)
     fields["data"] = np.frombuffer(fields["data"], dtype=np.uint8)
     return frame_to_jpeg(_FrameFields(fields), size)
+
+
+def payloads_to_jpeg(payloads: list[tuple[str, dict[str, Any]]], size: int) -> list[bytes | str]:
+    """:func:`payload_to_jpeg` of several frames (one task of a decode worker): each frame's JPEG
+    bytes, or the message of its :class:`ImageDecodeError` (one bad frame never fails the others)."""
+    out: list[bytes | str] = []
+    for payload in payloads:
+        try:
+            out.append(payload_to_jpeg(payload, size))
+        except ImageDecodeError as exc:
+            out.append(str(exc) or "undecodable frame")
+    return out

@@ -21,6 +21,7 @@ main process reads and aligns. Which of these runs never changes the rows or the
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 import multiprocessing
 import multiprocessing.context
@@ -38,7 +39,7 @@ import numpy as np
 
 from panos.data.bagio import BagError, BagSource
 from panos.data.extractors import parse_json_string, sample_stamp_ns
-from panos.data.images import ImageDecodeError, frame_payload, frame_to_jpeg, payload_to_jpeg
+from panos.data.images import ImageDecodeError, frame_payload, frame_to_jpeg, payloads_to_jpeg
 from panos.data.online import FrameRow, OnlineSensors
 from panos.data.presets import Preset
 from panos.data.store import (
@@ -296,11 +297,37 @@ def schema_template(preset: Preset) -> DatasetSchema:
     )
 
 
+#: Frames per task of a decode worker process. Each task costs the main process ~0.2 ms (pickling,
+#: and the pool's feeder and result threads taking the GIL from the reading thread), ~1 ms a frame
+#: under load when sent one by one: a quarter of that when sent four at a time.
+BATCH_FRAMES = 4
+
+
+def _distribute(frames: list[Future[bytes]], batch: Future[list[bytes | str]]) -> None:
+    """Hand a decoded batch's results to its frames' futures (a pool thread calls this)."""
+    if batch.cancelled():  # the pool was shut down on an error: nobody waits for these frames
+        for frame in frames:
+            frame.cancel()
+        return
+    error = batch.exception()
+    if error is not None:
+        for frame in frames:
+            frame.set_exception(error)
+        return
+    for frame, got in zip(frames, batch.result(), strict=True):
+        if isinstance(got, bytes):
+            frame.set_result(got)
+        else:
+            frame.set_exception(ImageDecodeError(got))
+
+
 class _Decoder:
     """Turns camera messages into stored JPEG bytes, inline, on threads or on worker processes.
 
     At most ``max_in_flight`` frames are decoding at once (submitting more waits for the oldest), so
     memory does not depend on how far reading runs ahead of decoding, whatever the bag's length.
+    Worker processes get :data:`BATCH_FRAMES` frames a task; :meth:`flush` sends a partial batch
+    (before waiting for the frames of a shard).
 
     Worker processes take ~0.5 s to start (the forkserver imports numpy and Pillow), as long as a
     20 s bag's whole decoding on two cores. They are started on a thread, and until every one of them
@@ -308,12 +335,14 @@ class _Decoder:
     other core starts the workers.
     """
 
-    def __init__(self, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
+    def __init__(self, size: int, mode: str, workers: int = 1, max_in_flight: int = 32) -> None:
         self.size = size
         self.mode = mode
         self.max_in_flight = max_in_flight
         self.workers = workers
-        self._flight: deque[Future[bytes]] = deque()
+        self._flight: deque[tuple[Future[Any], int]] = deque()
+        self._in_flight = 0
+        self._batch: list[tuple[tuple[str, dict[str, Any]], Future[bytes]]] = []
         self._pool: Executor | None = None
         self._ready = threading.Event()
         self._starter: threading.Thread | None = None
@@ -344,6 +373,12 @@ class _Decoder:
             done.set_exception(exc)
         return done
 
+    def _make_room(self, frames: int) -> None:
+        while self._flight and self._in_flight + frames > self.max_in_flight:
+            oldest, count = self._flight.popleft()
+            wait([oldest])
+            self._in_flight -= count
+
     def submit(self, msg: Any) -> Future[bytes]:
         """Start decoding one frame; the future raises :class:`ImageDecodeError` for a bad one."""
         if self.mode == "processes":
@@ -351,16 +386,30 @@ class _Decoder:
                 return self._inline(msg, self.size)
             if self._pool is None:
                 self.mode, self._pool = "threads", ThreadPoolExecutor(max_workers=self.workers)
+            else:
+                frame: Future[bytes] = Future()
+                self._batch.append((frame_payload(msg), frame))
+                if len(self._batch) >= BATCH_FRAMES:
+                    self.flush()
+                return frame
         if self._pool is None:
             return self._inline(msg, self.size)
-        while len(self._flight) >= self.max_in_flight:
-            wait([self._flight.popleft()])
-        if self.mode == "processes":
-            future = self._pool.submit(payload_to_jpeg, frame_payload(msg), self.size)
-        else:
-            future = self._pool.submit(frame_to_jpeg, msg, self.size)
-        self._flight.append(future)
+        self._make_room(1)
+        future = self._pool.submit(frame_to_jpeg, msg, self.size)
+        self._flight.append((future, 1))
+        self._in_flight += 1
         return future
+
+    def flush(self) -> None:
+        """Send the frames still waiting for a full batch."""
+        if not self._batch or self._pool is None:
+            return
+        batch, self._batch = self._batch, []
+        self._make_room(len(batch))
+        task = self._pool.submit(payloads_to_jpeg, [payload for payload, _ in batch], self.size)
+        task.add_done_callback(functools.partial(_distribute, [frame for _, frame in batch]))
+        self._flight.append((task, len(batch)))
+        self._in_flight += len(batch)
 
     def close(self) -> None:
         """Stop the threads (a process pool is shared by the call and closed by it)."""
@@ -765,6 +814,7 @@ def _ingest_one(
 
         def flush() -> None:
             nonlocal shard
+            decoder.flush()  # the shard's last frames may still wait for a full batch
             if len(shard):
                 result.sequences += sink.write_shard(record.name, shard.columns(width, dropped))
                 shard = _Shard()
