@@ -273,7 +273,8 @@ def test_ingest_without_jobs_uses_the_available_cores(
 
     monkeypatch.setattr(ingest_module._Decoder, "__init__", spy)
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
-    for cores, want in ((1, ("inline", 1)), (3, ("threads", 3))):  # a short bag: threads, not processes
+    # a short bag: threads, not processes; never more than MAX_DECODE_WORKERS for one bag
+    for cores, want in ((1, ("inline", 1)), (3, ("threads", 3)), (16, ("threads", 4))):
         monkeypatch.setattr(ingest_module, "available_cores", lambda cores=cores: cores)
         seen.clear()
         out = tmp_path / f"ds{cores}"

@@ -42,7 +42,8 @@ def ingest_command(
             min=1,
             show_default=False,
             help="CPU cores (processes) to use in all: several bags are read in parallel, one process "
-            "each; one bag's frames are decoded on that many processes; 1: everything in one process. "
+            "each; one bag's frames are decoded on that many processes (at most 4); 1: everything in one "
+            "process. "
             "Rows and their order are the same whatever it is. Default: the cores available to "
             "this process.",
         ),

@@ -297,6 +297,10 @@ def schema_template(preset: Preset) -> DatasetSchema:
     )
 
 
+#: Decode workers of one bag at most: its reading and aligning (~0.6 ms a frame) keeps about four
+#: busy (~2.5 ms a frame each); more would only hold memory (~50 MB each).
+MAX_DECODE_WORKERS = 4
+
 #: Frames per task of a decode worker process. Each task costs the main process ~0.2 ms (pickling,
 #: and the pool's feeder and result threads taking the GIL from the reading thread), ~1 ms a frame
 #: under load when sent one by one: a quarter of that when sent four at a time.
@@ -556,9 +560,10 @@ def ingest(
     ``jobs`` is the number of CPU cores (processes) ingest may use in all. With several bags and
     ``jobs`` >= 2, up to ``jobs`` bags are read at once, one process each; a bag process left more
     than one core (``jobs`` > bags) decodes its frames on that many worker processes. With one bag,
-    its frames are decoded on ``jobs`` worker processes while this process reads and aligns (reading
-    takes a fraction of a core). ``jobs=1`` does everything in this process, frames decoded inline.
-    The rows are the same and in the order of ``bags`` whatever ``jobs`` is.
+    its frames are decoded on ``jobs`` worker processes (at most :data:`MAX_DECODE_WORKERS`) while
+    this process reads and aligns (reading takes a fraction of a core). ``jobs=1`` does everything
+    in this process, frames decoded inline. The rows are the same and in the order of ``bags``
+    whatever ``jobs`` is.
 
     Args:
         bags: ROS 1 ``.bag`` files and/or ROS 2 bag directories (or ``.mcap``/``.db3`` files).
@@ -797,7 +802,7 @@ def _ingest_one(
                 decode = "inline"
             else:
                 decode = "processes" if frames_hint >= PROCESS_DECODE_FRAMES else "threads"
-        decoder = _Decoder(resolved.image_size, decode, workers=max(1, cores))
+        decoder = _Decoder(resolved.image_size, decode, workers=max(1, min(cores, MAX_DECODE_WORKERS)))
         payload_value = math.nan if payload is None else payload
         sensors = OnlineSensors(resolved)
         camera = resolved.streams["camera"]
