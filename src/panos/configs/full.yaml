@@ -1,6 +1,8 @@
-# The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), sized to finish in
-# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate).
-# Runs go where they buy power: the cheap camera-less constant sweep on 8 calibration seeds carries
+# The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), meant to finish in
+# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 111 min
+# today, because the learned methods' certified speeds are slow, ~0.3 m/s, and their camera runs
+# take ~110 s of simulated time each; see benchmarks/results/full/README.md).
+# Runs go where they buy power: the cheap camera-less constant sweep on 24 calibration seeds carries
 # the hazard table behind the references; each fall comparison a target names gets 96 paired runs
 # (32 seeds x 3 payloads); Pareto points (every learned method at cautions 0, 0.25, 0.75), the
 # second course and the other variants use fewer; the other sweep speeds run on calibration seeds only.
@@ -15,15 +17,21 @@ seed_groups:
     seeds: []
   - courses: [mixed-b]
     seeds: {first: 0, count: 2}
-  - methods: [panos, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
+  - methods: [panos, extero-only, "constant:0.45", oracle-terrain, oracle-terrain-blind]
     seeds: {first: 0, count: 32}
+  # pca-vision's time comparison is powered at 48 pairs (times spread 1-2 %); its fall comparison
+  # is then reported underpowered: 96 more model runs would not fit the session.
+  - methods: [pca-vision]
+    seeds: {first: 0, count: 16}
   - methods: ["*@*"]
     seeds: {first: 0, count: 1}
   - methods: ["constant:1.0"]
     seeds: {first: 0, count: 3}
   - methods: ["constant:*"]
     seeds: []
-calibration_seeds: {first: 500, count: 8}
+# 24 calibration seeds (504 constant runs): with 8 the references' Jeffreys hazard cannot show the
+# 2 % budget at any speed (every reference the slowest, flagged); benchmarks/references.py sizes it.
+calibration_seeds: {first: 500, count: 24}
 calibration_courses: [mixed]
 sweep_speeds_mps: [0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2]
 nominal_speed_mps: 1.0
@@ -53,6 +61,12 @@ train:
   epochs: 30
   batch_size: 256
   backbone: patchstats
+  extra:
+    hazard:
+      # The posterior mean of the fall hazard, not its 95 % bound (the shipped training default,
+      # ucb_z 1.645): 83 min of teleop with ~15 training falls puts every context's bound over the
+      # budget, every target at the 0.24 m/s floor (docs/model.md). The bound is for a full plan.
+      ucb_z: 0.0
 targets:
   # Issue 9: payload awareness.
   - {name: "pebble command at 0 kg", kind: per_patch_command, method: panos, terrain: pebble, payloads: [0.0], op: ge, threshold: 0.6}

@@ -210,9 +210,11 @@ class CostModel:
 
     Attributes:
         constant_rtf: real-time factor of a run without camera (constants, schedules): 13–18×.
-        model_rtf: real-time factor of a model run (camera, tokens, head): 2.0–2.8× today, the
-            measured wall times of the first full benchmark (16–18 s per mixed run) fit 2.8.
-        model_speed_mps: assumed mean speed of a model run.
+        model_rtf: real-time factor of a model run (camera, tokens, head, ONNX): 4.7–5.2× per
+            process with two on two cores in the session benchmark of 2026-12-16 (2.0–2.8× before
+            the ONNX head and the cheaper camera).
+        model_speed_mps: assumed mean speed of a model run: 0.28–0.30 m/s measured there, since the
+            hazard targets that 83 min of teleop certify at a 2 % budget are slow (docs/model.md).
         collect_rtf: real-time factor of teleop collection with camera (6–8× per core measured with
             the cap-mesh camera, ``benchmarks/results/sim.md``).
         train_s_per_variant: training wall time of one variant (30 epochs, patchstats).
@@ -220,8 +222,8 @@ class CostModel:
     """
 
     constant_rtf: float = 13.0
-    model_rtf: float = 2.8
-    model_speed_mps: float = 0.65
+    model_rtf: float = 4.5
+    model_speed_mps: float = 0.3
     collect_rtf: float = 6.0
     train_s_per_variant: float = 120.0
     overhead_s: float = 1.5
