@@ -185,3 +185,31 @@ def test_no_plan_within_budget_takes_the_slowest_and_says_so() -> None:
             assert not plan.within_budget and plan.speeds == [0.3] * 3 and plan.fall_prob > 0.02
     old = rf.derive_references(table, {"c": LAYOUT}, [0.0, 4.0], budget=0.02, rule="isotonic-mle")
     assert old.terrain[("c", 0.0)].speeds == [1.2] * 3 and old.terrain[("c", 0.0)].fall_prob == 0.0
+
+
+def test_schedules_are_the_exact_optimum_and_awareness_never_costs_time() -> None:
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        # random per-patch (risk cost, time) options, faster = riskier, as the hazard makes them
+        options = []
+        for _patch in range(4):
+            costs = np.sort(rng.exponential(0.004, size=5)) * rng.uniform(0.2, 3.0)
+            times = np.sort(rng.uniform(4.0, 20.0, size=5))[::-1]
+            options.append(list(zip(costs.tolist(), times.tolist(), strict=True)))
+        cap = float(rng.uniform(0.005, 0.03))
+        best = None
+        for choice in np.ndindex(*(len(r) for r in options)):
+            cost = sum(options[k][i][0] for k, i in enumerate(choice))
+            t = sum(options[k][i][1] for k, i in enumerate(choice))
+            if cost <= cap and (best is None or t < best[0]):
+                best = (t, list(choice))
+        got = rf._least_time_within(options, cap)
+        if best is None:
+            assert got is None
+        else:
+            assert got is not None
+            assert sum(options[k][i][1] for k, i in enumerate(got)) == pytest.approx(best[0])
+    # the aware schedule at each payload is never slower than the blind one (which is feasible there)
+    refs = rf.derive_references(_table(), {"c": LAYOUT * 2}, [0.0, 4.0], budget=0.05)
+    for payload in (0.0, 4.0):
+        assert refs.terrain[("c", payload)].time_s <= refs.blind[("c", payload)].time_s + 1e-9

@@ -241,12 +241,38 @@ def constant_plan(model: HazardModel, layout: Layout, i_pay: int, budget: float)
     return best
 
 
+def _least_time_within(options: Sequence[Sequence[tuple[float, float]]], cap: float) -> list[int] | None:
+    """Choice per patch minimising the summed time with the summed cost ≤ ``cap`` (None: infeasible).
+
+    Exact: the partial schedules kept after each patch are the non-dominated (cost, time) ones.
+    """
+    front: list[tuple[float, float, list[int]]] = [(0.0, 0.0, [])]
+    for row in options:
+        grown = [
+            (c0 + c, t0 + t, [*choice, i])
+            for c0, t0, choice in front
+            for i, (c, t) in enumerate(row)
+            if math.isfinite(c) and c0 + c <= cap + 1e-12
+        ]
+        grown.sort(key=lambda x: (x[0], x[1]))
+        front = []
+        for cand in grown:
+            if not front or cand[1] < front[-1][1] - 1e-12:
+                front.append(cand)
+        if not front:
+            return None
+    return min(front, key=lambda x: x[1])[2]
+
+
 def schedule_plan(model: HazardModel, layout: Layout, payload_indices: Sequence[int], budget: float) -> Plan:
     """Per-patch speeds of least predicted time keeping the budget at every payload of
     ``payload_indices`` (one payload: the payload-aware schedule; all of them: the blind one).
 
     Per patch and speed the cost is the worst ``−ln(1 − p)`` over the payloads and the time their
-    mean; a Lagrange multiplier trades one for the other and the fastest feasible choice is kept.
+    mean. The schedule is the exact optimum of "least time, summed cost within the budget", found
+    by dynamic programming over the patches on the Pareto front of (cost, time) — a Lagrange
+    multiplier scan can miss it (the choices are discrete), and did: it once gave the payload-aware
+    schedule at 0 kg a slower plan than the blind one, which is feasible at every payload.
     """
     cap = -math.log1p(-budget)
     options: list[list[tuple[float, float]]] = []  # per patch, per speed: (risk cost, time)
@@ -261,18 +287,9 @@ def schedule_plan(model: HazardModel, layout: Layout, payload_indices: Sequence[
             cost = math.inf if worst >= 1.0 else -math.log1p(-worst)
             row.append((cost, float(np.mean([t for _, t in pts]))))
         options.append(row)
-    best: tuple[float, list[int]] | None = None
-    for lam in [0.0, *np.logspace(-3, 5, 400).tolist()]:
-        choice = []
-        for row in options:
-            scores = [t + lam * c if math.isfinite(c) else math.inf for c, t in row]
-            choice.append(int(np.argmin(scores)) if min(scores) < math.inf else 0)
-        cost = sum(options[k][i][0] for k, i in enumerate(choice))
-        time_s = sum(options[k][i][1] for k, i in enumerate(choice))
-        if cost <= cap + 1e-12 and (best is None or time_s < best[0] - 1e-9):
-            best = (time_s, choice)
+    best = _least_time_within(options, cap)
     within = best is not None
-    choice = best[1] if best is not None else [0] * len(layout)
+    choice = best if best is not None else [0] * len(layout)
     probs = [_evaluate(model, layout, choice, j)[0] for j in payload_indices]
     times = [_evaluate(model, layout, choice, j)[1] for j in payload_indices]
     return Plan([model.speeds[i] for i in choice], max(probs), float(np.mean(times)), within)
