@@ -1,4 +1,5 @@
-name: 'full (session cut: 8 seeds for the learned methods)'
+name: 'full (session cut: panos and extero-only on 32 seeds, pca-vision on 16, 24
+  calibration seeds)'
 courses:
 - mixed
 - mixed-b
@@ -26,10 +27,14 @@ seed_groups:
 - methods:
   - panos
   - extero-only
+  seeds:
+    first: 0
+    count: 32
+- methods:
   - pca-vision
   seeds:
     first: 0
-    count: 8
+    count: 16
 - methods:
   - constant:0.45
   - oracle-terrain
@@ -52,7 +57,7 @@ seed_groups:
   seeds: []
 calibration_seeds:
   first: 500
-  count: 8
+  count: 24
 calibration_courses:
 - mixed
 sweep_speeds_mps:
