@@ -159,12 +159,16 @@ def test_references_from_the_sweep(rows: list[dict[str, Any]]) -> None:
     refs = derive(cfg, records)
     assert refs.oracle[("mixed", 0.0)].speeds == [1.2] * 5
     assert refs.oracle[("mixed", 3.0)].speeds == [1.0] * 5
-    # With payload, gravel fell at 1.2 and pebble at 0.9+: the schedule slows exactly there.
-    assert refs.terrain[("mixed", 3.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
+    # With payload, gravel fell at 1.2 and pebble at 0.9+: the schedule slows exactly there (the
+    # exact optimum spends the budget on pebble at 1.0 and gravel at 0.9: 27.7 s; 1.0 / 0.6 is 31 s).
+    assert refs.terrain[("mixed", 3.0)].speeds == [1.2, 1.2, 0.9, 1.0, 1.2]
+    assert refs.terrain[("mixed", 3.0)].time_s == pytest.approx(27.67, abs=0.01)
     assert refs.terrain[("mixed", 0.0)].speeds == [1.2] * 5
     # Blind: within budget at every payload (5 kg the worst), so slower than either at 0 kg.
-    assert refs.blind[("mixed", 0.0)].speeds == [1.2, 1.2, 0.9, 0.6, 1.2]
+    assert refs.blind[("mixed", 0.0)].speeds == [1.2, 1.2, 1.0, 0.6, 1.2]
     assert refs.blind[("mixed", 0.0)].time_s > refs.terrain[("mixed", 0.0)].time_s
+    for key, aware in refs.terrain.items():  # awareness never costs time: the blind plan is feasible
+        assert aware.time_s <= refs.blind[key].time_s + 1e-9
     assert all(p.within_budget and p.fall_prob <= 0.5 for p in refs.terrain.values())
     assert rp.references_json(refs)["rule"] == "jeffreys"
 
@@ -276,3 +280,11 @@ def test_write_report_files(tmp_path: Path, rows: list[dict[str, Any]]) -> None:
     md = (tmp_path / "report.md").read_text()
     assert "Table I" in md and "Targets" in md and "Hazard per crossing" in md and "Wilson" in md
     assert "PASS" in (tmp_path / "targets.md").read_text()
+
+
+def test_a_blind_reference_within_budget_at_this_payload_says_why_it_is_slowest() -> None:
+    from panos.eval.tables import _budget_note
+
+    assert _budget_note(True, 0.01, 0.02) == ""
+    assert _budget_note(False, 0.05, 0.02) == " (over budget)"
+    assert "another payload" in _budget_note(False, 0.009, 0.02)

@@ -1,5 +1,5 @@
 # The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), meant to finish in
-# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 111 min
+# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 121 min
 # today, because the learned methods' certified speeds are slow, ~0.3 m/s, and their camera runs
 # take ~110 s of simulated time each; see benchmarks/results/full/README.md).
 # Runs go where they buy power: the cheap camera-less constant sweep on 24 calibration seeds carries
@@ -17,12 +17,8 @@ seed_groups:
     seeds: []
   - courses: [mixed-b]
     seeds: {first: 0, count: 2}
-  - methods: [panos, extero-only, "constant:0.45", oracle-terrain, oracle-terrain-blind]
+  - methods: [panos, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
     seeds: {first: 0, count: 32}
-  # pca-vision's time comparison is powered at 48 pairs (times spread 1-2 %); its fall comparison
-  # is then reported underpowered: 96 more model runs would not fit the session.
-  - methods: [pca-vision]
-    seeds: {first: 0, count: 16}
   - methods: ["*@*"]
     seeds: {first: 0, count: 1}
   - methods: ["constant:1.0"]

@@ -140,6 +140,14 @@ def hazard_markdown(data: ReportData) -> str:
     return table(["terrain", "command m/s", *[f"{p:g} kg" for p in payloads]], body)
 
 
+def _budget_note(within: bool, fall_prob: float, budget: float) -> str:
+    """Why a reference is the slowest: over budget here, or (a blind schedule, one for every
+    payload) over budget at another payload although within it at this one."""
+    if within:
+        return ""
+    return " (over budget)" if fall_prob > budget else " (slowest: over budget at another payload)"
+
+
 def references_markdown(data: ReportData) -> str:
     """The references' speeds, predicted fall probability and measured time per course × payload."""
     refs = data.references
@@ -157,7 +165,8 @@ def references_markdown(data: ReportData) -> str:
                     course,
                     f"{payload:g}",
                     ", ".join(f"{v:g}" for v in plan.speeds),
-                    f"{100 * plan.fall_prob:.2f}%" + ("" if plan.within_budget else " (over budget)"),
+                    f"{100 * plan.fall_prob:.2f}%"
+                    + _budget_note(plan.within_budget, plan.fall_prob, refs.budget),
                     fmt_rate(k, len(runs)),
                     fmt(plan.time_s, 1),
                     fmt(measured, 1),
