@@ -204,7 +204,8 @@ def _run(mode: str, bags: list[Path], out: Path, jobs: int = 0) -> dict[str, Any
     return result
 
 
-def _write(path: Path, seconds: float) -> tuple[float, int]:
+def _write(path: Path, seconds: float, grain: int = 16) -> tuple[float, int]:
+    """A RealSense-like bag; another ``grain`` gives other content (not skipped as a duplicate)."""
     from tests.data.bagfactory import write_bag
 
     truth = write_bag(
@@ -214,7 +215,7 @@ def _write(path: Path, seconds: float) -> tuple[float, int]:
         image_wh=(640, 480),
         compressed=True,
         textured_images=True,
-        grain=16,
+        grain=grain,
         image_pool=30,
         chunk_bytes=1 << 20,
     )
@@ -247,22 +248,6 @@ def _ingest_row(plain: dict[str, Any], ing: dict[str, Any], size_mb: float) -> d
         "load_start": ing["load_start"],
         "load_end": ing["load_end"],
     }
-
-
-def _write_pair_bag(path: Path, seconds: float) -> None:
-    from tests.data.bagfactory import write_bag
-
-    write_bag(  # another grain: other content, so the second bag is not skipped as a duplicate
-        path,
-        "spot_ros1",
-        seconds,
-        image_wh=(640, 480),
-        compressed=True,
-        textured_images=True,
-        grain=15,
-        image_pool=30,
-        chunk_bytes=1 << 20,
-    )
 
 
 def main() -> None:
@@ -319,7 +304,7 @@ def main() -> None:
         pair = [tmp / f"rs_{args.pair_factor}x.bag", tmp / f"rs_{args.pair_factor}x_b.bag"]
         if not pair[0].exists():
             _write(pair[0], args.pair_factor * args.seconds)
-        _write_pair_bag(pair[1], args.pair_factor * args.seconds)
+        _write(pair[1], args.pair_factor * args.seconds, grain=15)
         jobs1 = _run("ingest", pair, tmp / "ds_jobs1", jobs=1)
         jobs2 = _run("ingest", pair, tmp / "ds_jobs2", jobs=2)
         jobs = {

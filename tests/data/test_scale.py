@@ -31,20 +31,18 @@ def test_process_decode_and_jobs_give_the_rows_of_a_serial_ingest(tmp_path: Path
     preset = get_preset("spot_ros1")
     serial = ingest([a.path, b.path], preset, tmp_path / "serial", decode="threads")
     procs = ingest([a.path, b.path], preset, tmp_path / "procs", decode="processes")
-    result = runner.invoke(
-        app,
-        [
-            "ingest",
-            str(a.path),
-            str(b.path),
-            "--preset",
-            "spot_ros1",
-            "--out",
-            str(tmp_path / "jobs"),
-            "--jobs",
-            "2",
-        ],
-    )
+    jobs_args = [
+        "ingest",
+        str(a.path),
+        str(b.path),
+        "--preset",
+        "spot_ros1",
+        "--out",
+        str(tmp_path / "jobs"),
+        "--jobs",
+        "2",
+    ]
+    result = runner.invoke(app, jobs_args)
     assert result.exit_code == 0, result.output
     assert serial.sequences == procs.sequences == 30 + 22
     want = _rows(tmp_path / "serial")
@@ -58,20 +56,7 @@ def test_process_decode_and_jobs_give_the_rows_of_a_serial_ingest(tmp_path: Path
     img_serial = next(Dataset(tmp_path / "serial").iter_images())[1][0]
     img_jobs = next(ds.iter_images())[1][0]
     assert img_serial == img_jobs  # the same decoder wherever it runs
-    again = runner.invoke(
-        app,
-        [
-            "ingest",
-            str(a.path),
-            str(b.path),
-            "--preset",
-            "spot_ros1",
-            "--out",
-            str(tmp_path / "jobs"),
-            "--jobs",
-            "2",
-        ],
-    )
+    again = runner.invoke(app, jobs_args)
     assert (
         again.exit_code == 0 and again.output.count("skipped") >= 2 and len(Dataset(tmp_path / "jobs")) == 52
     )
