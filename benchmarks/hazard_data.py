@@ -19,35 +19,6 @@ from pathlib import Path
 import numpy as np
 
 
-def _ends(kind: object, ev: dict[str, object]) -> bool:
-    return kind in ("fall", "reset") or (kind == "patch" and ev.get("phase") == "exit")
-
-
-def patch_intervals(bag: Path) -> list[tuple[int, int, str]]:
-    """(enter ns, leave ns, terrain) of every patch crossing of one simulator bag."""
-    from rosbags.highlevel import AnyReader
-
-    from panos.data.msgs import make_typestore
-    from panos.sim.messages import TOPIC_EVENTS
-
-    events = []
-    with AnyReader([bag], default_typestore=make_typestore(ros2=True, spot_flavour="ros1")) as reader:
-        conns = [c for c in reader.connections if c.topic == TOPIC_EVENTS]
-        for conn, ns, raw in reader.messages(connections=conns):
-            events.append((ns, json.loads(reader.deserialize(raw, conn.msgtype).data)))
-    out, open_ = [], None
-    for ns, ev in sorted(events, key=lambda e: e[0]):
-        kind = ev.get("event")
-        if kind == "patch" and ev.get("phase") == "enter":
-            open_ = (ns, str(ev.get("terrain")))
-        elif open_ is not None and (
-            kind in ("fall", "reset") or (kind == "patch" and ev.get("phase") == "exit")
-        ):
-            out.append((open_[0], ns, open_[1]))
-            open_ = None
-    return out
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("report", type=Path, help="a panos evaluate report directory")
@@ -58,6 +29,7 @@ def main() -> None:
     from panos.model.hazard import fall_shares, row_exposure
     from panos.model.payload import group_runs
     from panos.model.signals import _effort_residual, steady_command, tracking_error
+    from panos.sim.plan import bag_crossings
     from panos.train.config import TrainConfig
     from panos.train.data import load_sequences, split_rows
     from panos.train.hazard_fit import _command_speed, _groups, fit_payload_hazard
@@ -74,8 +46,9 @@ def main() -> None:
     schema = json.loads((dataset / "schema.json").read_text())
     for record in schema["bags"]:
         rows = np.flatnonzero(bags == record["name"])
-        for t0, t1, name in patch_intervals(Path(record["path"])):
-            terrain[rows[(a["stamp_ns"][rows] >= t0) & (a["stamp_ns"][rows] < t1)]] = name
+        for crossing in bag_crossings(record["path"])["crossings"]:
+            t0, t1 = crossing["start_ns"], crossing["end_ns"]
+            terrain[rows[(a["stamp_ns"][rows] >= t0) & (a["stamp_ns"][rows] < t1)]] = crossing["terrain"]
     group = _groups(data)
     speed = _command_speed(a)
     metres = row_exposure(a["stamp_ns"], group, a["v_applied"])

@@ -302,6 +302,8 @@ def _crossing(
     return {
         "patch": ev0.get("patch"),
         "terrain": ev0.get("terrain"),
+        "start_ns": ns0,
+        "end_ns": end_ns,
         "command_mps": mean_cmd(ns0, end_ns),
         "set_mps": ev0.get("command_mps"),
         "fell": fell,
