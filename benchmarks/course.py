@@ -170,20 +170,26 @@ def _kinds(cells: list[dict[str, Any]]) -> str:
     return f"tip-overs {tips}/{n} ({_ci(tips, n)}), stalls {stalls}/{n}"
 
 
+def _floor_evidence(counted: list[dict[str, Any]], listed: list[dict[str, Any]]) -> tuple[int, int, str]:
+    """Falls and runs of the ``counted`` floor cells, and the evidence line (per payload of ``listed``)."""
+    n = sum(c["runs"] for c in counted)
+    k = sum(c["falls"] for c in counted)
+    per = ", ".join(f"{c['payload_kg']:g} kg {c['falls']}/{c['runs']}" for c in listed)
+    return k, n, f"{k}/{n} ({per}; 95 % interval {_ci(k, n)}); {_kinds(counted)}"
+
+
 def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
     """The tuning claims, each PASS/FAIL/PENDING with its evidence."""
     cells = summary["cells"]
     out: dict[str, str] = {}
     floor = [c for c in cells if c["course"] == "mixed" and c["speed"] == FLOOR_SPEED]
     bench = [c for c in floor if c["payload_kg"] in BENCH_PAYLOADS]
-    n = sum(c["runs"] for c in bench)
-    k = sum(c["falls"] for c in bench)
-    per = ", ".join(f"{c['payload_kg']:g} kg {c['falls']}/{c['runs']}" for c in floor)
+    k, n, evidence = _floor_evidence(bench, floor)
     ok = n >= 192 and all(c["falls"] / c["runs"] <= FLOOR_MAX_RATE or c["falls"] <= 0 for c in bench)
     ok_pooled = n >= 192 and k <= 1
     verdict = "PASS" if (ok or ok_pooled) else ("PENDING" if n < 192 else "FAIL")
     out["constant:0.3 falls in <= 0.5 % of runs on mixed (>= 192 runs, 0/3/4.5 kg)"] = (
-        f"{verdict}: {k}/{n} ({per}; 95 % interval {_ci(k, n)}); {_kinds(bench)}"
+        f"{verdict}: {evidence}"
     )
     second = [
         c
@@ -191,12 +197,9 @@ def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
         if c["course"] == "mixed-b" and c["speed"] == FLOOR_SPEED and c["payload_kg"] in BENCH_PAYLOADS
     ]
     if second:
-        n2 = sum(c["runs"] for c in second)
-        k2 = sum(c["falls"] for c in second)
-        per2 = ", ".join(f"{c['payload_kg']:g} kg {c['falls']}/{c['runs']}" for c in second)
+        k2, _, evidence2 = _floor_evidence(second, second)
         out["constant:0.3 on the second layout mixed-b (0/3/4.5 kg)"] = (
-            f"{'PASS' if k2 == 0 else 'FAIL'}: {k2}/{n2} ({per2}; 95 % interval {_ci(k2, n2)}); "
-            f"{_kinds(second)}"
+            f"{'PASS' if k2 == 0 else 'FAIL'}: {evidence2}"
         )
 
     def pooled(terrain: str, lo: float, hi: float, payloads: tuple[float, ...]) -> tuple[int, int]:
