@@ -13,7 +13,9 @@ Stages (no camera; all runs are independent and cached):
   hazard (safe-ish at 0 kg, dangerous at 3-4.5 kg from 0.75 m/s), gravel dangerous only fast,
   concrete and grass safe up to 1.0 m/s.
 - ``second``: the hazard check on the second layout ``mixed-b`` (0.75, 0.9 m/s × 6 seeds);
-  ``second-floor``: ``constant:0.3`` there (× 16 seeds).
+  ``second-floor``: ``constant:0.3`` there (× 32 seeds).
+- ``listed``: the slow failures named before the stall recovery that the other grids lack, re-run
+  by seed (the report lists every named failure's outcome).
 - ``tune``: per-crossing hazard on the short ``tune-pebble`` / ``tune-gravel`` courses (cheap).
 
 Every fall figure carries its Wilson 95 % interval; the per-crossing table (terrain × commanded
@@ -29,6 +31,7 @@ import time
 from collections import Counter
 from collections.abc import Iterable
 from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +42,24 @@ FLOOR_SPEED = 0.3
 FLOOR_MAX_RATE = 0.005
 
 Job = tuple[str, float, float, int]
+
+#: Slow failures of the benchmark before the stall recovery that the floor grid does not contain.
+LISTED_JOBS: tuple[Job, ...] = (
+    ("mixed", 0.3, 4.5, 519),
+    ("mixed", 0.45, 4.5, 6),
+    ("mixed", 0.45, 4.5, 23),
+)
+#: Every slow failure named before the stall recovery: (course, speed, payload, seed) with its reason.
+LISTED_FAILURES: tuple[tuple[Job, str], ...] = (
+    (("mixed", 0.3, 3.0, 6), "stalled"),
+    (("mixed", 0.3, 3.0, 53), "stalled"),
+    (("mixed", 0.3, 0.0, 37), "stalled"),
+    (("mixed", 0.3, 5.0, 0), "stalled"),
+    (("mixed-b", 0.3, 3.0, 0), "stalled"),
+    (("mixed", 0.3, 4.5, 519), "trunk_low"),
+    (("mixed", 0.45, 4.5, 6), "trunk_low"),
+    (("mixed", 0.45, 4.5, 23), "stalled"),
+)
 
 
 def stage_jobs(stage: str) -> list[tuple[float, Job]]:
@@ -61,7 +82,11 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
     elif stage == "second":
         grids = [("mixed-b", (0.75, 0.9), BENCH_PAYLOADS, 6)]
     elif stage == "second-floor":
-        grids = [("mixed-b", (FLOOR_SPEED,), BENCH_PAYLOADS, 16)]
+        grids = [("mixed-b", (FLOOR_SPEED,), BENCH_PAYLOADS, 32)]
+    elif stage == "listed":
+        # slow failures named in the issue that are not in the floor grid (calibration seed 519,
+        # constant:0.45 evaluation seeds 6 and 23 at 4.5 kg), re-run by name
+        return [(float(i), job) for i, job in enumerate(LISTED_JOBS)]
     elif stage == "tune":
         speeds = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0)
         grids = [
@@ -78,13 +103,22 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
     return jobs
 
 
-def _one(job: Job) -> dict[str, Any]:
+def robot_stack(recovery: bool) -> str | None:
+    """The robot-stack tag of a run: the stall recovery's version, or None with it off."""
+    from panos.sim.recovery import RECOVERY_VERSION
+
+    return RECOVERY_VERSION if recovery else None
+
+
+def _one(job: Job, recovery: bool = True) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from panos.sim.runner import run_course
     from panos.sim.terrain import TUNING
 
     course, speed, payload, seed = job
-    m = run_course(course, payload, f"constant:{speed:g}", seed, camera=False, plot=False)
+    m = run_course(
+        course, payload, f"constant:{speed:g}", seed, camera=False, plot=False, stall_recovery=recovery
+    )
     keep = (
         "fell",
         "fall_reason",
@@ -97,11 +131,13 @@ def _one(job: Job) -> dict[str, Any]:
         "sim_time_s",
         "wall_time_s",
         "controller",
+        "stall_recoveries",
     )
     row = {k: m[k] for k in keep}
     patch_keys = ("name", "terrain", "x_start", "x_end", "crossed", "time_s", "jerk_mean", "mean_slip")
     row.update(
         tuning=TUNING,
+        stall_recovery=robot_stack(recovery),
         course=course,
         speed=speed,
         payload_kg=payload,
@@ -146,6 +182,8 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "fall_reasons": dict(Counter(r["fall_reason"] for r in rs if r["fell"])),
                 "completion_time_s": sum(r["completion_time_s"] for r in done) / len(done) if done else None,
                 "jerk_mean": sum(r["jerk_mean"] for r in done) / len(done) if done else None,
+                "stall_recoveries": sum(int(r.get("stall_recoveries") or 0) for r in rs),
+                "runs_recovered": sum(1 for r in rs if r.get("stall_recoveries")),
             }
         )
     return {"cells": cells}
@@ -178,29 +216,47 @@ def _floor_evidence(counted: list[dict[str, Any]], listed: list[dict[str, Any]])
     return k, n, f"{k}/{n} ({per}; 95 % interval {_ci(k, n)}); {_kinds(counted)}"
 
 
+def listed_outcomes(rows: list[dict[str, Any]]) -> list[str]:
+    """Each slow failure named before the stall recovery: what the same seed does now."""
+    by_job = {(r["course"], r["speed"], r["payload_kg"], r["seed"]): r for r in rows}
+    lines = []
+    for job, before in LISTED_FAILURES:
+        course, speed, payload, seed = job
+        name = f"`constant:{speed:g}` {course} {payload:g} kg seed {seed} (was {before})"
+        r = by_job.get(job)
+        if r is None:
+            lines.append(f"- {name}: not run")
+        elif r["fell"]:
+            lines.append(
+                f"- {name}: **{r['fall_reason']}** at x = {r['fall_x_m']:.1f} m ({r['fall_patch']}), "
+                f"{r.get('stall_recoveries', 0)} stall recoveries"
+            )
+        else:
+            lines.append(
+                f"- {name}: finished in {r['completion_time_s']:.1f} s, "
+                f"{r.get('stall_recoveries', 0)} stall recoveries"
+            )
+    return lines
+
+
 def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
     """The tuning claims, each PASS/FAIL/PENDING with its evidence."""
     cells = summary["cells"]
     out: dict[str, str] = {}
-    floor = [c for c in cells if c["course"] == "mixed" and c["speed"] == FLOOR_SPEED]
-    bench = [c for c in floor if c["payload_kg"] in BENCH_PAYLOADS]
-    k, n, evidence = _floor_evidence(bench, floor)
-    ok = n >= 192 and all(c["falls"] / c["runs"] <= FLOOR_MAX_RATE or c["falls"] <= 0 for c in bench)
-    ok_pooled = n >= 192 and k <= 1
-    verdict = "PASS" if (ok or ok_pooled) else ("PENDING" if n < 192 else "FAIL")
-    out["constant:0.3 falls in <= 0.5 % of runs on mixed (>= 192 runs, 0/3/4.5 kg)"] = (
-        f"{verdict}: {evidence}"
-    )
-    second = [
-        c
-        for c in cells
-        if c["course"] == "mixed-b" and c["speed"] == FLOOR_SPEED and c["payload_kg"] in BENCH_PAYLOADS
-    ]
-    if second:
-        k2, _, evidence2 = _floor_evidence(second, second)
-        out["constant:0.3 on the second layout mixed-b (0/3/4.5 kg)"] = (
-            f"{'PASS' if k2 == 0 else 'FAIL'}: {evidence2}"
-        )
+    for course, need in (("mixed", 64), ("mixed-b", 32)):
+        floor = [c for c in cells if c["course"] == course and c["speed"] == FLOOR_SPEED]
+        bench = [c for c in floor if c["payload_kg"] in BENCH_PAYLOADS]
+        if not bench:
+            continue
+        _, _, evidence = _floor_evidence(bench, floor)
+        powered = len(bench) == len(BENCH_PAYLOADS) and all(c["runs"] >= need for c in bench)
+        ok = all(c["falls"] / c["runs"] <= FLOOR_MAX_RATE for c in bench)
+        stalls = sum(c["fall_reasons"].get("stalled", 0) for c in bench)
+        verdict = ("PASS" if ok and stalls == 0 else "FAIL") if powered else "PENDING"
+        out[
+            f"constant:{FLOOR_SPEED:g} fails in <= 0.5 % of runs on {course} at each of 0/3/4.5 kg "
+            f"(>= {need} runs each), 0 stalls"
+        ] = f"{verdict}: {evidence}"
 
     def pooled(terrain: str, lo: float, hi: float, payloads: tuple[float, ...]) -> tuple[int, int]:
         fk = fn = 0
@@ -217,6 +273,17 @@ def checks(summary: dict[str, Any], table: Any) -> dict[str, str]:
         out["pebble hazard grows with payload at 0.75-0.9 m/s"] = (
             f"{'PASS' if ok else 'FAIL'}: 0 kg {light[0]}/{light[1]}, "
             f"3-4.5 kg {heavy[0]}/{heavy[1]} per crossing"
+        )
+    light10, heavy10 = pooled("pebble", 0.75, 1.0, (0.0,)), pooled("pebble", 0.75, 1.0, (4.5,))
+    if light10[1] and heavy10[1]:
+        from panos.eval.statistics import fisher_greater
+
+        p = fisher_greater(heavy10[0], heavy10[1], light10[0], light10[1])
+        powered = min(light10[1], heavy10[1]) >= 36
+        verdict = ("PASS" if p < 0.05 else "FAIL") if powered else "PENDING"
+        out["pebble 0.75-1.0 m/s falls more at 4.5 than at 0 kg (one-sided Fisher p < 0.05, >= 36 each)"] = (
+            f"{verdict}: 4.5 kg {heavy10[0]}/{heavy10[1]}, 0 kg {light10[0]}/{light10[1]} per crossing, "
+            f"p = {p:.2g}"
         )
     easy = [pooled(t, 0.0, 1.0, BENCH_PAYLOADS) for t in ("concrete", "grass")]
     out["concrete and grass safe up to 1.0 m/s"] = (
@@ -257,9 +324,17 @@ def pooled_markdown(table: Any) -> str:
     return "\n".join(lines) + "\n"
 
 
-def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: str) -> str:
+def markdown(
+    summary: dict[str, Any],
+    table: Any,
+    chk: dict[str, str],
+    tuning: str,
+    stack: str | None,
+    listed: list[str],
+) -> str:
+    robot = f"stall recovery `{stack}`" if stack else "no stall recovery"
     lines = [
-        f"# Course tuning evidence (terrain tuning `{tuning}`, no camera)",
+        f"# Course tuning evidence (terrain tuning `{tuning}`, {robot}, no camera)",
         "",
         "Generated by `benchmarks/course.py`. Fall intervals are Wilson 95 %.",
         "",
@@ -267,11 +342,15 @@ def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: s
         "",
         *[f"- {k}: {v}" for k, v in chk.items()],
         "",
+        "## The slow failures named before the stall recovery, re-run by seed",
+        "",
+        *listed,
+        "",
         "## Runs per course × constant speed × payload",
         "",
         "| course | speed (m/s) | payload (kg) | falls / runs | 95 % interval | fall patches (reason) "
-        "| completion (s) | jerk mean (m/s³) |",
-        "|---|---:|---:|---:|---|---|---:|---:|",
+        "| completion (s) | jerk mean (m/s³) | stall recoveries (runs) |",
+        "|---|---:|---:|---:|---|---|---:|---:|---:|",
     ]
     for c in summary["cells"]:
         fp = ", ".join(f"{k} {n}" for k, n in sorted(c["fall_patches"].items())) or "–"
@@ -279,7 +358,8 @@ def markdown(summary: dict[str, Any], table: Any, chk: dict[str, str], tuning: s
         lines.append(
             f"| {c['course']} | {c['speed']:g} | {c['payload_kg']:g} | {c['falls']}/{c['runs']} | "
             f"{_ci(c['falls'], c['runs'])} | {fp}{f' ({fr})' if fr else ''} | "
-            f"{_fmt(c['completion_time_s'])} | {_fmt(c['jerk_mean'], '.0f')} |"
+            f"{_fmt(c['completion_time_s'])} | {_fmt(c['jerk_mean'], '.0f')} | "
+            f"{c.get('stall_recoveries', 0)} ({c.get('runs_recovered', 0)}) |"
         )
     lines += [
         "",
@@ -338,12 +418,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument(
         "--stages",
-        default="sweep,floor,second,second-floor",
-        help="comma-separated, run in this order: sweep, floor, second, second-floor, tune",
+        default="floor,second-floor,listed,sweep,second",
+        help="comma-separated, run in this order: floor, second-floor, listed, sweep, second, tune",
     )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")
     ap.add_argument("--report-only", action="store_true", help="summarise the cached runs, run nothing")
+    ap.add_argument(
+        "--no-stall-recovery",
+        action="store_true",
+        help="the robot without its stall recovery (the runs before it; report in course-norecovery.*)",
+    )
     args = ap.parse_args()
     from panos.sim.terrain import TUNING
 
@@ -352,7 +437,10 @@ def main() -> None:
     rows: list[dict[str, Any]] = []
     if cache.exists():
         rows = [json.loads(line) for line in cache.read_text().splitlines() if line.strip()]
-    rows = [r for r in rows if r.get("tuning") == TUNING]
+    recovery = not args.no_stall_recovery
+    stack = robot_stack(recovery)
+    rows = [r for r in rows if r.get("tuning") == TUNING and r.get("stall_recovery") == stack]
+    stem = "course" if recovery else "course-norecovery"
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}
     todo: list[Job] = []
     if not args.report_only:
@@ -370,7 +458,7 @@ def main() -> None:
         from tqdm import tqdm
 
         with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            for row in tqdm(pool.map(_one, todo), total=len(todo), desc="course"):
+            for row in tqdm(pool.map(partial(_one, recovery=recovery), todo), total=len(todo), desc="course"):
                 rows.append(row)
                 # opened per row: a handle held for the whole run keeps writing into a file that a
                 # checkout or a copy has replaced, and those rows are lost
@@ -386,11 +474,12 @@ def main() -> None:
     from panos.config import atomic_write_json, atomic_write_text
 
     atomic_write_json(
-        RESULTS / "course.json",
-        {"tuning": TUNING, "checks": chk, **summary, "hazard": table.rows()},
+        RESULTS / f"{stem}.json",
+        {"tuning": TUNING, "stall_recovery": stack, "checks": chk, **summary, "hazard": table.rows()},
     )
-    atomic_write_text(RESULTS / "course.md", markdown(summary, table, chk, TUNING))
-    plot(table, RESULTS / "course.png")
+    md = markdown(summary, table, chk, TUNING, stack, listed_outcomes(rows))
+    atomic_write_text(RESULTS / f"{stem}.md", md)
+    plot(table, RESULTS / f"{stem}.png")
     print("\n".join(f"{k}: {v}" for k, v in chk.items()))
 
 

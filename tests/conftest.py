@@ -11,6 +11,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The collection cache of a test session is its own (never the user's ~/.cache/panos); pytest-xdist
+# workers of one session share it, as the benchmark's processes do.
+if "PANOS_CACHE" not in os.environ:
+    import tempfile
+
+    os.environ["PANOS_CACHE"] = os.path.join(tempfile.gettempdir(), f"panos-test-cache-{os.getppid()}")
 
 import torch  # after the environment above, which torch reads at import
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -325,4 +326,9 @@ def test_collect_jobs_are_the_simulator_plans_bags(tmp_path: Path) -> None:
     assert all(
         j.spec["operator"] == "per-patch" and j.spec["operator_options"] == {"lead_m": 0.5} for j in jobs
     )
-    assert all(Path(j.bag_dir).parent == tmp_path / "train" / "bags" for j in jobs)
+    # bags live in the content-addressed collection cache, one folder per plan
+    from panos.sim.plan import collection_dir
+
+    plans = training.collect_plans(cfg)
+    assert {Path(j.bag_dir).parent for j in jobs} == {collection_dir(p) for p in plans}
+    assert all(str(Path(j.bag_dir)).startswith(os.environ["PANOS_CACHE"]) for j in jobs)

@@ -76,6 +76,11 @@ class RunJob:
             "regulator": regulator,
             "sim": self.sim,
         }
+        if self.sim.get("stall_recovery", True) is not False:
+            from panos.sim.recovery import RECOVERY_VERSION
+
+            # runs made before the robot's stall recovery existed are not reusable with it on
+            identity["stall_recovery"] = RECOVERY_VERSION
         if self.model_run:
             # the weights, not only their folder: a model retrained in place redoes its runs (a key
             # only model runs carry, so the other runs' stored identities stay valid)

@@ -105,6 +105,23 @@ def mcnemar_one_sided(b: int, c: int) -> float:
     return 1.0 if n == 0 else 1.0 - binom_cdf(b - 1, n)
 
 
+def fisher_greater(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Exact one-sided Fisher p-value that group 1 (``k1`` of ``n1``) has the higher rate than group 2.
+
+    The probability, with both margins fixed, of group 1 holding ``k1`` or more of the ``k1 + k2``
+    events (hypergeometric upper tail).
+
+    Raises:
+        ValueError: a count outside ``[0, n]``.
+    """
+    if not (0 <= k1 <= n1 and 0 <= k2 <= n2):
+        raise ValueError(f"counts must lie within [0, n], got {k1}/{n1} and {k2}/{n2}")
+    k, n = k1 + k2, n1 + n2
+    total = math.comb(n, k)
+    tail = sum(math.comb(n1, i) * math.comb(n2, k - i) for i in range(k1, min(k, n1) + 1))
+    return tail / total
+
+
 def bootstrap_mean_ci(
     values: Sequence[float], samples: int = 2000, seed: int = 0, level: float = 0.95
 ) -> tuple[float, float, float]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -79,6 +80,7 @@ def collect_plans(config: EvaluateConfig) -> list[CollectPlan]:
                 operator_options=dict(c.operator_options),
                 speed_range_mps=c.speed_range_mps,
                 seed=seed,
+                stall_recovery=config.sim.get("stall_recovery", True) is not False,
             )
         )
         seed += c.bags_per_payload * len(c.payloads_kg)
@@ -86,12 +88,17 @@ def collect_plans(config: EvaluateConfig) -> list[CollectPlan]:
 
 
 def collect_jobs(config: EvaluateConfig, root: Path) -> list[CollectJob]:
-    """The teleop bags of the training data, as the simulator's plan lists them."""
-    from panos.sim.plan import plan_bags
+    """The teleop bags of the training data, as the simulator's plan lists them.
 
-    bags_dir = root / "train" / "bags"
+    Bags live in the content-addressed collection cache (:func:`panos.sim.plan.collection_dir`),
+    so every report that asks for the same plan on the same simulator reuses them; ``root`` is
+    kept for the signature's sake (the report records where its bags came from).
+    """
+    from panos.sim.plan import collection_dir, plan_bags
+
+    del root
     return [
-        CollectJob(bag_dir=str(bags_dir / spec.name), spec=spec.model_dump(mode="json"))
+        CollectJob(bag_dir=str(collection_dir(plan) / spec.name), spec=spec.model_dump(mode="json"))
         for plan in collect_plans(config)
         for spec in plan_bags(plan)
     ]
@@ -111,11 +118,22 @@ def ensure_models(
     if not missing:
         return runs
     data_dir = root / "train"
-    bags = pool.map(execute_collect, collect_jobs(config, root), "collect bags", progress)
-    from panos.sim.plan import plan_report
+    from panos.sim.plan import collection_dir, plan_report, prepare_plan_folder
 
-    for plan in collect_plans(config):  # cells x crossings x falls of what was recorded
-        plan_report(plan, data_dir / "bags")
+    plans = collect_plans(config)
+    for plan in plans:  # refuses a cache folder of another plan or simulator before recording
+        prepare_plan_folder(plan, collection_dir(plan))
+    bags = pool.map(execute_collect, collect_jobs(config, root), "collect bags", progress)
+    data_dir.mkdir(parents=True, exist_ok=True)
+    sources = []
+    for plan in plans:  # cells x crossings x falls of what was recorded, copied beside the model
+        folder = collection_dir(plan)
+        plan_report(plan, folder)
+        for name in ("plan.md", "plan.json"):
+            if (folder / name).exists():
+                shutil.copyfile(folder / name, data_dir / f"{plan.course}-{name}")
+        sources.append(str(folder))
+    atomic_write_text(data_dir / "bags.txt", "".join(f"{s}\n" for s in sources))
     dataset = data_dir / "dataset"
     ingested = data_dir / "dataset.done"
     if not ingested.exists():

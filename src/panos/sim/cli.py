@@ -125,7 +125,9 @@ def courses_cmd(as_json: bool = typer.Option(False, "--json", help="Print the la
 
 @sim_app.command("collect")
 def collect_cmd(
-    out: Path = typer.Option(..., "--out", help="Bag directory to create (ROS 2, MCAP)."),
+    out: Path | None = typer.Option(
+        None, "--out", help="Bag directory to create (ROS 2, MCAP); with --plan, the plan's folder."
+    ),
     course: str = typer.Option("mixed", "--course"),
     payload_kg: float = typer.Option(0.0, "--payload-kg", min=0.0, max=5.0),
     duration: float = typer.Option(60.0, "--duration", help="Simulated seconds.", min=0.1),
@@ -151,11 +153,27 @@ def collect_cmd(
         "--report-only",
         help="--plan: record nothing, (re)write plan.json / plan.md from the done bags.",
     ),
+    cache: bool = typer.Option(
+        False,
+        "--cache",
+        help="--plan: record into the content-addressed collection cache ($PANOS_CACHE, default "
+        "~/.cache/panos), where `panos evaluate` finds the bags (instead of --out).",
+    ),
+    stall_recovery: bool = typer.Option(
+        True,
+        "--stall-recovery/--no-stall-recovery",
+        help="The robot's own stall recovery (off: bags as recorded before it existed). With --plan, "
+        "the plan's stall_recovery field decides.",
+    ),
 ) -> None:
     """Teleop-style driving (random held speeds, or one speed per patch), written as ROS 2 MCAP bags."""
     if plan is not None:
+        if (out is None) == (not cache):
+            raise UsageError("--plan needs --out DIR or --cache (one of them)", "--out", "give one")
         _collect_plan(plan, out, jobs, report_only)  # a plan's folder is resumed, so it may exist
         return
+    if out is None or cache:
+        raise UsageError("--out DIR is required (--cache is for --plan)", "--out", "give --out DIR")
     check_out_dir(out, must_not_exist=True)  # bags are never overwritten
     _course(course)
     _finite(payload_kg, "--payload-kg", 0.0)
@@ -186,6 +204,7 @@ def collect_cmd(
             camera=camera,
             operator=operator,
             speed_grid=grid,
+            stall_recovery=stall_recovery,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
@@ -195,6 +214,7 @@ def collect_cmd(
                 "bag": str(out),
                 "falls": summary["falls"],
                 "laps": summary["laps"],
+                "stall_recoveries": summary["stall_recoveries"],
                 "counts": summary["counts"],
             },
             indent=2,
@@ -202,12 +222,12 @@ def collect_cmd(
     )
 
 
-def _collect_plan(plan_path: Path, out: Path, jobs: int, report_only: bool = False) -> None:
-    """Record a plan's missing bags into ``out`` and write its report (``plan.json``, ``plan.md``)."""
+def _collect_plan(plan_path: Path, out: Path | None, jobs: int, report_only: bool = False) -> None:
+    """Record a plan's missing bags into ``out`` (None: the collection cache) and write its report."""
     from pydantic import ValidationError
 
     from panos.config import load_config
-    from panos.sim.plan import CollectPlan, plan_report, run_plan
+    from panos.sim.plan import CollectPlan, collection_dir, plan_report, run_plan
 
     if not plan_path.exists():
         raise typer.BadParameter(f"plan file not found: {plan_path}", param_hint="--plan")
@@ -215,6 +235,9 @@ def _collect_plan(plan_path: Path, out: Path, jobs: int, report_only: bool = Fal
         plan = load_config(CollectPlan, plan_path)
     except (ValidationError, ValueError) as exc:
         raise typer.BadParameter(f"{plan_path}: {exc}", param_hint="--plan") from exc
+    if out is None:
+        out = collection_dir(plan)
+        typer.echo(f"collection cache folder: {out}", err=True)
 
     def progress(done: int, total: int, name: str) -> None:
         typer.echo(f"[{done}/{total}] {name or 'resuming'}", err=True)
@@ -257,6 +280,11 @@ def run_cmd(
     ),
     record: Path | None = typer.Option(None, "--record", help="Write every decision to FILE.mcap."),
     view: bool = typer.Option(False, "--view", help="Serve the live view (Foxglove, ws://127.0.0.1:8765)."),
+    stall_recovery: bool = typer.Option(
+        True,
+        "--stall-recovery/--no-stall-recovery",
+        help="The robot's own stall recovery, counted in metrics.json (off: runs as before it existed).",
+    ),
 ) -> None:
     """Walk a course under a speed controller and score it."""
     check_out_dir(out)  # before the simulation: its results must have somewhere to go
@@ -298,7 +326,9 @@ def run_cmd(
             from panos.runtime.view import DecisionView, RecordedController
 
             ctrl = RecordedController(ctrl, DecisionView(record, live=view))  # type: ignore[assignment]
-        metrics = run_course(course, payload_kg, ctrl, seed, out_dir=out, camera=camera)
+        metrics = run_course(
+            course, payload_kg, ctrl, seed, out_dir=out, camera=camera, stall_recovery=stall_recovery
+        )
     except (SensorMismatchError, MissingExtraError) as exc:
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(1) from None
@@ -313,6 +343,7 @@ def run_cmd(
         "jerk_mean",
         "mean_slip",
         "vibration_cost_cm",
+        "stall_recoveries",
         "real_time_factor",
     )
     typer.echo(json.dumps({k: metrics[k] for k in keys}, indent=2))

@@ -33,8 +33,8 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from panos.progress import Progress
 from panos.sim.courses import get_course
 from panos.sim.messages import TOPIC_CAMERA, TOPIC_TYPES, Message
-from panos.sim.runner import CMD_SLEW_MPS_PER_TICK
-from panos.sim.session import SessionConfig, SimSession
+from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
+from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
 from panos.sim.world import WorldConfig
 
 
@@ -246,6 +246,7 @@ def collect(
     operator: str = "random",
     speed_grid: Sequence[float] | Mapping[str, Sequence[float]] | None = None,
     operator_options: Mapping[str, Any] | None = None,
+    stall_recovery: bool = True,
 ) -> dict[str, Any]:
     """Drive the course teleop-style for ``duration_s`` simulated seconds and write a bag at ``out``.
 
@@ -263,6 +264,8 @@ def collect(
         speed_grid: ``per-patch`` only: one grid for all terrains or a grid per terrain.
         operator_options: ``per-patch``: :class:`PerPatchOperator` fields (and ``speed_grid``);
             ``random``: ``hold_s`` and ``reset_back_m`` of :class:`TeleopConfig`.
+        stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`; off: the bags
+            recorded before it existed).
 
     Returns:
         A summary: metadata, message counts per topic, number of falls and laps, and the crossings
@@ -300,7 +303,8 @@ def collect(
     elif operator_options and "reset_back_m" in operator_options:
         raise ValueError("reset_back_m is an option of operator 'random'; per-patch restarts 3 m back")
     wcfg = replace(world or WorldConfig(), course=course, payload_kg=float(payload_kg), seed=int(seed))
-    session = SimSession(SessionConfig(world=wcfg, camera=camera, messages=True))
+    recovery = StallRecoveryConfig(enabled=stall_recovery)
+    session = SimSession(SessionConfig(world=wcfg, camera=camera, messages=True, recovery=recovery))
     crs = get_course(course)
     rng = np.random.default_rng(seed)
     meta: dict[str, Any] = {
@@ -318,6 +322,7 @@ def collect(
             for p in crs.patches
         ],
         "operator": operator,
+        "stall_recovery": RECOVERY_VERSION if stall_recovery else None,
     }
     if per_patch is not None:
         meta["operator_options"] = per_patch.model_dump()
@@ -452,4 +457,5 @@ def collect(
         "falls": falls,
         "laps": laps,
         "crossings": crossings,
+        "stall_recoveries": session.recovery.total,
     }

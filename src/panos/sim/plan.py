@@ -41,6 +41,7 @@ class CollectPlan(BaseModel):
         speed_range_mps: ``random``: the speed range.
         seed: bag ``i`` of the plan (in :func:`plan_bags` order) uses ``seed + i``.
         camera: record the camera (training needs it).
+        stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`) while recording.
         band_edges_mps: lower edges of the report's speed bands (midway between grid speeds, so
             that a crossing's mean command, a little off its set speed near the patch ends,
             stays in its band).
@@ -62,6 +63,7 @@ class CollectPlan(BaseModel):
     speed_range_mps: tuple[float, float] = (0.2, 1.2)
     seed: int = 5000
     camera: bool = True
+    stall_recovery: bool = True
     band_edges_mps: list[float] = Field(default_factory=lambda: [0.0, 0.375, 0.625, 0.925, 1.15])
     hazard_terrains: list[str] = Field(default_factory=lambda: ["gravel", "pebble"])
     hazard_band_mps: tuple[float, float] = (0.375, 0.925)
@@ -97,6 +99,7 @@ class BagSpec(BaseModel):
     operator_options: dict[str, Any] = Field(default_factory=dict)
     speed_range_mps: tuple[float, float] = (0.2, 1.2)
     camera: bool = True
+    stall_recovery: bool = True
 
 
 def plan_bags(plan: CollectPlan) -> list[BagSpec]:
@@ -120,6 +123,7 @@ def plan_bags(plan: CollectPlan) -> list[BagSpec]:
                     operator_options=dict(plan.operator_options),
                     speed_range_mps=plan.speed_range_mps,
                     camera=plan.camera,
+                    stall_recovery=plan.stall_recovery,
                 )
             )
             i += 1
@@ -155,6 +159,7 @@ def record_bag(spec: BagSpec, out_dir: str | Path) -> str:
         operator=spec.operator,
         speed_grid=spec.speed_grid if per_patch else None,
         operator_options=spec.operator_options if per_patch else None,
+        stall_recovery=spec.stall_recovery,
     )
     atomic_write_text(done, json.dumps({"falls": summary["falls"], "laps": summary["laps"]}) + "\n")
     return str(bag)
@@ -172,6 +177,35 @@ def _bag_fields(plan: CollectPlan) -> Any:
     return json_safe(plan.model_dump(exclude=_REPORT_FIELDS))
 
 
+def collection_dir(plan: CollectPlan) -> Path:
+    """The plan's folder in the content-addressed collection cache (see :mod:`panos.sim.provenance`)."""
+    from panos.sim.provenance import cache_root, plan_key
+
+    return cache_root() / "collect" / f"{plan.course}-{plan_key(_bag_fields(plan))}"
+
+
+def prepare_plan_folder(plan: CollectPlan, out: Path) -> None:
+    """Create or reopen ``out`` for ``plan``'s bags: the plan is saved as ``plan.yaml``.
+
+    Raises:
+        ValueError: ``out`` holds another plan (any bag field differs), or bags recorded by another
+            simulator (:class:`panos.sim.provenance.StaleCollectionError`).
+    """
+    import yaml
+
+    from panos.sim.provenance import check_provenance
+
+    out.mkdir(parents=True, exist_ok=True)
+    saved = out / "plan.yaml"
+    if saved.exists():
+        old = CollectPlan.model_validate(yaml.safe_load(saved.read_text()) or {})
+        if _bag_fields(old) != _bag_fields(plan):
+            raise ValueError(f"{out} holds another plan ({saved}); use a new directory")
+    else:
+        atomic_write_text(saved, yaml.safe_dump(json_safe(plan.model_dump()), sort_keys=False))
+    check_provenance(out)
+
+
 def run_plan(
     plan: CollectPlan,
     out_dir: str | Path,
@@ -182,23 +216,14 @@ def run_plan(
 
     Resumable: finished bags (their ``.done`` marker) are skipped. The plan is saved as
     ``out_dir/plan.yaml`` beside the bags; a plan whose bags differ (any field but the report's
-    ``band_edges_mps``, ``hazard_terrains``, ``hazard_band_mps``, ``target_crossings``) is refused.
+    ``band_edges_mps``, ``hazard_terrains``, ``hazard_band_mps``, ``target_crossings``) is refused,
+    and so are bags recorded by another simulator (``provenance.json``).
 
     Raises:
-        ValueError: ``out_dir`` holds another plan.
+        ValueError: ``out_dir`` holds another plan or stale bags.
     """
-    import yaml
-
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    saved = out / "plan.yaml"
-    dumped = json_safe(plan.model_dump())
-    if saved.exists():
-        old = CollectPlan.model_validate(yaml.safe_load(saved.read_text()) or {})
-        if _bag_fields(old) != _bag_fields(plan):
-            raise ValueError(f"{out} holds another plan ({saved}); use a new directory")
-    else:
-        atomic_write_text(saved, yaml.safe_dump(dumped, sort_keys=False))
+    prepare_plan_folder(plan, out)
     specs = plan_bags(plan)
     todo = [s for s in specs if not done_marker(out / s.name).exists()]
     finished = len(specs) - len(todo)

@@ -16,12 +16,11 @@ from panos.config import atomic_write_json
 from panos.sim.controllers import ControlObservation, SpeedController, parse_controller
 from panos.sim.courses import get_course
 from panos.sim.messages import Message, stamp_ns
+from panos.sim.recovery import StallRecoveryConfig
 from panos.sim.report import RunTrace, compute_metrics, write_plot, write_timeseries
-from panos.sim.session import SessionConfig, SimSession
+from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
 from panos.sim.world import WorldConfig
 
-#: Forward-command slew limit per 50 Hz tick (like the Go2 driver).
-CMD_SLEW_MPS_PER_TICK = 0.05
 #: Commands are clamped to this range (m/s); NaN becomes 0.
 CMD_MAX_MPS = 1.5
 
@@ -37,6 +36,7 @@ def run_course(
     max_time_s: float | None = None,
     world: WorldConfig | None = None,
     plot: bool = True,
+    stall_recovery: bool | StallRecoveryConfig = True,
 ) -> dict[str, Any]:
     """Walk ``course`` from its run-up to its end under ``controller``; return the metrics.
 
@@ -52,6 +52,8 @@ def run_course(
         world: extra world settings (payload position, camera, dynamics); ``course``,
             ``payload_kg`` and ``seed`` override its fields.
         plot: write ``run.png`` (when ``out_dir`` is given).
+        stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`): on (default),
+            off (``False``: the runs made before it existed, bit for bit) or explicit settings.
 
     Returns:
         The metrics dict (keys documented in :func:`panos.sim.report.compute_metrics`).
@@ -63,7 +65,14 @@ def run_course(
     # Built-in controllers read no messages; skipping them is what makes metrics-only runs fast. A
     # camera run builds them anyway, so its cost is that of a run that uses the camera.
     needs_messages = bool(getattr(ctrl, "needs_messages", True)) or use_camera
-    session = SimSession(SessionConfig(world=wcfg, camera=use_camera, messages=needs_messages))
+    recovery = (
+        stall_recovery
+        if isinstance(stall_recovery, StallRecoveryConfig)
+        else StallRecoveryConfig(enabled=bool(stall_recovery))
+    )
+    session = SimSession(
+        SessionConfig(world=wcfg, camera=use_camera, messages=needs_messages, recovery=recovery)
+    )
     crs = get_course(course)
     if max_time_s is None:
         max_time_s = (crs.length_m - crs.start_x_m) / 0.1 + 30.0
@@ -113,6 +122,10 @@ def run_course(
             "seed": int(seed),
             "controller": spec,
             "camera": use_camera,
+            "stall_recovery": recovery.enabled,
+            # counted, never hidden: each one is a manoeuvre the robot's own layer made
+            "stall_recoveries": session.recovery.total,
+            "stall_recovery_x_m": [round(ev.x_m, 3) for ev in session.recovery.events],
         }
     )
     if hasattr(ctrl, "payload_estimate_run_mean_kg"):

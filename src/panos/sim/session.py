@@ -22,9 +22,13 @@ from panos.sim.messages import (
     StateSnapshot,
     stamp_ns,
 )
+from panos.sim.recovery import StallRecovery, StallRecoveryConfig
 from panos.sim.robot import ActuatorConfig, Go2, ImuBlock, yaw_of
 from panos.sim.sensors import FeetReading, FeetSensor
 from panos.sim.world import World, WorldConfig, build_world
+
+#: Forward-command slew limit per 50 Hz tick (like the Go2 driver), for whoever drives a session.
+CMD_SLEW_MPS_PER_TICK = 0.05
 
 
 @dataclass(frozen=True)
@@ -37,6 +41,8 @@ class SessionConfig:
         messages: build ROS messages every tick (off for metrics-only runs: faster).
         falls: fall rules.
         actuator: PD/actuator model.
+        recovery: the robot's own stall recovery (below every controller; off reproduces the runs
+            made before it existed).
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -44,6 +50,7 @@ class SessionConfig:
     messages: bool = True
     falls: FallConfig = field(default_factory=FallConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
+    recovery: StallRecoveryConfig = field(default_factory=StallRecoveryConfig)
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,8 @@ class TickOutput:
     position: np.ndarray  # (3,) trunk, world frame
     yaw: float
     v_body: np.ndarray  # (3,) trunk velocity, body frame
-    command: tuple[float, float, float]
+    command: tuple[float, float, float]  # as sent to the robot
+    gait_vx: float  # forward command the walking policy saw (differs during a stall recovery)
     imu: ImuBlock
     feet: FeetReading
     joint_pos: np.ndarray  # (12,)
@@ -86,6 +94,7 @@ class SimSession:
         self.robot = Go2(self.world, config.actuator)
         self.feet = FeetSensor(self.world)
         self.falls = FallDetector(config.falls, self.robot.control_dt)
+        self.recovery = StallRecovery(config.recovery, self.robot.control_dt)
         self.factory = MessageFactory()
         self.camera = FrontCamera(self.world) if config.camera else None
         rate = wcfg.camera.rate_hz
@@ -113,6 +122,7 @@ class SimSession:
         self.robot.reset(x, y, yaw, rng)
         self.feet.reset()
         self.falls.reset()
+        self.recovery.reset()
         self.walk_start_t = self.t_s
 
     def event(self, payload: dict[str, object]) -> Message:
@@ -132,7 +142,9 @@ class SimSession:
         """Step one control period at the given command and produce its sensor messages."""
         robot, world = self.robot, self.world
         t_cmd = self.t_s
-        imu = robot.step(vx, vy, wz)
+        started = self.recovery.total
+        gait_vx = self.recovery.command(t_cmd, float(robot.base_pos()[0]), vx)
+        imu = robot.step(gait_vx, vy, wz)
         self._tick += 1
         feet = self.feet.read(robot.data, robot.control_dt)
         pos = robot.base_pos().copy()
@@ -148,6 +160,15 @@ class SimSession:
         if self.config.messages:
             f = self.factory
             messages.append(f.command(vx, vy, wz, stamp_ns(t_cmd)))
+            if self.recovery.total > started:
+                ev = self.recovery.events[-1]
+                messages.append(
+                    f.string(
+                        TOPIC_EVENTS,
+                        {"event": "stall_recovery", "x_m": ev.x_m, "attempt": ev.attempt},
+                        stamp_ns(t_cmd),
+                    )
+                )
             messages.extend(f.imu_block(imu.t_s, imu.acc))
             snap = StateSnapshot(
                 t_s=self.t_s,
@@ -178,6 +199,7 @@ class SimSession:
             yaw=yaw_of(quat),
             v_body=v_body,
             command=(vx, vy, wz),
+            gait_vx=gait_vx,
             imu=imu,
             feet=feet,
             joint_pos=joint_pos,
