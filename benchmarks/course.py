@@ -110,6 +110,37 @@ def robot_stack(recovery: bool) -> str | None:
     return RECOVERY_VERSION if recovery else None
 
 
+def reusable_without_recovery(
+    rows: list[dict[str, Any]], tuning: str, stack: str | None
+) -> list[dict[str, Any]]:
+    """Runs without the stall recovery that are the same runs with it: constant commands at or above
+    its boost (where it never acts, so the walking policy sees the same command at every tick and
+    the physics is bit for bit the same; ``tests/sim/test_recovery.py``), not yet run with it.
+
+    Returned as rows of the recovery stack marked ``reused_without_recovery``.
+    """
+    from panos.sim.recovery import StallRecoveryConfig
+
+    boost = StallRecoveryConfig().boost_mps
+    have = {
+        (r["course"], r["speed"], r["payload_kg"], r["seed"])
+        for r in rows
+        if r.get("tuning") == tuning and r.get("stall_recovery") == stack
+    }
+    out = []
+    for r in rows:
+        key = (r["course"], r["speed"], r["payload_kg"], r["seed"])
+        if (
+            r.get("tuning") == tuning
+            and r.get("stall_recovery") is None
+            and r["speed"] >= boost
+            and key not in have
+        ):
+            out.append({**r, "stall_recovery": stack, "stall_recoveries": 0, "reused_without_recovery": True})
+            have.add(key)
+    return out
+
+
 def _one(job: Job, recovery: bool = True) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from panos.sim.runner import run_course
@@ -439,6 +470,8 @@ def main() -> None:
         rows = [json.loads(line) for line in cache.read_text().splitlines() if line.strip()]
     recovery = not args.no_stall_recovery
     stack = robot_stack(recovery)
+    if recovery:
+        rows = [*rows, *reusable_without_recovery(rows, TUNING, stack)]
     rows = [r for r in rows if r.get("tuning") == TUNING and r.get("stall_recovery") == stack]
     stem = "course" if recovery else "course-norecovery"
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}

@@ -81,3 +81,21 @@ def test_hazard_table_and_paired_comparison() -> None:
     assert (c.n_pairs, c.only_a, c.only_b, c.n_time_pairs) == (5, 2, 0, 3)
     assert c.time_diff_s == pytest.approx(-8.0) and c.p_mcnemar == pytest.approx(0.5)
     assert st.hazard_json(table)[0]["ci_hi"] > 0
+
+
+def test_stall_recoveries_are_counted_per_method_and_old_rows_count_none() -> None:
+    rows = [{**_row("constant:0.3", s, None), "stall_recoveries": n} for s, n in enumerate((0, 2, 1, 0))]
+    rows.append(_row("constant:0.3", 9, None))  # a row stored before the recovery existed
+    stats = st.aggregate([record_from_row(r) for r in rows])
+    assert stats.stall_recoveries == 3 and stats.runs_recovered == 2
+
+
+def test_fisher_one_sided_matches_the_hypergeometric_tail() -> None:
+    # 3 of 3 against 0 of 3: the most extreme of C(6, 3) = 20 equally likely splits
+    assert st.fisher_greater(3, 3, 0, 3) == pytest.approx(1 / 20)
+    assert st.fisher_greater(0, 3, 3, 3) == pytest.approx(1.0)
+    # the payload check, before the recovery: 28/67 at 4.5 kg against 9/71 at 0 kg
+    assert st.fisher_greater(28, 67, 9, 71) < 1e-3
+    assert st.fisher_greater(9, 71, 28, 67) > 0.99
+    with pytest.raises(ValueError, match="counts"):
+        st.fisher_greater(5, 3, 0, 3)

@@ -36,6 +36,12 @@ def evaluate_command(
         None, "--address", help="Ray cluster address for --executor ray (default: a local Ray instance)."
     ),
     plan: bool = typer.Option(False, "--plan", help="Print the run plan and its cost estimate; run nothing."),
+    stall_recovery: bool = typer.Option(
+        True,
+        "--stall-recovery/--no-stall-recovery",
+        help="The simulated robot's own stall recovery in every run and bag (off: the runs made before "
+        "it existed; a config's `sim: {stall_recovery: false}` does the same).",
+    ),
 ) -> None:
     """Run every method on the same courses, payloads and seeds, and write the report.
 
@@ -64,6 +70,8 @@ def evaluate_command(
         cfg = load_evaluate_config(config, demo=demo)
     except (ConfigError, OSError) as exc:
         raise fail(str(exc)) from exc
+    if not stall_recovery:
+        cfg = cfg.model_copy(update={"sim": {**cfg.sim, "stall_recovery": False}})
     if plan:
         est = estimate_cost(cfg, cores=jobs or cfg.jobs or 2)
         runs = ", ".join(f"{n} {k}" for k, n in est["runs"].items())

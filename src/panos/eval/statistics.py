@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from panos.eval.records import RunRecord
+from panos.eval.records import num as as_number
 from panos.metrics.stability import IMU_NAMES, mean_of
 
 Z95 = 1.959963984540054
@@ -177,6 +178,10 @@ class Stats:
     mean_jerk: float
     vibration_cost_cm: float
     slip_mps: float
+    stall_recoveries: int = 0
+    """Manoeuvres of the robot's own stall recovery over these runs (counted, never hidden)."""
+    runs_recovered: int = 0
+    """Runs in which the stall recovery acted at least once."""
 
     @property
     def fall_rate(self) -> float:
@@ -202,7 +207,14 @@ def aggregate(runs: Sequence[RunRecord]) -> Stats:
         mean_jerk=mean_of([r.mean_jerk for r in runs]),
         vibration_cost_cm=mean_of([r.vibration_cost_cm for r in runs]),
         slip_mps=mean_of([r.slip_mps for r in runs]),
+        stall_recoveries=sum(_recoveries(r) for r in runs),
+        runs_recovered=sum(1 for r in runs if _recoveries(r) > 0),
     )
+
+
+def _recoveries(run: RunRecord) -> int:
+    value = as_number(run.raw.get("stall_recoveries"))
+    return int(value) if math.isfinite(value) else 0  # rows from before the recovery: none
 
 
 def group_by(runs: Iterable[RunRecord], key: Callable[[RunRecord], Any]) -> dict[Any, list[RunRecord]]:

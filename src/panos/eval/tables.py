@@ -62,7 +62,7 @@ def table_one(data: ReportData) -> str:
 def headline_table(data: ReportData) -> str:
     """Falls (with interval), completion time, speed, jerk, slip and excess jerk per method."""
     header = ["method", "falls / runs [95 % CI]", "time s (no pl.)", "time s (pl.)", "speed m/s"]
-    header += ["mean jerk", "excess jerk", "vib. cm", "slip m/s"]
+    header += ["mean jerk", "excess jerk", "vib. cm", "slip m/s", "stall recoveries (runs)"]
     body = []
     for m in data.methods:
         s = data.stats_all[m]
@@ -78,6 +78,7 @@ def headline_table(data: ReportData) -> str:
                 fmt(data.excess.get(m, math.nan)),
                 fmt(s.vibration_cost_cm, 3),
                 fmt(s.slip_mps, 3),
+                f"{s.stall_recoveries} ({s.runs_recovered})",
             ]
         )
     return table(header, body)
