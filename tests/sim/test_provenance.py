@@ -70,3 +70,11 @@ def test_cli_collect_plan_into_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_pa
         app, ["sim", "collect", "--plan", str(plan_file), "--cache", "--out", str(tmp_path / "o")]
     )
     assert both.exit_code != 0 and "--cache" in both.output
+
+
+def test_comments_and_docstrings_do_not_change_the_fingerprint_code_does() -> None:
+    base = 'def f(x):\n    """Double."""\n    return 2 * x\n'
+    same = '# why: doubling\ndef f(x):\n    """Twice x, documented better."""\n\n    return 2 * x  # twice\n'
+    other = 'def f(x):\n    """Double."""\n    return 3 * x\n'
+    assert provenance.code_fingerprint(base) == provenance.code_fingerprint(same)
+    assert provenance.code_fingerprint(base) != provenance.code_fingerprint(other)

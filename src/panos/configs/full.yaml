@@ -41,14 +41,16 @@ fall_budget_per_course: 0.02
 # (benchmarks/references.py); a level in (0, 1) takes that upper credible quantile instead.
 reference_quantile: null
 collect:
-  # Per-patch teleop on the `teleop` training course (never benchmarked; no data from mixed or
-  # mixed-b), payloads 0-4 kg (4.5 kg unseen), 500-s bags: the first 2 bags per payload of
-  # panos/sim/plans/collect-full.yaml (same course, seeds, operator), i.e. 83 min of simulated
-  # teleop. The plan that powers every terrain x payload x band cell (~100 crossings) is 18 bags per
-  # payload (12.5 h); docs/course.md sizes it.
+  # The whole teaching collection of panos/sim/plans/collect-full.yaml (same course, payloads, seeds,
+  # operator; bags recorded with the robot's stall recovery): per-patch teleop on the `teleop`
+  # training course (never benchmarked; no data from mixed or mixed-b), payloads 0-4 kg (4.5 kg
+  # unseen), 18 bags of 500 s per payload = 12.5 h of simulated teleop, ~100 crossings per hazardous
+  # terrain x payload x band cell (docs/course.md sizes it). The bags live in the content-addressed
+  # collection cache ($PANOS_CACHE, default ~/.cache/panos): `panos sim collect --plan
+  # src/panos/sim/plans/collect-full.yaml --cache --jobs 2` records the same folder ahead of time.
   courses: [teleop]
   payloads_kg: [0.0, 1.0, 2.0, 3.0, 4.0]
-  bags_per_payload: 2
+  bags_per_payload: 18
   duration_s: 500.0
   speed_range_mps: [0.2, 1.2]
   seed: 5000

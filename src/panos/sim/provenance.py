@@ -2,8 +2,9 @@
 
 A teaching collection costs about an hour on two cores, so it is recorded once and found again by
 content: the key of a plan's folder is the SHA-256 of the plan's bag fields and of everything that
-decides what the bags contain — the source of every simulator module that recording imports (found
-by importing the collector in a fresh interpreter, so a new import is never missed), the message
+decides what the bags contain — the code of every simulator module that recording imports (found
+by importing the collector in a fresh interpreter, so a new import is never missed; its syntax
+tree without docstrings, so a comment or a docstring edit keeps the bags), the message
 definitions, the Go2 model and policy files, and the MuJoCo and rosbags versions. A change to any
 of them gives another key, so stale bags are never found; a folder whose recorded digest differs
 from the current one is refused (:func:`check_provenance`).
@@ -14,6 +15,7 @@ The cache lives outside the work tree: ``$PANOS_CACHE`` (default ``~/.cache/pano
 
 from __future__ import annotations
 
+import ast
 import functools
 import hashlib
 import json
@@ -57,6 +59,23 @@ def recording_modules() -> list[str]:
     return list(json.loads(out.stdout))
 
 
+def code_fingerprint(source: str) -> str:
+    """The source's syntax tree without docstrings, as text: comments, docstrings and layout do not
+    change what a bag contains, so editing them must not make an hour of recorded bags stale."""
+    tree = ast.parse(source)
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef))
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(body[0].value, ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree, include_attributes=False)
+
+
 def _hash_tree(h: Any, root: Path, pattern: str) -> None:
     for path in sorted(p for p in root.rglob(pattern) if p.is_file()):
         h.update(str(path.relative_to(root)).encode())
@@ -76,7 +95,7 @@ def simulator_digest() -> str:
         if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
             continue
         h.update(name.encode())
-        h.update(Path(spec.origin).read_bytes())
+        h.update(code_fingerprint(Path(spec.origin).read_text()).encode())
     msgs = Path(__file__).resolve().parents[1] / "data" / "msgs"
     _hash_tree(h, msgs, "*.msg")
     assets = go2_assets()
