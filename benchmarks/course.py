@@ -14,6 +14,9 @@ Stages (no camera; all runs are independent and cached):
   concrete and grass safe up to 1.0 m/s.
 - ``second``: the hazard check on the second layout ``mixed-b`` (0.75, 0.9 m/s × 6 seeds);
   ``second-floor``: ``constant:0.3`` there (× 32 seeds).
+- ``calibration``: 0.3 and 0.45 m/s on the full benchmark's calibration seeds 500–523 (``mixed``,
+  0 / 3 / 4.5 kg), for ``benchmarks/floor_references.py``; their 0.3-m/s runs are floor runs too
+  and count in the floor cells.
 - ``listed``: the slow failures named before the stall recovery that the other grids lack, re-run
   by seed (the report lists every named failure's outcome).
 - ``tune``: per-crossing hazard on the short ``tune-pebble`` / ``tune-gravel`` courses (cheap).
@@ -42,6 +45,10 @@ FLOOR_SPEED = 0.3
 FLOOR_MAX_RATE = 0.005
 
 Job = tuple[str, float, float, int]
+
+#: The full benchmark's calibration seeds (``calibration_seeds`` of ``configs/full.yaml``).
+CALIBRATION_FIRST_SEED = 500
+CALIBRATION_SEEDS = 24
 
 #: Slow failures of the benchmark before the stall recovery that the floor grid does not contain.
 LISTED_JOBS: tuple[Job, ...] = (
@@ -83,6 +90,16 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
         grids = [("mixed-b", (0.75, 0.9), BENCH_PAYLOADS, 6)]
     elif stage == "second-floor":
         grids = [("mixed-b", (FLOOR_SPEED,), BENCH_PAYLOADS, 32)]
+    elif stage == "calibration":
+        # the slow end of the full benchmark's calibration sweep (its seeds 500-523 on mixed), re-run
+        # with the stall recovery; the faster speeds are the same runs with or without it
+        return [
+            ((s + 0.5) / CALIBRATION_SEEDS, (course, v, p, CALIBRATION_FIRST_SEED + s))
+            for s in range(CALIBRATION_SEEDS)
+            for course in ("mixed",)
+            for v in (0.3, 0.45)
+            for p in BENCH_PAYLOADS
+        ]
     elif stage == "listed":
         # slow failures named in the issue that are not in the floor grid (calibration seed 519,
         # constant:0.45 evaluation seeds 6 and 23 at 4.5 kg), re-run by name
@@ -450,7 +467,8 @@ def main() -> None:
     ap.add_argument(
         "--stages",
         default="floor,second-floor,listed,sweep,second",
-        help="comma-separated, run in this order: floor, second-floor, listed, sweep, second, tune",
+        help="comma-separated, run in this order: floor, second-floor, listed, sweep, second, "
+        "calibration, tune",
     )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")

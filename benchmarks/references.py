@@ -69,7 +69,8 @@ def independent_records(path: Path, course: str = "mixed") -> list[RunRecord]:
             row = json.loads(line)
         except json.JSONDecodeError:
             continue  # the file is appended to while we read it
-        if row.get("tuning") == TUNING and row.get("course") == course:
+        # the calibration seeds' own re-runs (course.py's ``calibration`` stage) are not independent
+        if row.get("tuning") == TUNING and row.get("course") == course and int(row["seed"]) < 500:
             out.append(record_from_row({**row, "method": row["controller"]}))
     return out
 
