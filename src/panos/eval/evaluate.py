@@ -262,9 +262,12 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
             runs["calibration"] += n
     trainings = {m.training for m in methods if m.kind == "model"}
     if trainings:
-        col = config.collect
-        n_bags = len(col.courses) * len(col.payloads_kg) * col.bags_per_payload
-        stages["collect"] = n_bags * col.duration_s / c.collect_rtf
+        from panos.eval.training import collect_jobs
+        from panos.sim.plan import done_marker
+
+        # bags already in the content-addressed collection cache cost nothing
+        missing = [j for j in collect_jobs(config, Path()) if not done_marker(Path(j.bag_dir)).exists()]
+        stages["collect"] = len(missing) * config.collect.duration_s / c.collect_rtf
         stages["train"] = len(trainings) * c.train_s_per_variant
     total = sum(stages.values())
     return {
