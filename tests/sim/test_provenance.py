@@ -64,6 +64,8 @@ def test_cli_collect_plan_into_the_cache(monkeypatch: pytest.MonkeyPatch, tmp_pa
         CollectPlan(course="test", payloads_kg=[1.0], bags_per_payload=1, duration_s=2.0, camera=False)
     )
     assert (folder / "teleop-test-1kg-0.done").exists() and (folder / "plan.md").exists()
+    report = json.loads((folder / "plan.json").read_text())
+    assert report["near_misses"] >= 0 and all("near_misses" in c for c in report["coverage"])
     meta = json.loads((folder / provenance.PROVENANCE_FILE).read_text())
     assert meta["simulator_sha256"] == provenance.simulator_digest()
     both = runner.invoke(

@@ -458,4 +458,5 @@ def collect(
         "laps": laps,
         "crossings": crossings,
         "stall_recoveries": session.recovery.total,
+        "near_misses": session.near_misses,
     }

@@ -21,6 +21,9 @@ class FallConfig:
         idle_window_s: a robot that moves less than ``idle_min_progress_m`` in this window is stalled
             whatever it was commanded (a run must end).
         idle_min_progress_m: see ``idle_window_s``.
+        near_miss_height_m: a trunk dipping below this height above the local ground without
+            falling is a near miss (a stumble: ``docs/course.md``); reported, never a fall.
+        near_miss_rearm_m: the next near miss counts once the trunk is back above this height.
     """
 
     min_height_m: float = 0.15
@@ -29,6 +32,8 @@ class FallConfig:
     stall_min_command_mps: float = 0.1
     idle_window_s: float = 30.0
     idle_min_progress_m: float = 0.1
+    near_miss_height_m: float = 0.20
+    near_miss_rearm_m: float = 0.24
 
 
 class FallDetector:

@@ -24,6 +24,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from panos.config import atomic_write_json, atomic_write_text, json_safe
+from panos.sim.falls import FallConfig
 from panos.sim.hazard import HazardTable, band_of, wilson_interval
 
 
@@ -294,6 +295,10 @@ def bag_crossings(bag: str | Path) -> dict[str, Any]:
     crossings: list[dict[str, Any]] = []
     open_: tuple[int, dict[str, Any]] | None = None
     falls = 0
+    marks = {
+        kind: sorted(ns for ns, ev in events if ev.get("event") == kind)
+        for kind in ("near_miss", "stall_recovery")
+    }
     for ns, ev in sorted(events, key=lambda e: e[0]):
         kind = ev.get("event")
         if kind == "patch" and ev.get("phase") == "enter":
@@ -311,8 +316,19 @@ def bag_crossings(bag: str | Path) -> dict[str, Any]:
             if open_ is not None and ev.get("reason") == "lap":  # the last patch ends at the course end
                 crossings.append(_crossing(open_, ns, open_[1], False, mean_cmd))
             open_ = None
+    for c in crossings:  # stumbles and step-outs during each crossing
+        c["near_misses"] = sum(1 for ns in marks["near_miss"] if c["start_ns"] <= ns <= c["end_ns"])
+        c["stall_recoveries"] = sum(1 for ns in marks["stall_recovery"] if c["start_ns"] <= ns <= c["end_ns"])
     seconds = (int(t[-1]) - int(t[0])) / 1e9 if len(t) > 1 else 0.0
-    return {"bag": str(bag), "metadata": meta, "crossings": crossings, "falls": falls, "seconds": seconds}
+    return {
+        "bag": str(bag),
+        "metadata": meta,
+        "crossings": crossings,
+        "falls": falls,
+        "seconds": seconds,
+        "near_misses": len(marks["near_miss"]),
+        "stall_recoveries": len(marks["stall_recovery"]),
+    }
 
 
 def _crossing(
@@ -349,6 +365,7 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
     per_bag = []
     total_s = 0.0
     total_falls = 0
+    near: dict[tuple[str, float, float], list[int]] = {}  # cell -> [near misses, stall recoveries]
     for spec in specs:
         bag = out / spec.name
         if not done_marker(bag).exists():
@@ -360,13 +377,11 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
         for c in info["crossings"]:
             if c["command_mps"] is None or c["terrain"] is None:
                 continue
-            table.add(
-                c["terrain"],
-                band_of(c["command_mps"], plan.band_edges_mps),
-                spec.payload_kg,
-                c["fell"],
-                c["metres"],
-            )
+            band = band_of(c["command_mps"], plan.band_edges_mps)
+            table.add(c["terrain"], band, spec.payload_kg, c["fell"], c["metres"])
+            counts = near.setdefault((c["terrain"], round(band, 4), round(spec.payload_kg, 4)), [0, 0])
+            counts[0] += int(c.get("near_misses", 0))
+            counts[1] += int(c.get("stall_recoveries", 0))
         per_bag.append(
             {
                 "name": spec.name,
@@ -375,6 +390,8 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
                 "seconds": info["seconds"],
                 "falls": info["falls"],
                 "crossings": len(info["crossings"]),
+                "near_misses": info["near_misses"],
+                "stall_recoveries": info["stall_recoveries"],
             }
         )
     lo, hi = plan.hazard_band_mps
@@ -383,9 +400,11 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
     for terrain in plan.hazard_terrains:
         for payload in plan.payloads_kg:
             for band in bands:
-                cell = table.cells.get((terrain, round(band, 4), round(payload, 4)))
+                key = (terrain, round(band, 4), round(payload, 4))
+                cell = table.cells.get(key)
                 n = cell.crossings if cell else 0
                 k = cell.falls if cell else 0
+                nm, sr = near.get(key, [0, 0])
                 coverage.append(
                     {
                         "terrain": terrain,
@@ -394,6 +413,8 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
                         "crossings": n,
                         "falls": k,
                         "ci95": list(wilson_interval(k, n)),
+                        "near_misses": nm,
+                        "stall_recoveries": sr,
                         "reached": n >= plan.target_crossings,
                         "missing": max(0, plan.target_crossings - n),
                     }
@@ -404,13 +425,27 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
         "bags_done": sum(1 for b in per_bag if b["done"]),
         "recorded_hours": total_s / 3600.0,
         "falls": total_falls,
-        "cells": table.rows(),
+        "near_misses": sum(c[0] for c in near.values()),
+        "stall_recoveries": sum(c[1] for c in near.values()),
+        "cells": [
+            {
+                **row,
+                **dict(
+                    zip(("near_misses", "stall_recoveries"), near.get(_cell_key(row), [0, 0]), strict=True)
+                ),
+            }
+            for row in table.rows()
+        ],
         "coverage": coverage,
         "bags": per_bag,
     }
     atomic_write_json(out / "plan.json", report)
     atomic_write_text(out / "plan.md", plan_markdown(report, table))
     return report
+
+
+def _cell_key(row: dict[str, Any]) -> tuple[str, float, float]:
+    return (str(row["terrain"]), round(float(row["speed_mps"]), 4), round(float(row["payload_kg"]), 4))
 
 
 def plan_markdown(report: dict[str, Any], table: HazardTable) -> str:
@@ -423,21 +458,26 @@ def plan_markdown(report: dict[str, Any], table: HazardTable) -> str:
         f"- bags: {report['bags_done']} of {report['bags_planned']} done "
         f"({plan['bags_per_payload']} per payload × {', '.join(f'{p:g}' for p in plan['payloads_kg'])} kg, "
         f"{plan['duration_s']:g} s each)",
-        f"- recorded: {report['recorded_hours']:.2f} h of simulated teleop, {report['falls']} falls",
+        f"- recorded: {report['recorded_hours']:.2f} h of simulated teleop, {report['falls']} falls, "
+        f"{report.get('near_misses', 0)} near misses during crossings (trunk dips under "
+        f"{FallConfig().near_miss_height_m:g} m that walked on), "
+        f"{report.get('stall_recoveries', 0)} stall recoveries",
         f"- target: {plan['target_crossings']} crossings per {', '.join(plan['hazard_terrains'])} × payload "
         f"× band in {lo:g}-{hi:g} m/s; reached in "
         f"{sum(c['reached'] for c in report['coverage'])} of {len(report['coverage'])} cells",
         "",
         "## Coverage of the hazardous band",
         "",
-        "| terrain | payload (kg) | band from (m/s) | falls / crossings | 95 % interval | missing |",
-        "|---|---:|---:|---:|---|---:|",
+        "| terrain | payload (kg) | band from (m/s) | falls / crossings | 95 % interval | near misses "
+        "| stall recoveries | missing |",
+        "|---|---:|---:|---:|---|---:|---:|---:|",
     ]
     for c in report["coverage"]:
         lo_ci, hi_ci = c["ci95"]
         lines.append(
             f"| {c['terrain']} | {c['payload_kg']:g} | {c['band_mps']:g} | {c['falls']}/{c['crossings']} | "
-            f"{100 * lo_ci:.1f}–{100 * hi_ci:.1f} % | {c['missing']} |"
+            f"{100 * lo_ci:.1f}–{100 * hi_ci:.1f} % | {c.get('near_misses', 0)} | "
+            f"{c.get('stall_recoveries', 0)} | {c['missing']} |"
         )
     lines += [
         "",

@@ -126,6 +126,8 @@ def run_course(
             # counted, never hidden: each one is a manoeuvre the robot's own layer made
             "stall_recoveries": session.recovery.total,
             "stall_recovery_x_m": [round(ev.x_m, 3) for ev in session.recovery.events],
+            # stumbles: the trunk dipped under the near-miss height and the robot walked on
+            "near_misses": session.near_misses,
         }
     )
     if hasattr(ctrl, "payload_estimate_run_mean_kg"):

@@ -101,6 +101,9 @@ class SimSession:
         self._camera_every = max(1, round(1.0 / (rate * self.robot.control_dt)))
         self._tick = 0
         self.walk_start_t = 0.0
+        self._dip_armed = True
+        self.near_misses = 0
+        """Trunk dips below ``falls.near_miss_height_m`` that were not falls, since the session began."""
 
     @property
     def course(self) -> Course:
@@ -123,6 +126,7 @@ class SimSession:
         self.feet.reset()
         self.falls.reset()
         self.recovery.reset()
+        self._dip_armed = True
         self.walk_start_t = self.t_s
 
     def event(self, payload: dict[str, object]) -> Message:
@@ -152,6 +156,12 @@ class SimSession:
         v_body = robot.lin_vel_body()
         height = float(pos[2]) - world.ground_height(float(pos[0]), float(pos[1]))
         fall = self.falls.check(float(pos[0]), height, feet.trunk_on_ground, vx)
+        near_miss = False
+        if fall is None and self._dip_armed and height < self.config.falls.near_miss_height_m:
+            near_miss, self._dip_armed = True, False
+            self.near_misses += 1
+        elif height > self.config.falls.near_miss_rearm_m:
+            self._dip_armed = True
         joint_pos = robot.joint_pos().copy()
         image = None
         if self.camera is not None and self._tick % self._camera_every == 0:
@@ -167,6 +177,14 @@ class SimSession:
                         TOPIC_EVENTS,
                         {"event": "stall_recovery", "x_m": ev.x_m, "attempt": ev.attempt},
                         stamp_ns(t_cmd),
+                    )
+                )
+            if near_miss:  # ground truth for reports only; ingest reads fall/reset/start events
+                messages.append(
+                    f.string(
+                        TOPIC_EVENTS,
+                        {"event": "near_miss", "kind": "trunk_dip", "x_m": float(pos[0]), "height_m": height},
+                        stamp_ns(self.t_s),
                     )
                 )
             messages.extend(f.imu_block(imu.t_s, imu.acc))
