@@ -127,34 +127,46 @@ def robot_stack(recovery: bool) -> str | None:
     return RECOVERY_VERSION if recovery else None
 
 
-def reusable_without_recovery(
-    rows: list[dict[str, Any]], tuning: str, stack: str | None
-) -> list[dict[str, Any]]:
-    """Runs without the stall recovery that are the same runs with it: constant commands at or above
-    its boost (where it never acts, so the walking policy sees the same command at every tick and
-    the physics is bit for bit the same; ``tests/sim/test_recovery.py``), not yet run with it.
+def reusable_rows(rows: list[dict[str, Any]], tuning: str, stack: str | None) -> list[dict[str, Any]]:
+    """Rows of an earlier robot stack that are the same runs on ``stack``, not yet run on it.
 
-    Returned as rows of the recovery stack marked ``reused_without_recovery``.
+    - Without the recovery, a constant command at or above its boost: the recovery never acts, so
+      the walking policy sees the same command at every tick and the physics is bit for bit the same
+      (``tests/sim/test_recovery.py``).
+    - Recovery ``s1`` (the fall detector's stall window ran on through a try): every run but those
+      that ended stalled after a try, the only runs ``s2``'s restarted window can change.
+
+    Returned as rows of ``stack`` marked ``reused_from`` (the stack they were run on).
     """
-    from panos.sim.recovery import StallRecoveryConfig
+    from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
 
+    if stack != RECOVERY_VERSION:
+        return []
     boost = StallRecoveryConfig().boost_mps
-    have = {
-        (r["course"], r["speed"], r["payload_kg"], r["seed"])
-        for r in rows
-        if r.get("tuning") == tuning and r.get("stall_recovery") == stack
-    }
+
+    def same_run(r: dict[str, Any]) -> bool:
+        if r.get("stall_recovery") is None:
+            return float(r["speed"]) >= boost
+        if r.get("stall_recovery") == "s1" and stack == "s2":
+            return not (r.get("fall_reason") == "stalled" and int(r.get("stall_recoveries") or 0) >= 1)
+        return False
+
+    def key(r: dict[str, Any]) -> tuple[Any, ...]:
+        return (r["course"], r["speed"], r["payload_kg"], r["seed"])
+
+    mine = [r for r in rows if r.get("tuning") == tuning and r.get("stall_recovery") == stack]
+    have = {key(r) for r in mine}
     out = []
-    for r in rows:
-        key = (r["course"], r["speed"], r["payload_kg"], r["seed"])
+    # the newest earlier stack first: an s1 row is closer to s2 than a row without the recovery
+    for r in sorted(rows, key=lambda r: r.get("stall_recovery") is None):
         if (
             r.get("tuning") == tuning
-            and r.get("stall_recovery") is None
-            and r["speed"] >= boost
-            and key not in have
+            and r.get("stall_recovery") != stack
+            and key(r) not in have
+            and same_run(r)
         ):
-            out.append({**r, "stall_recovery": stack, "stall_recoveries": 0, "reused_without_recovery": True})
-            have.add(key)
+            out.append({**r, "stall_recovery": stack, "reused_from": r.get("stall_recovery")})
+            have.add(key(r))
     return out
 
 
@@ -489,7 +501,7 @@ def main() -> None:
     recovery = not args.no_stall_recovery
     stack = robot_stack(recovery)
     if recovery:
-        rows = [*rows, *reusable_without_recovery(rows, TUNING, stack)]
+        rows = [*rows, *reusable_rows(rows, TUNING, stack)]
     rows = [r for r in rows if r.get("tuning") == TUNING and r.get("stall_recovery") == stack]
     stem = "course" if recovery else "course-norecovery"
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}

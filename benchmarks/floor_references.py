@@ -48,22 +48,26 @@ def evidence(recovery: bool) -> tuple[list[RunRecord], dict[str, Any]]:
     old = [r for r in full if r.get("role") == "calibration" and int(r["seed"]) in SEEDS]
     if not recovery:
         return [record_from_row(r) for r in old], {"recorded_without_recovery": len(old)}
-    boost = StallRecoveryConfig().boost_mps
-    reused = [r for r in old if float(str(r["method"]).split(":")[1]) >= boost]
-    fresh = []
+    from benchmarks.course import reusable_rows
+
+    course_rows = []
     for line in (RESULTS / "course_runs.jsonl").read_text().splitlines():
         try:
-            row = json.loads(line)
+            course_rows.append(json.loads(line))
         except json.JSONDecodeError:
             continue
-        if (
-            row.get("tuning") == TUNING
-            and row.get("stall_recovery") == RECOVERY_VERSION
-            and row["course"] == "mixed"
-            and int(row["seed"]) in SEEDS
-            and row["speed"] < boost
-        ):
-            fresh.append({**row, "method": row["controller"], "role": "calibration"})
+    course_rows += reusable_rows(course_rows, TUNING, RECOVERY_VERSION)
+    boost = StallRecoveryConfig().boost_mps
+    reused = [r for r in old if float(str(r["method"]).split(":")[1]) >= boost]
+    fresh = [
+        {**row, "method": row["controller"], "role": "calibration"}
+        for row in course_rows
+        if row.get("tuning") == TUNING
+        and row.get("stall_recovery") == RECOVERY_VERSION
+        and row["course"] == "mixed"
+        and int(row["seed"]) in SEEDS
+        and row["speed"] < boost
+    ]
     rows = [*reused, *fresh]
     return [record_from_row(r) for r in rows], {
         "reused_at_or_above_boost": len(reused),

@@ -92,3 +92,12 @@ def test_the_named_pebble_stall_walks_on_with_recovery() -> None:
     assert off["fall_reason"] == "stalled" and off["stall_recoveries"] == 0
     assert on["fall_reason"] == "timeout"  # still walking when the test's time ran out
     assert on["stall_recoveries"] == 1 and 10.0 < on["stall_recovery_x_m"][0] < 12.0
+
+
+@pytest.mark.slow
+def test_a_first_try_that_fails_gets_a_second_before_the_run_is_declared_stalled() -> None:
+    # mixed, 5 kg, seed 0 at 0.3 m/s: a gravel stall at x ~ 14.15 m that one boost does not lift;
+    # the fall detector's window restarts at each try, so the second try gets its time
+    m = run_course("mixed", 5.0, "constant:0.3", 0, camera=False, plot=False, max_time_s=85.0)
+    assert m["fall_reason"] == "timeout"  # walking on when the test's time ran out
+    assert m["stall_recoveries"] == 2 and all(14.0 < x < 14.3 for x in m["stall_recovery_x_m"])

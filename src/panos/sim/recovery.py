@@ -9,8 +9,10 @@ speeds, references and learned heads alike) gets it, and none of them can tell i
 through the counted events.
 
 The manoeuvre is bounded: at most ``max_tries`` per walk, a gait command of at most
-``boost_mps`` for ``boost_s``, ramped in and out at the robot's own slew limit. A stall that
-survives it still trips the fall detector's stall rule, as it would without the recovery.
+``boost_mps`` for ``boost_s``, ramped in and out at the robot's own slew limit. Each try restarts
+the fall detector's stall window (the session does it), so a try gets its time to work; a stall
+that survives the last try still trips the stall rule, as it would without the recovery, at most
+``max_tries`` × (``window_s`` + ``boost_s`` + ``cooldown_s`` + ramps) later.
 """
 
 from __future__ import annotations
@@ -19,7 +21,9 @@ from collections import deque
 from dataclasses import dataclass
 
 #: Names this recovery's behaviour in run caches: a change that alters what it does gets a new one.
-RECOVERY_VERSION = "s1"
+#: ``s1``: as now, but the fall detector's stall window ran on through a manoeuvre, so a robot freed
+#: too slowly was declared stalled before its second try; ``s2`` restarts that window at each try.
+RECOVERY_VERSION = "s2"
 
 #: Hard caps of the manoeuvre (a configuration cannot ask for more).
 MAX_BOOST_MPS = 0.6

@@ -148,6 +148,9 @@ class SimSession:
         t_cmd = self.t_s
         started = self.recovery.total
         gait_vx = self.recovery.command(t_cmd, float(robot.base_pos()[0]), vx)
+        if self.recovery.total > started:
+            # a try gets the whole stall window to work: judged afresh from here
+            self.falls.reset()
         imu = robot.step(gait_vx, vy, wz)
         self._tick += 1
         feet = self.feet.read(robot.data, robot.control_dt)
