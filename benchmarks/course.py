@@ -17,6 +17,8 @@ Stages (no camera; all runs are independent and cached):
 - ``calibration``: 0.3 and 0.45 m/s on the full benchmark's calibration seeds 500–523 (``mixed``,
   0 / 3 / 4.5 kg), for ``benchmarks/floor_references.py``; their 0.3-m/s runs are floor runs too
   and count in the floor cells.
+- ``calibration-rerun``: the full benchmark's calibration runs that ended ``trunk_low`` under
+  the old fall rules (``f1``), re-run under the current ones.
 - ``listed``: the slow failures named before the stall recovery that the other grids lack, re-run
   by seed (the report lists every named failure's outcome).
 - ``tune``: per-crossing hazard on the short ``tune-pebble`` / ``tune-gravel`` courses (cheap).
@@ -100,6 +102,18 @@ def stage_jobs(stage: str) -> list[tuple[float, Job]]:
             for v in (0.3, 0.45)
             for p in BENCH_PAYLOADS
         ]
+    elif stage == "calibration-rerun":
+        # the faster calibration runs of the full benchmark that its fall rules f1 ended at a dip
+        # (trunk_low): under f2 they walk on, so they are re-run; the rest are the same runs
+        full = json.loads((RESULTS / "full" / "results.json").read_text())["runs"]
+        picked = sorted(
+            {
+                (r["course"], float(str(r["method"]).split(":")[1]), float(r["payload_kg"]), int(r["seed"]))
+                for r in full
+                if r.get("role") == "calibration" and r.get("fall_reason") == "trunk_low"
+            }
+        )
+        return [(float(i), job) for i, job in enumerate(picked)]
     elif stage == "listed":
         # slow failures named in the issue that are not in the floor grid (calibration seed 519,
         # constant:0.45 evaluation seeds 6 and 23 at 4.5 kg), re-run by name
@@ -128,16 +142,19 @@ def robot_stack(recovery: bool) -> str | None:
 
 
 def reusable_rows(rows: list[dict[str, Any]], tuning: str, stack: str | None) -> list[dict[str, Any]]:
-    """Rows of an earlier robot stack that are the same runs on ``stack``, not yet run on it.
+    """Rows of an earlier robot (stall recovery × fall rules) that are the same runs now.
 
     - Without the recovery, a constant command at or above its boost: the recovery never acts, so
       the walking policy sees the same command at every tick and the physics is bit for bit the same
       (``tests/sim/test_recovery.py``).
     - Recovery ``s1`` (the fall detector's stall window ran on through a try): every run but those
       that ended stalled after a try, the only runs ``s2``'s restarted window can change.
+    - Fall rules ``f1`` (a one-tick dip under the trunk height was a fall): every run but those that
+      ended ``trunk_low`` (a run that never dipped is judged the same; one that dipped ended there).
 
-    Returned as rows of ``stack`` marked ``reused_from`` (the stack they were run on).
+    Returned as rows of the current robot marked ``reused_from`` (the robot they were run on).
     """
+    from panos.sim.falls import FALL_RULES_VERSION
     from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
 
     if stack != RECOVERY_VERSION:
@@ -145,29 +162,45 @@ def reusable_rows(rows: list[dict[str, Any]], tuning: str, stack: str | None) ->
     boost = StallRecoveryConfig().boost_mps
 
     def same_run(r: dict[str, Any]) -> bool:
-        if r.get("stall_recovery") is None:
+        rules = r.get("fall_rules", "f1")
+        if rules != FALL_RULES_VERSION and not (rules == "f1" and r.get("fall_reason") != "trunk_low"):
+            return False
+        rec = r.get("stall_recovery")
+        if rec == stack:
+            return True
+        if rec is None:
             return float(r["speed"]) >= boost
-        if r.get("stall_recovery") == "s1" and stack == "s2":
+        if rec == "s1" and stack == "s2":
             return not (r.get("fall_reason") == "stalled" and int(r.get("stall_recoveries") or 0) >= 1)
         return False
 
     def key(r: dict[str, Any]) -> tuple[Any, ...]:
         return (r["course"], r["speed"], r["payload_kg"], r["seed"])
 
-    mine = [r for r in rows if r.get("tuning") == tuning and r.get("stall_recovery") == stack]
-    have = {key(r) for r in mine}
+    have = {key(r) for r in rows if r.get("tuning") == tuning and is_current(r, stack)}
     out = []
-    # the newest earlier stack first: an s1 row is closer to s2 than a row without the recovery
-    for r in sorted(rows, key=lambda r: r.get("stall_recovery") is None):
-        if (
-            r.get("tuning") == tuning
-            and r.get("stall_recovery") != stack
-            and key(r) not in have
-            and same_run(r)
-        ):
-            out.append({**r, "stall_recovery": stack, "reused_from": r.get("stall_recovery")})
+    # the newest earlier robot first: an s2/s1 row is closer than a row without the recovery
+    for r in sorted(
+        rows, key=lambda r: (r.get("fall_rules") != FALL_RULES_VERSION, r.get("stall_recovery") is None)
+    ):
+        if r.get("tuning") == tuning and not is_current(r, stack) and key(r) not in have and same_run(r):
+            out.append(
+                {
+                    **r,
+                    "stall_recovery": stack,
+                    "fall_rules": FALL_RULES_VERSION,
+                    "reused_from": f"{r.get('stall_recovery')}/{r.get('fall_rules', 'f1')}",
+                }
+            )
             have.add(key(r))
     return out
+
+
+def is_current(row: dict[str, Any], stack: str | None, rules: str | None = None) -> bool:
+    """A row run on this robot: the stall recovery ``stack`` and the fall rules (default: current)."""
+    from panos.sim.falls import FALL_RULES_VERSION
+
+    return row.get("stall_recovery") == stack and row.get("fall_rules", "f1") == (rules or FALL_RULES_VERSION)
 
 
 def _one(job: Job, recovery: bool = True) -> dict[str, Any]:
@@ -195,9 +228,12 @@ def _one(job: Job, recovery: bool = True) -> dict[str, Any]:
     )
     row = {k: m[k] for k in keep}
     patch_keys = ("name", "terrain", "x_start", "x_end", "crossed", "time_s", "jerk_mean", "mean_slip")
+    from panos.sim.falls import FALL_RULES_VERSION
+
     row.update(
         tuning=TUNING,
         stall_recovery=robot_stack(recovery),
+        fall_rules=FALL_RULES_VERSION,
         course=course,
         speed=speed,
         payload_kg=payload,
@@ -480,7 +516,7 @@ def main() -> None:
         "--stages",
         default="floor,second-floor,listed,sweep,second",
         help="comma-separated, run in this order: floor, second-floor, listed, sweep, second, "
-        "calibration, tune",
+        "calibration, calibration-rerun, tune",
     )
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--budget-min", type=float, default=0.0, help="stop after this many minutes (0: none)")
@@ -489,6 +525,11 @@ def main() -> None:
         "--no-stall-recovery",
         action="store_true",
         help="the robot without its stall recovery (the runs before it; report in course-norecovery.*)",
+    )
+    ap.add_argument(
+        "--fall-rules",
+        default=None,
+        help="report the rows judged by these fall rules (f1: before a dip needed 1 s; default: current)",
     )
     args = ap.parse_args()
     from panos.sim.terrain import TUNING
@@ -502,8 +543,10 @@ def main() -> None:
     stack = robot_stack(recovery)
     if recovery:
         rows = [*rows, *reusable_rows(rows, TUNING, stack)]
-    rows = [r for r in rows if r.get("tuning") == TUNING and r.get("stall_recovery") == stack]
+    rows = [r for r in rows if r.get("tuning") == TUNING and is_current(r, stack, args.fall_rules)]
     stem = "course" if recovery else "course-norecovery"
+    if args.fall_rules:
+        stem += f"-{args.fall_rules}"
     have = {(r["course"], r["speed"], r["payload_kg"], r["seed"]) for r in rows}
     todo: list[Job] = []
     if not args.report_only:

@@ -40,7 +40,14 @@ def _layout(course: str) -> list[tuple[str, str, float]]:
 
 
 def evidence(recovery: bool) -> tuple[list[RunRecord], dict[str, Any]]:
-    """Calibration runs of the robot with (or without) the stall recovery, and where they came from."""
+    """Calibration runs of the robot with (or without) the stall recovery, and where they came from.
+
+    With it, each calibration run is the current robot's row of ``course_runs.jsonl`` (run or
+    reused by ``benchmarks.course``'s rules), else the full benchmark's own row when that is the
+    same run (at or above the boost and not ended by a dip the current fall rules walk on).
+    """
+    from benchmarks.course import is_current, reusable_rows
+
     from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
     from panos.sim.terrain import TUNING
 
@@ -48,8 +55,6 @@ def evidence(recovery: bool) -> tuple[list[RunRecord], dict[str, Any]]:
     old = [r for r in full if r.get("role") == "calibration" and int(r["seed"]) in SEEDS]
     if not recovery:
         return [record_from_row(r) for r in old], {"recorded_without_recovery": len(old)}
-    from benchmarks.course import reusable_rows
-
     course_rows = []
     for line in (RESULTS / "course_runs.jsonl").read_text().splitlines():
         try:
@@ -57,22 +62,24 @@ def evidence(recovery: bool) -> tuple[list[RunRecord], dict[str, Any]]:
         except json.JSONDecodeError:
             continue
     course_rows += reusable_rows(course_rows, TUNING, RECOVERY_VERSION)
-    boost = StallRecoveryConfig().boost_mps
-    reused = [r for r in old if float(str(r["method"]).split(":")[1]) >= boost]
-    fresh = [
-        {**row, "method": row["controller"], "role": "calibration"}
-        for row in course_rows
-        if row.get("tuning") == TUNING
-        and row.get("stall_recovery") == RECOVERY_VERSION
-        and row["course"] == "mixed"
-        and int(row["seed"]) in SEEDS
-        and row["speed"] < boost
-    ]
-    rows = [*reused, *fresh]
-    return [record_from_row(r) for r in rows], {
-        "reused_at_or_above_boost": len(reused),
-        "rerun_below": len(fresh),
+    current = {
+        (r["course"], float(r["speed"]), float(r["payload_kg"]), int(r["seed"])): r
+        for r in course_rows
+        if r.get("tuning") == TUNING and is_current(r, RECOVERY_VERSION) and int(r["seed"]) in SEEDS
     }
+    boost = StallRecoveryConfig().boost_mps
+    rows, counts = [], {"current_robot": 0, "full_benchmark_same_run": 0, "missing": 0}
+    for r in old:
+        key = (r["course"], float(str(r["method"]).split(":")[1]), float(r["payload_kg"]), int(r["seed"]))
+        if key in current:
+            rows.append({**current[key], "method": current[key]["controller"], "role": "calibration"})
+            counts["current_robot"] += 1
+        elif key[1] >= boost and r.get("fall_reason") != "trunk_low":
+            rows.append(r)
+            counts["full_benchmark_same_run"] += 1
+        else:
+            counts["missing"] += 1
+    return [record_from_row(r) for r in rows], counts
 
 
 def references(records: list[RunRecord]) -> dict[str, Any]:

@@ -101,3 +101,18 @@ def test_a_first_try_that_fails_gets_a_second_before_the_run_is_declared_stalled
     m = run_course("mixed", 5.0, "constant:0.3", 0, camera=False, plot=False, max_time_s=85.0)
     assert m["fall_reason"] == "timeout"  # walking on when the test's time ran out
     assert m["stall_recoveries"] == 2 and all(14.0 < x < 14.3 for x in m["stall_recovery_x_m"])
+
+
+def test_a_dip_shorter_than_the_hold_is_no_fall_a_sustained_one_is() -> None:
+    from panos.sim.falls import FallConfig, FallDetector
+
+    det = FallDetector(FallConfig(min_height_m=0.15, low_hold_s=1.0), DT)
+    hold = round(1.0 / DT)
+    # a dip of one tick less than the hold, then back up: never a fall
+    assert all(det.check(0.01 * k, 0.10, False, 0.3) is None for k in range(hold - 1))
+    assert det.check(0.5, 0.28, False, 0.3) is None
+    # down for the whole hold: a fall on its last tick
+    reasons = [det.check(1.0 + 0.01 * k, 0.10, False, 0.3) for k in range(hold)]
+    assert reasons[:-1] == [None] * (hold - 1) and reasons[-1] == "trunk_low"
+    # touching the terrain is a fall at once, as before
+    assert FallDetector(FallConfig(), DT).check(0.0, 0.28, True, 0.3) == "trunk_contact"

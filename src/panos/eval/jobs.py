@@ -76,6 +76,10 @@ class RunJob:
             "regulator": regulator,
             "sim": self.sim,
         }
+        from panos.sim.falls import FALL_RULES_VERSION
+
+        # runs judged by other fall rules are other runs (a dip under f1 ended a run that f2 walks on)
+        identity["fall_rules"] = FALL_RULES_VERSION
         if self.sim.get("stall_recovery", True) is not False:
             from panos.sim.recovery import RECOVERY_VERSION
 

@@ -1,12 +1,18 @@
 """Fall rules: trunk down, trunk or payload touching the terrain, or stalled progress.
 
-Tilt alone is not a fall (the policy recovers from large rolls on stones).
+Tilt alone is not a fall (the policy recovers from large rolls on stones), and neither is a
+momentary dip: the trunk must stay low for ``low_hold_s`` (rules ``f2``; ``docs/course.md``, "Slow
+tip-overs": under ``f1`` a one-tick dip over a stone cap was a fall, and half of those robots
+walked on to finish the course).
 """
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+
+#: Names the fall rules in run caches and run identities (``f1``: trunk low for one tick was a fall).
+FALL_RULES_VERSION = "f2"
 
 
 @dataclass(frozen=True)
@@ -15,6 +21,7 @@ class FallConfig:
 
     Attributes:
         min_height_m: trunk height above the local ground below which the robot is down.
+        low_hold_s: ... for this long without a break (a shorter dip is a near miss, not a fall).
         stall_window_s: window over which progress is checked.
         stall_fraction: stalled if progress < this fraction of the commanded distance in the window.
         stall_min_command_mps: below this mean command the commanded-progress rule is off.
@@ -27,6 +34,7 @@ class FallConfig:
     """
 
     min_height_m: float = 0.15
+    low_hold_s: float = 1.0
     stall_window_s: float = 5.0
     stall_fraction: float = 0.25
     stall_min_command_mps: float = 0.1
@@ -46,9 +54,16 @@ class FallDetector:
         self._cum = 0.0
         self._n_stall = max(1, round(config.stall_window_s / control_dt))
         self._n_idle = max(self._n_stall, round(config.idle_window_s / control_dt))
+        self._n_low = max(1, round(config.low_hold_s / control_dt))
+        self._low_ticks = 0
 
     def reset(self) -> None:
         """Start a new walk (after a reset of the robot)."""
+        self.restart_progress_window()
+        self._low_ticks = 0
+
+    def restart_progress_window(self) -> None:
+        """Judge progress afresh from this tick (the stall recovery's try gets the whole window)."""
         self._hist.clear()
         self._cum = 0.0
 
@@ -56,7 +71,8 @@ class FallDetector:
         self, x: float, height_above_ground: float, trunk_on_ground: bool, command: float
     ) -> str | None:
         """The fall reason at this tick, or None."""
-        if height_above_ground < self.cfg.min_height_m:
+        self._low_ticks = self._low_ticks + 1 if height_above_ground < self.cfg.min_height_m else 0
+        if self._low_ticks >= self._n_low:
             return "trunk_low"
         if trunk_on_ground:
             return "trunk_contact"

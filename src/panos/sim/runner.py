@@ -15,6 +15,7 @@ import numpy as np
 from panos.config import atomic_write_json
 from panos.sim.controllers import ControlObservation, SpeedController, parse_controller
 from panos.sim.courses import get_course
+from panos.sim.falls import FALL_RULES_VERSION
 from panos.sim.messages import Message, stamp_ns
 from panos.sim.recovery import StallRecoveryConfig
 from panos.sim.report import RunTrace, compute_metrics, write_plot, write_timeseries
@@ -123,6 +124,7 @@ def run_course(
             "controller": spec,
             "camera": use_camera,
             "stall_recovery": recovery.enabled,
+            "fall_rules": FALL_RULES_VERSION,
             # counted, never hidden: each one is a manoeuvre the robot's own layer made
             "stall_recoveries": session.recovery.total,
             "stall_recovery_x_m": [round(ev.x_m, 3) for ev in session.recovery.events],

@@ -150,7 +150,7 @@ class SimSession:
         gait_vx = self.recovery.command(t_cmd, float(robot.base_pos()[0]), vx)
         if self.recovery.total > started:
             # a try gets the whole stall window to work: judged afresh from here
-            self.falls.reset()
+            self.falls.restart_progress_window()
         imu = robot.step(gait_vx, vy, wz)
         self._tick += 1
         feet = self.feet.read(robot.data, robot.control_dt)
