@@ -36,10 +36,27 @@ def module_tensors(prefix: str, module: nn.Module) -> dict[str, torch.Tensor]:
     return {f"{prefix}.{k}": v.detach().cpu().contiguous().clone() for k, v in module.state_dict().items()}
 
 
+def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> bytes:
+    """The safetensors file of ``tensors`` and ``metadata``, the same bytes in every process.
+
+    ``safetensors`` keeps the metadata in a Rust ``HashMap`` whose iteration order is seeded per
+    process, so the same weights came out as different bytes (and a different SHA-256) from one
+    run to the next. The header is therefore re-serialised with sorted keys; the tensor data, whose
+    order the library already fixes (by dtype, then name), is kept as it is, and with it every
+    ``data_offsets`` entry.
+    """
+    blob = save_bytes(tensors, metadata=metadata)
+    size = int.from_bytes(blob[:8], "little")
+    header = json.loads(blob[8 : 8 + size])
+    text = json.dumps(header, sort_keys=True, separators=(",", ":"), ensure_ascii=False).encode()
+    text += b" " * (-len(text) % 8)  # the format pads the header so that the data stays 8-byte aligned
+    return len(text).to_bytes(8, "little") + text + blob[8 + size :]
+
+
 def save_weights(path: Path, model: nn.Module, metadata: dict[str, str] | None = None) -> None:
     """Write ``model.safetensors``: the head's parameters and buffers under ``model.``."""
     meta = {"format": FORMAT, **(metadata or {})}
-    atomic_write_bytes(path, save_bytes(module_tensors("model", model), metadata=meta))
+    atomic_write_bytes(path, safetensors_bytes(module_tensors("model", model), meta))
 
 
 def save_checkpoint(
@@ -59,7 +76,7 @@ def save_checkpoint(
             tensors[f"optim.{index}.{name}"] = tensor.detach().cpu().contiguous().clone()
     meta = {"format": FORMAT, "epoch": str(epoch), "param_groups": json.dumps(state["param_groups"])}
     path = directory / f"ckpt-{epoch:05d}.safetensors"
-    atomic_write_bytes(path, save_bytes(tensors, metadata=meta))
+    atomic_write_bytes(path, safetensors_bytes(tensors, meta))
     for old in list_checkpoints(directory)[:-keep]:
         old.unlink(missing_ok=True)
     return path
