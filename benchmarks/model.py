@@ -4,7 +4,7 @@ Run ``python -m benchmarks.model [--device cuda] [--threads N] [--quick]``; prin
 writes ``benchmarks/results/model.json``. Nothing is downloaded: DINOv2 is a randomly initialised
 ViT-S/14 (the speed of a network does not depend on its weights).
 
-Targets (DESIGN / issue #4): head p99 ≤ 1 ms at batch 1 on CPU; one epoch over 14k cached
+Targets (docs/model.md, "Speed"): head p99 ≤ 1 ms at batch 1 on CPU; one epoch over 14k cached
 sequences in ≤ 10 s on 2 cores.
 """
 

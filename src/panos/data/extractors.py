@@ -160,7 +160,7 @@ class SpotFeetTerrainExtractor:
 
     Per foot: position in the body frame, contact, ground friction estimate, slip distance and slip
     velocity as the robot reports them; then ``slip``, the mean over feet in contact of
-    ‖foot_slip_velocity_rt_frame‖ (DESIGN §1).
+    ‖foot_slip_velocity_rt_frame‖ (the paper's slip: docs/model.md).
     """
 
     def __init__(self, feet: tuple[str, ...]) -> None:

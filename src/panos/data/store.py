@@ -1,6 +1,6 @@
 """The dataset on disk: Parquet shards of sequences plus a ``schema.json`` that names them.
 
-One row is one sequence ``S_t = (I_t, P_t, v_applied_t)`` (DESIGN §1) and the stability signals that
+One row is one sequence ``S_t = (I_t, P_t, v_applied_t)`` (docs/model.md) and the stability signals that
 go with it. Shards are ordinary Parquet files (pyarrow, pandas, DuckDB and Polars open them); images
 are stored as JPEG bytes. ``schema.json`` is the dataset's table of contents: a shard exists for
 readers only once it is listed there, and the file is replaced atomically after each shard, so a

@@ -1,4 +1,4 @@
-"""Visual backbones that turn camera frames into the tokens ``F_visual ∈ R^{n_v×d_v}`` (DESIGN §1).
+"""Visual backbones that turn camera frames into the tokens ``F_visual ∈ R^{n_v×d_v}`` (docs/model.md).
 
 Two backbones sit behind one small interface (:class:`Backbone`):
 

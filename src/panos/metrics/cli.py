@@ -72,7 +72,9 @@ def register(app: typer.Typer) -> None:
     """Add the ``metrics`` sub-group to the main `panos` app."""
     from panos.metrics.compare import compare_command
 
-    metrics = typer.Typer(help="Stability metrics (DESIGN §3).", no_args_is_help=True)
+    metrics = typer.Typer(
+        help="The paper's stability metrics: jerk per IMU, vibration cost, Table I.", no_args_is_help=True
+    )
     metrics.command("compare")(compare_command)
     metrics.command("trial")(trial_command)
     app.add_typer(metrics, name="metrics")

@@ -20,7 +20,7 @@ Rules for the cells (stated in ``--help`` and the README):
   naming the line and the column: a missing IMU would silently change the five-IMU mean.
 
 For every other method (the baseline) and payload both share, the output gives
-``jerk_improvement`` = improvement of the mean jerk over the five IMUs (DESIGN §3:
+``jerk_improvement`` = improvement of the mean jerk over the five IMUs (README.md, "Metrics":
 ``(J̄_baseline − J̄_method) / J̄_baseline`` with ``J̄`` the mean of the five per-IMU figures) and
 ``vibration_improvement`` = the same for the vibration cost.
 """

@@ -1,4 +1,4 @@
-"""The paper's stability metrics (DESIGN §3), used by every evaluation in the project.
+"""The paper's stability metrics (README.md, "Metrics"), used by every evaluation in the project.
 
 Jerk: per IMU ``J_i(t) = ‖d a_i / dt‖`` by finite differences over that IMU's own timestamps, so
 uneven sampling and dropped samples do not bias it; the run's figure is the time-weighted mean.

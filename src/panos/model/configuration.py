@@ -29,7 +29,7 @@ class _HeadConfig(BaseModel):
 
 
 class PanosConfig(_HeadConfig):
-    """The full method (DESIGN §1)."""
+    """The full method (docs/model.md, "The method as the paper states it")."""
 
     variant: Literal["panos"] = "panos"
     head_input: Literal["context+proprio", "context"] = "context+proprio"

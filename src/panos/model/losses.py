@@ -1,11 +1,11 @@
 """Training losses: the paper's, exactly, and the non-degenerate ``default``.
 
-``paper`` (DESIGN §1): the top ``select_fraction`` of the batch by ``‖c_t‖ · Confidence_t`` (the
-in-batch ``argmax_{S_t}(c_t · Confidence_t)``) is selected, ``L_vel = mean (v̂ − v_applied)²`` over
-it, ``L_slip = mean slip`` over the batch, ``L_total = max(L_vel − α·L_slip, 0)`` with α learnable.
-Slip is data, so ``∂L_total/∂α = −L_slip < 0`` on every step: gradient descent raises α without
-bound until the clamp is active, and then no parameter gets a gradient — the loss degenerates
-(docs/model.md).
+``paper`` (docs/model.md, "The method as the paper states it"): the top ``select_fraction`` of the
+batch by ``‖c_t‖ · Confidence_t`` (the in-batch ``argmax_{S_t}(c_t · Confidence_t)``) is selected,
+``L_vel = mean (v̂ − v_applied)²`` over it, ``L_slip = mean slip`` over the batch, ``L_total =
+max(L_vel − α·L_slip, 0)`` with α learnable. Slip is data, so ``∂L_total/∂α = −L_slip < 0`` on every
+step: gradient descent raises α without bound until the clamp is active, and then no parameter gets
+a gradient — the loss degenerates (docs/model.md).
 
 ``default``: confidence-weighted regression toward a per-sequence *safe speed* target, the highest
 (risk-discounted) speed that was held with low risk in the same visual–payload context

@@ -1,4 +1,4 @@
-"""PANOS (DESIGN §1): raw proprioception, encoded at its own width, queries the visual tokens."""
+"""PANOS (docs/model.md): raw proprioception, encoded at its own width, queries the visual tokens."""
 
 from __future__ import annotations
 

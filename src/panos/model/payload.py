@@ -1,9 +1,10 @@
 """Payload as an explicit estimate: a ridge regression on 1-s means of the leg proprioception.
 
-DESIGN §6: on flat ground the mean |knee effort| rises ~0.4 N·m per kg, and a ridge regression on
-1-s means of |joint effort|, joint positions and speed put run means within 0.0–0.6 kg of the truth
-(0.95 kg off at an unseen 5 kg); effort alone, without speed, is far worse because speed changes
-effort as much as a few kg do. So the estimate is *linear* in
+Measured in the simulator (docs/model.md, "Payload as an explicit estimate"): on flat ground the
+mean |knee effort| rises ~0.4 N·m per kg, and a ridge regression on 1-s means of |joint effort|,
+joint positions and speed put run means within 0.0–0.6 kg of the truth (0.95 kg off at an unseen 5
+kg); effort alone, without speed, is far worse because speed changes effort as much as a few kg do.
+So the estimate is *linear* in
 
     φ(P) = [ |joint_effort_j|, joint_pos_j, |joint_vel_j| ]       (|joint_vel| is the speed proxy)
 
@@ -24,7 +25,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
-#: Averaging window of the payload estimate, s (DESIGN §6: 1-s means).
+#: Averaging window of the payload estimate, s (the 1-s means it was measured with: docs/model.md).
 PAYLOAD_WINDOW_S = 1.0
 
 _NS = 1_000_000_000

@@ -1,11 +1,12 @@
 """Stability signals per sequence: the paper's slip confidence and a payload-aware risk.
 
-The paper's confidence is ``1 − slip`` with slip normalised to [0, 1] (DESIGN §1). Measured in the
-simulator (DESIGN §4), mean foot slip ranks terrain × speed cells by fall risk well (AUC 0.93) but
-*drops* as payload grows (×0.89 at 4 kg) while falls double: trained on slip alone, a loaded robot
-would learn to walk faster. Tracking error (``v_command − v_applied``: the legs cannot deliver the
-commanded speed) and joint-torque variance (``effort_std``) are the signals that rise with
-payload. :func:`stability_risk` combines the three, plus the recorded falls where the data has them.
+The paper's confidence is ``1 − slip`` with slip normalised to [0, 1] (docs/model.md). Measured in
+the simulator (docs/model.md, "The stability signal"), mean foot slip ranks terrain × speed cells by
+fall risk well (AUC 0.93) but *drops* as payload grows (×0.89 at 4 kg) while falls double: trained
+on slip alone, a loaded robot would learn to walk faster. Tracking error (``v_command − v_applied``:
+the legs cannot deliver the commanded speed) and joint-torque variance (``effort_std``) are the
+signals that rise with payload. :func:`stability_risk` combines the three, plus the recorded falls
+where the data has them.
 
 Normalisation is robust and shift-aware (5th → 0, 95th percentile → 1, clipped), because the signals'
 units differ between robots (a Spot's torques are not a Go2's). Scales are fitted on a training
@@ -296,7 +297,8 @@ def fit_near_miss_thresholds(
     arrays: Mapping[str, np.ndarray], payload: np.ndarray, quantile: float = 0.98
 ) -> NearMissThresholds:
     """Per-signal ``quantile`` thresholds; the effort spread is first regressed on payload and speed,
-    because a load raises it on easy ground as much as rough ground does (DESIGN §6)."""
+    because a load raises it on easy ground as much as rough ground does (the payload shows in the
+    efforts: docs/model.md, "Payload as an explicit estimate")."""
     n = len(arrays["slip"])
     effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
     speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)

@@ -2,7 +2,7 @@
 
 Shadows, reflections, skybox, haze and multisampling are off, stones are coarsely tessellated and
 the robot's own meshes are not drawn: a 224 × 224 frame then costs a few tens of ms on Mesa
-llvmpipe (DESIGN §4: ~35 ms), which keeps a 10 Hz camera above 2× real time.
+llvmpipe (~35 ms in the measurement prototype, docs/course.md), which keeps a 10 Hz camera above 2× real time.
 """
 
 from __future__ import annotations

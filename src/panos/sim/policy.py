@@ -1,8 +1,9 @@
 """The Go2 velocity-tracking locomotion policy (robot_lab, ONNX) and its observation layout.
 
-Interface (DESIGN §4): 50 Hz; obs (45) = [base angular velocity × 0.25, projected gravity,
-command (vx, vy, wz), joint pos − default, joint vel × 0.05, last action]; joint targets =
-default + action × [0.125, 0.25, 0.25] × 4; joints FR, FL, RR, RL × hip, thigh, calf.
+Interface (docs/course.md, "What the measurement prototype established"): 50 Hz; obs (45) = [base
+angular velocity × 0.25, projected gravity, command (vx, vy, wz), joint pos − default, joint vel ×
+0.05, last action]; joint targets = default + action × [0.125, 0.25, 0.25] × 4; joints FR, FL, RR,
+RL × hip, thigh, calf.
 """
 
 from __future__ import annotations

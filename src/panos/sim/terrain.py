@@ -85,7 +85,7 @@ class Terrain:
     look: TerrainLook
 
 
-# Numbers from the measurement prototype (DESIGN §4, tuning "r2": gravel caps 3-5 cm at μ 0.5, pebble
+# Numbers from the measurement prototype (docs/course.md, tuning "r2": gravel caps 3-5 cm at μ 0.5, pebble
 # 5-8 cm at μ 0.4), retuned for this world (issue #3): on "r2" 0.45 m/s still fell (2 of 36 runs in
 # the prototype; here a gravel stall and a pebble fall in 8 runs at 2.5 kg), so the caps are lower
 # (gravel 2.8-4.4 cm, pebble 4.8-7 cm) and the friction lower (gravel 0.4, pebble 0.3): slip grows

@@ -46,7 +46,7 @@ TRUNK_TOP_Z = 0.057
 
 @dataclass(frozen=True)
 class FittedDynamics:
-    """Dynamics parameters fitted to the real Go2 by the measurement prototype (DESIGN §4)."""
+    """Dynamics parameters fitted to the real Go2 by the measurement prototype (docs/course.md)."""
 
     armature: float = 0.00712
     damping: float = 0.2850
