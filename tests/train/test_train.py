@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 from panos.cli import guard
 from panos.model.predictor import SpeedPredictor
 from panos.train import cli as train_cli
-from panos.train.checkpoint import list_checkpoints
+from panos.train.checkpoint import clear_run_dir, list_checkpoints
 from panos.train.config import TrainConfig
 from panos.train.loop import train
 from panos.train.synthetic import PROPRIO_FEATURES, make_synthetic_dataset
@@ -79,6 +79,17 @@ def test_ddp_two_ranks_end_identical(small_dataset: Path, tmp_path: Path, make_c
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads((tmp_path / "run" / "report.json").read_text())
     assert report["ddp"] == {"world_size": 2, "identical_weights": True}
+
+
+def test_overwrite_clears_every_file_train_wrote(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    out = tmp_path / "run"
+    train(make_config(epochs=1), [small_dataset], out, progress=False)
+    written = sorted(p.name for p in out.iterdir())
+    assert "hazard.json" in written  # the data let a hazard model be fitted
+    clear_run_dir(out)
+    assert not list(out.iterdir()), f"left behind of {written}"
 
 
 def test_nan_rows_are_counted_and_excluded(tmp_path: Path, make_config: ConfigFn) -> None:

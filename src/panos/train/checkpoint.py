@@ -141,7 +141,15 @@ def load_checkpoint(path: Path, model: nn.Module, loss: nn.Module, optimizer: to
 
 
 #: Files and directories :func:`train` writes into a run directory (what ``--overwrite`` clears).
-RUN_FILES = ("config.json", "model.safetensors", "metrics.csv", "curves.png", "report.json")
+RUN_FILES = (
+    "config.json",
+    "model.safetensors",
+    "metrics.csv",
+    "curves.png",
+    "report.json",
+    "hazard.json",
+    "hazard_reliability.png",
+)
 RUN_DIRS = (CHECKPOINT_DIR, "tb")
 #: Settings that may change when a run is resumed: they do not change what is learned.
 RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", "data")
@@ -259,7 +267,7 @@ def prepare_run_dir(
 
 
 def clear_run_dir(out: Path) -> None:
-    """Delete what :func:`train` wrote into ``out`` (checkpoints, metrics, curves, model, report)."""
+    """Delete what :func:`train` wrote into ``out`` (:data:`RUN_FILES`, :data:`RUN_DIRS`)."""
     for name in RUN_FILES:
         (out / name).unlink(missing_ok=True)
     for name in RUN_DIRS:
