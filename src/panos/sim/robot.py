@@ -19,7 +19,10 @@ from panos.sim.world import World
 
 @dataclass(frozen=True)
 class ActuatorConfig:
-    """PD and actuator model of DESIGN §4 (lag fitted by the measurement prototype)."""
+    """PD and actuator model of the Go2, lag fitted by the measurement prototype.
+
+    See ``docs/course.md``, "What the measurement prototype established".
+    """
 
     kp: float = 20.0
     kd: float = 0.5
