@@ -574,6 +574,9 @@ def main() -> None:
                     print(f"time budget reached after {len(rows)} runs; re-run to resume")
                     pool.shutdown(cancel_futures=True)
                     break
+    # the calibration-rerun rows are the calibration runs that fell under f1, a subset chosen by its
+    # outcome: they serve benchmarks/floor_references.py, never these tables
+    rows = [r for r in rows if not (int(r["seed"]) >= CALIBRATION_FIRST_SEED and float(r["speed"]) >= 0.5)]
     summary = summarise(rows)
     table = hazard(rows)
     chk = checks(summary, table)
