@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -18,7 +16,7 @@ def test_wilson_known_values() -> None:
     assert (lo, hi) == pytest.approx((0.23659, 0.76341), abs=1e-4)
     lo, hi = st.wilson(10, 10)
     assert hi == 1.0 and lo == pytest.approx(0.72247, abs=1e-4)
-    assert all(math.isnan(x) for x in st.wilson(0, 0))
+    assert st.wilson(0, 0) == (0.0, 1.0)  # no evidence: every rate possible (one interval, panos.hazard)
     with pytest.raises(ValueError):
         st.wilson(3, 2)
 

@@ -5,81 +5,31 @@
 - Two methods are compared on the runs they share (same course, payload and seed): falls with the
   exact McNemar test on the discordant pairs, completion times with a percentile bootstrap interval
   of the mean paired difference (fixed RNG seed: the same runs give the same interval).
-- The hazard table counts, per terrain × commanded speed × payload, the patch crossings that were
-  attempted (crossed, or fallen on) and the falls, from every run's ``per_patch`` entries.
+- The hazard table (per terrain × commanded speed × payload, the patch crossings attempted and the
+  falls) and the Wilson interval live in :mod:`panos.hazard`; they are re-exported here.
 """
 
 from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
 from panos.eval.records import RunRecord
+from panos.hazard.crossings import (  # noqa: F401  (the tables live in panos.hazard; re-exported)
+    HazardCell,
+    HazardKey,
+    crossings,
+    hazard_json,
+    hazard_table,
+    snap,
+)
+from panos.hazard.intervals import Z95, beta_cdf, beta_quantile, wilson  # noqa: F401
 from panos.metrics.stability import IMU_NAMES, mean_of
-
-Z95 = 1.959963984540054
-
-
-def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n`` (``(nan, nan)`` for ``n = 0``)."""
-    if n <= 0:
-        return math.nan, math.nan
-    if not 0 <= k <= n:
-        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
-    p = k / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if k == 0 else max(0.0, centre - half)
-    hi = 1.0 if k == n else min(1.0, centre + half)
-    return lo, hi
-
-
-def beta_cdf(x: float, a: float, b: float) -> float:
-    """Regularised incomplete beta ``I_x(a, b)``: P(X ≤ x) for X ~ Beta(a, b) (no SciPy needed).
-
-    Lentz's continued fraction, evaluated on the side where it converges fast.
-    """
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    if x > (a + 1.0) / (a + b + 2.0):
-        return 1.0 - beta_cdf(1.0 - x, b, a)
-    log_front = a * math.log(x) + b * math.log1p(-x) - math.log(a)
-    log_front -= math.lgamma(a) + math.lgamma(b) - math.lgamma(a + b)
-    tiny, c, d = 1e-300, 1.0, 1.0 - (a + b) * x / (a + 1.0)
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    f = d
-    for m in range(1, 500):
-        for num in (
-            m * (b - m) * x / ((a + 2 * m - 1) * (a + 2 * m)),
-            -(a + m) * (a + b + m) * x / ((a + 2 * m) * (a + 2 * m + 1)),
-        ):
-            d = 1.0 + num * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + num / c
-            c = c if abs(c) > tiny else tiny
-            f *= c * d
-        if abs(c * d - 1.0) < 1e-14:
-            break
-    return math.exp(log_front) * f
-
-
-def beta_quantile(q: float, a: float, b: float) -> float:
-    """The ``q`` quantile of Beta(a, b) (bisection on :func:`beta_cdf`, to 1e-12)."""
-    if not 0.0 < q < 1.0:
-        raise ValueError(f"quantile level must be in (0, 1), got {q}")
-    lo, hi = 0.0, 1.0
-    while hi - lo > 1e-12:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if beta_cdf(mid, a, b) < q else (lo, mid)
-    return 0.5 * (lo + hi)
 
 
 def binom_cdf(k: int, n: int, p: float = 0.5) -> float:
@@ -290,100 +240,3 @@ def compare(
         time_diff_lo_s=lo,
         time_diff_hi_s=hi,
     )
-
-
-# --------------------------------------------------------------------------------------------
-# Per-crossing hazard table
-# --------------------------------------------------------------------------------------------
-
-HazardKey = tuple[str, float, float]  # terrain, commanded speed, payload
-
-
-@dataclass
-class HazardCell:
-    """Crossings of one terrain at one commanded speed and payload.
-
-    Attributes:
-        crossings: patches attempted (crossed, or fallen on).
-        falls: falls on them.
-        metres: patch length attempted (for per-metre rates).
-        time_s: summed crossing time of the crossings that finished.
-        timed: how many crossings ``time_s`` sums.
-    """
-
-    crossings: int = 0
-    falls: int = 0
-    metres: float = 0.0
-    time_s: float = 0.0
-    timed: int = 0
-
-    @property
-    def rate(self) -> float:
-        """Falls per crossing."""
-        return self.falls / self.crossings if self.crossings else math.nan
-
-    @property
-    def seconds_per_metre(self) -> float:
-        """Mean crossing time per metre of the finished crossings (NaN when none)."""
-        metres = self.metres * self.timed / self.crossings if self.crossings else 0.0
-        return self.time_s / metres if self.timed and metres > 0 else math.nan
-
-
-def snap(value: float, grid: Sequence[float]) -> float:
-    """The grid value nearest to ``value`` (the value itself when the grid is empty)."""
-    return min(grid, key=lambda g: abs(g - value)) if grid else round(value, 3)
-
-
-def crossings(run: RunRecord) -> list[tuple[int, bool]]:
-    """(patch index, fell on it) of every patch the run attempted: each crossed patch and the patch
-    it fell on (the first one it did not cross)."""
-    out = []
-    for k, p in enumerate(run.patches):
-        if p.crossed:
-            out.append((k, False))
-        else:
-            if run.fell:
-                out.append((k, True))
-            break
-    return out
-
-
-def hazard_table(runs: Iterable[RunRecord], speed_grid: Sequence[float] = ()) -> dict[HazardKey, HazardCell]:
-    """Crossings and falls per (terrain, commanded speed, payload); speeds snapped to ``speed_grid``.
-
-    Crossings without a known command (older model runs) are left out.
-    """
-    table: dict[HazardKey, HazardCell] = defaultdict(HazardCell)
-    for r in runs:
-        for k, fell in crossings(r):
-            p = r.patches[k]
-            if not math.isfinite(p.command_mps):
-                continue
-            cell = table[(p.terrain, snap(p.command_mps, speed_grid), r.payload_kg)]
-            cell.crossings += 1
-            cell.falls += int(fell)
-            cell.metres += p.length_m if math.isfinite(p.length_m) else 0.0
-            if not fell and math.isfinite(p.time_s):
-                cell.time_s += p.time_s
-                cell.timed += 1
-    return dict(sorted(table.items()))
-
-
-def hazard_json(table: Mapping[HazardKey, HazardCell]) -> list[dict[str, Any]]:
-    """The table as rows for ``results.json`` (``hazard``)."""
-    out = []
-    for (terrain, speed, payload), c in table.items():
-        lo, hi = wilson(c.falls, c.crossings)
-        out.append(
-            {
-                "terrain": terrain,
-                "command_mps": speed,
-                "payload_kg": payload,
-                "crossings": c.crossings,
-                "falls": c.falls,
-                "rate": c.rate,
-                "ci_lo": lo,
-                "ci_hi": hi,
-            }
-        )
-    return out

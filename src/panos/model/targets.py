@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from panos.hazard.contexts import fit_pca_embedding
 from panos.model.losses import DefaultLossConfig
 
 
@@ -47,14 +48,8 @@ def context_embedding(pooled: np.ndarray, payload_kg: np.ndarray, config: Defaul
     Returns:
         (N, ≤ context_dims + 1) float32.
     """
-    x = np.asarray(pooled, np.float64)
-    x = (x - x.mean(axis=0)) / np.maximum(x.std(axis=0), 1e-6)
-    _, s, vt = np.linalg.svd(x, full_matrices=False)
-    k = min(config.context_dims, vt.shape[0])
-    # Not whitened: the leading components (terrain classes) keep their dominance over the noise
-    # directions. Scaled to unit total variance, so one payload unit is comparable to the spread
-    # of the visual context.
-    z = (x @ vt[:k].T) / np.sqrt(max(float((s[:k] ** 2).sum()) / max(len(x), 1), 1e-12))
+    # The hazard's context embedding (panos.hazard.contexts), fitted on these rows.
+    z = fit_pca_embedding(pooled, config.context_dims).embed(pooled)
     payload = np.asarray(payload_kg, np.float64)
     if np.isfinite(payload).any():
         payload = np.where(np.isfinite(payload), payload, np.nanmedian(payload))

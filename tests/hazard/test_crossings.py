@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from panos.sim.hazard import HazardTable, band_of, crossings_from_runs, wilson_interval
+from panos.hazard.crossings import HazardTable, band_of, crossings_from_runs, wilson_interval
 
 
 def test_wilson_interval_known_values() -> None:

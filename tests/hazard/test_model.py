@@ -7,18 +7,18 @@ import math
 import numpy as np
 import pytest
 
-from panos.model.hazard import (
+from panos.hazard.contexts import fit_kmeans
+from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
     HazardModel,
     brier_score,
     fall_shares,
     fit_hazard,
-    fit_kmeans,
     reliability_table,
     row_exposure,
-    safe_speeds,
 )
+from panos.hazard.speeds import derive_fall_cost, rule_speeds
 
 #: Per-context truth: log λ (falls per metre) = a + b·v + c·m; contexts 0 (easy) … 2 (rough).
 TRUTH = {0: (-11.0, 2.0, 0.0), 1: (-9.5, 3.0, 0.2), 2: (-10.0, 5.0, 0.6)}
@@ -72,24 +72,52 @@ def test_fit_is_monotone_and_ranks_contexts(
     assert (lam * data.exposure_m).sum() == pytest.approx(data.falls.sum(), rel=0.25)
 
 
-def test_safe_speeds_follow_context_payload_and_budget(fitted: HazardModel) -> None:
+def _speed(model: HazardModel, k: int, m: float, config: HazardConfig, c: float) -> float:
+    return float(rule_speeds(model, np.asarray([k]), np.asarray([m]), 0.3, 1.2, config, c)[0])
+
+
+def test_rule_speeds_follow_context_payload_and_price(fitted: HazardModel) -> None:
     config = HazardConfig(clusters=3)
     model = fitted
-    grid = {
-        (k, m): float(safe_speeds(model, np.asarray([k]), np.asarray([m]), 0.3, 1.2, config)[0])
-        for k in range(3)
-        for m in (0.0, 4.0)
-    }
+    c = 600.0  # seconds per fall: every context's optimum inside the range driven but the easiest's
+    grid = {(k, m): _speed(model, k, m, config, c) for k in range(3) for m in (0.0, 4.0)}
     assert grid[(0, 0.0)] > grid[(1, 0.0)] > grid[(2, 0.0)]
     assert grid[(2, 0.0)] > grid[(2, 4.0)]  # the heavier load is slower on rough ground
-    # the truth's safe speed in context 1 at 0 kg under the per-metre budget, and the bound is
-    # conservative: the target never exceeds it by more than a grid step
+    # the rule's optimum on the truth in context 1 at 0 kg: d/dv (1/v + C·exp(a + b v)) = 0
     a, b, _ = TRUTH[1]
-    truth_v = (math.log(config.budget_per_m) - a) / b
-    assert grid[(1, 0.0)] <= truth_v + config.speed_step
-    looser = config.model_copy(update={"fall_budget": 0.2})
-    assert safe_speeds(model, np.asarray([1]), np.asarray([0.0]), 0.3, 1.2, looser)[0] >= grid[(1, 0.0)]
-    assert config.budget_per_m == pytest.approx(-math.log(0.98) / 30.0)
+    v = np.linspace(0.3, 1.2, 9001)
+    truth_v = float(v[np.argmin(1 / v + c * np.exp(a + b * v))])
+    assert abs(grid[(1, 0.0)] - truth_v) <= 2 * config.speed_step
+    # a dearer fall is never faster; a cheap one drives the fastest speed driven
+    assert _speed(model, 1, 0.0, config, 10 * c) <= grid[(1, 0.0)]
+    assert _speed(model, 0, 0.0, config, 1e-3) == pytest.approx(1.2)
+    # the upper bound is a caution on top of the price: never faster than the posterior mean
+    bound = config.model_copy(update={"ucb_z": 1.645})
+    assert _speed(model, 2, 4.0, bound, c) <= grid[(2, 4.0)]
+
+
+def test_derived_price_meets_the_budget_on_the_mix(
+    world: tuple[HazardInputs, np.ndarray], fitted: HazardModel
+) -> None:
+    data, _ = world
+    config = HazardConfig(clusters=3)
+    price = derive_fall_cost(fitted, data.cluster, data.payload, data.exposure_m, 0.3, 1.2, config)
+    assert price.status == "met"
+    # the model's own expected falls on a 30 m course of the fitting data's mix are at the budget
+    # (from below: the smallest price that keeps it, up to one grid step of speed)
+    assert price.fall_probability <= config.fall_budget
+    speeds = rule_speeds(fitted, data.cluster, data.payload, 0.3, 1.2, config, price.fall_cost_s)
+    lam = fitted.hazard(data.cluster, speeds, data.payload)
+    share = data.exposure_m / data.exposure_m.sum()
+    assert 30.0 * float((share * lam).sum()) == pytest.approx(price.expected_falls, rel=1e-6)
+    cheaper = rule_speeds(fitted, data.cluster, data.payload, 0.3, 1.2, config, 0.5 * price.fall_cost_s)
+    lam_cheaper = fitted.hazard(data.cluster, cheaper, data.payload)
+    assert -math.expm1(-30.0 * float((share * lam_cheaper).sum())) > config.fall_budget
+    # a tighter budget costs more per fall
+    tight = config.model_copy(update={"fall_budget": 0.005})
+    assert derive_fall_cost(
+        fitted, data.cluster, data.payload, data.exposure_m, 0.3, 1.2, tight
+    ).fall_cost_s > (price.fall_cost_s)
 
 
 def test_falls_withheld_uses_the_prior_and_widens_the_bound(
@@ -106,9 +134,10 @@ def test_falls_withheld_uses_the_prior_and_widens_the_bound(
     # with the right prior ratio the near misses alone recover the hazard's shape
     lam = near_only.hazard(data.cluster, data.speed, data.payload)
     assert np.corrcoef(np.log(lam), np.log(lam_true))[0, 1] > 0.95
-    # without falls the target is slower (the wider bound), never faster, in the hardest context
-    slow = safe_speeds(near_only, np.asarray([2]), np.asarray([4.0]), 0.3, 1.2, config)[0]
-    fast = safe_speeds(with_falls, np.asarray([2]), np.asarray([4.0]), 0.3, 1.2, HazardConfig(clusters=3))[0]
+    # with the upper bound, not knowing the fall rate is slower, never faster, in the hardest context
+    bound = HazardConfig(clusters=3, ucb_z=1.645)
+    slow = _speed(near_only, 2, 4.0, bound.model_copy(update={"labels": "near-miss"}), 600.0)
+    fast = _speed(with_falls, 2, 4.0, bound, 600.0)
     assert slow <= fast
 
 

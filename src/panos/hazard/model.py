@@ -1,0 +1,376 @@
+"""The fall hazard per metre travelled, by visual context, commanded speed and payload.
+
+What the safe-speed targets need is ``λ(context, v, m)``: the probability of a fall per metre
+walked on the terrain the camera sees, at commanded speed ``v`` with payload ``m``. It is fitted on
+what a robot's logs hold — pooled image tokens, commands, odometry, proprioception, the recorded
+falls and the payload — never on a simulator's terrain names or patch boundaries:
+
+* **Context** = k-means cluster of the pooled visual tokens (:mod:`panos.hazard.contexts`, the
+  same standardised PCA embedding as :func:`panos.model.targets.context_embedding`, without the
+  payload). Each cluster has its own
+  intercept and slopes, shrunk towards the pooled ones by a Gaussian prior (``shrinkage``), so a
+  cluster with little evidence borrows from the others.
+* **Near misses** carry the shape. A robot rarely falls, but it often nearly does: a row is a near
+  miss when one of the sensed signals of :mod:`panos.model.signals` — foot slip (slip bursts),
+  positive tracking error (stumbles: the legs did not deliver the command) or joint-effort spread
+  (with the part that the payload and speed explain regressed out, since a load raises it on easy
+  ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
+  Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
+* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m`` with ``γ1, s_v,
+  s_m,k ≥ 0`` and ``δ_k``, ``s_m,k`` shrunk (to 0 and to their mean), fitted by Poisson likelihood
+  on the recorded falls (each fall spread over the rows of the ``fall_window_s`` before it). λ is
+  monotone non-decreasing in speed and payload by construction.
+* **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
+  penalised likelihood) gives ``sd(log λ)``; targets use the posterior mean, or the upper bound
+  ``log λ + z·sd`` when ``ucb_z > 0``.
+* **Falls withheld** (``labels: near-miss``, the usual case on a robot): the fall stage is not
+  fitted; ``γ1 = 1``, no direct terms, and ``γ0`` (log falls per near miss) comes from the config
+  prior with its sd, which widens the bound — that width is what training without falls costs.
+
+Target speed of a (context, payload): the decision rule of :mod:`panos.hazard.rule` on this λ
+(:mod:`panos.hazard.speeds`): least ``1/v + C·λ``, with ``C`` the price of a fall in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from panos.model.payload import group_runs
+
+_NS = 1_000_000_000
+
+
+class HazardConfig(BaseModel):
+    """Settings of the hazard model and of the safe-speed targets built from it."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    labels: Literal["falls+near-miss", "near-miss"] = "falls+near-miss"
+    """What the hazard is fitted on: recorded falls and near misses, or near misses only (falls
+    withheld, as on a robot that rarely falls)."""
+    fall_budget: float = Field(default=0.02, gt=0.0, lt=1.0)
+    """Allowed probability of a fall over one course: the benchmark's ``fall_budget`` (one name from
+    the benchmark config to here). It sets the default price of a fall (``fall_cost_s``)."""
+    course_length_m: float = Field(default=30.0, gt=0.0)
+    """Length of the course the budget is for (the training mix's course when deriving the price)."""
+    fall_cost_s: float | None = Field(default=None, gt=0.0)
+    """The price of a fall in seconds: targets minimise ``1/v + fall_cost_s · λ`` per metre. None:
+    derived from ``fall_budget`` (the price at which the model's expected falls on a
+    ``course_length_m`` course of the training bags' context mix meet it; panos.hazard.speeds)."""
+    clusters: int = Field(default=16, ge=1)
+    """k-means contexts of the pooled visual tokens. 16, not 8: with 8, no context of the full
+    benchmark's training data was concrete alone (concrete shared its clusters with the gravel or
+    pebble seen ahead), and held-out calibration was worse (Brier 0.00945 vs 0.00938, AUC 0.909 vs
+    0.916 on its three held-out bags; 24 clusters: 0.00943, 0.910). See docs/model.md."""
+    context_dims: int = Field(default=16, ge=1)
+    """Principal components of the pooled tokens the clusters are found in."""
+    shrinkage: float = Field(default=4.0, ge=0.0)
+    """Prior precision of each context's deviation from the pooled intercept and slopes."""
+    ucb_z: float = Field(default=0.0, ge=0.0)
+    """Targets use ``exp(log λ + z·sd)``: 0, the posterior mean (default; the price of a fall carries
+    the caution), 1.645 the one-sided 95 % upper bound (every target at the floor on the benchmark's
+    83 min of teleop, docs/model.md)."""
+    fall_window_s: float = Field(default=1.0, gt=0.0)
+    """A recorded fall is attributed to the rows of this many seconds before it."""
+    near_miss_quantile: float = Field(default=0.98, gt=0.5, lt=1.0)
+    """A signal above this quantile of its training values marks a near miss."""
+    near_miss_log_ratio: float = -4.0
+    """Prior ``γ0`` = log(falls per near miss), used when falls are withheld (and reported beside
+    the fitted value when they are not)."""
+    near_miss_log_ratio_sd: float = Field(default=1.0, ge=0.0)
+    """Its standard deviation: the price of not knowing it."""
+    speed_step: float = Field(default=0.05, gt=0.0)
+    """Grid step of the target-speed search, m/s."""
+    slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
+    """Unused since the decision rule (which always has a cheapest speed in the range driven); kept
+    so that the ``config.json`` of runs trained before it still loads."""
+
+    @property
+    def budget_per_m(self) -> float:
+        """Falls per metre a uniform share of the course budget allows (reported for reference)."""
+        return -math.log1p(-self.fall_budget) / self.course_length_m
+
+
+@dataclass
+class HazardInputs:
+    """Per-row inputs of the hazard fit (rows of one split, any order)."""
+
+    cluster: np.ndarray
+    """(N,) int context cluster."""
+    speed: np.ndarray
+    """(N,) commanded speed, m/s."""
+    payload: np.ndarray
+    """(N,) payload covariate, kg (the payload as the robot reads it)."""
+    exposure_m: np.ndarray
+    """(N,) metres walked during the row's interval."""
+    falls: np.ndarray
+    """(N,) share of a recorded fall attributed to the row (sums to the number of falls)."""
+    near_miss: np.ndarray
+    """(N,) 0/1 near-miss events."""
+
+
+class HazardModel(BaseModel):
+    """A fitted hazard model (JSON-ready; saved in the run's ``hazard.json``)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    labels: str
+    clusters: int
+    near_a: list[float]
+    """Per-cluster near-miss intercept ``a_k``."""
+    near_b: list[float]
+    """Per-cluster near-miss speed slope ``b_k ≥ 0`` (per m/s, log scale)."""
+    near_c: list[float]
+    """Per-cluster near-miss payload slope ``c_k ≥ 0`` (per kg, log scale)."""
+    ell_mean: float
+    """``ℓ̄``: mean log near-miss rate of the training rows."""
+    gamma0: float
+    gamma1: float
+    delta: list[float]
+    slope_v: float
+    slope_m: float
+    """Mean over contexts of the direct payload slope ``s_m,k``."""
+    slope_m_k: list[float]
+    """Direct payload slope per context ``s_m,k ≥ 0`` (per kg, log scale), shrunk to their mean."""
+    cov: list[list[float]]
+    """Posterior covariance of (γ0, γ1, δ_1..K, s_v, s_m,1..K) in the Laplace approximation."""
+    falls_fitted: float
+    near_misses_fitted: float
+    exposure_m: float
+
+    def log_near(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """``log μ`` per metre."""
+        k = np.asarray(cluster, np.int64)
+        a, b, c = (np.asarray(x)[k] for x in (self.near_a, self.near_b, self.near_c))
+        return np.asarray(a + b * np.asarray(v, np.float64) + c * np.asarray(m, np.float64))
+
+    def _design(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """Gradient of ``log λ`` w.r.t. (γ0, γ1, δ, s_v, s_m,k) per row: (N, 2K + 3)."""
+        k = np.asarray(cluster, np.int64)
+        n, kk = len(k), self.clusters
+        g = np.zeros((n, 2 * kk + 3))
+        g[:, 0] = 1.0
+        g[:, 1] = self.log_near(k, v, m) - self.ell_mean
+        g[np.arange(n), 2 + k] = 1.0
+        g[:, 2 + kk] = np.asarray(v, np.float64)
+        g[np.arange(n), 3 + kk + k] = np.asarray(m, np.float64)
+        return g
+
+    def log_hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Posterior mean and sd of ``log λ`` (falls per metre), broadcast over the inputs."""
+        k, vv, mm = np.broadcast_arrays(
+            np.asarray(cluster), np.asarray(v, np.float64), np.asarray(m, np.float64)
+        )
+        k, vv, mm = k.ravel(), vv.ravel(), mm.ravel()
+        theta = np.asarray([self.gamma0, self.gamma1, *self.delta, self.slope_v, *self.slope_m_k])
+        g = self._design(k, vv, mm)
+        mean = g @ theta
+        sd = np.sqrt(np.maximum(np.einsum("ni,ij,nj->n", g, np.asarray(self.cov), g), 0.0))
+        return mean, sd
+
+    def hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray, z: float = 0.0) -> np.ndarray:
+        """Falls per metre (``z > 0``: the upper credible bound ``exp(mean + z·sd)``)."""
+        mean, sd = self.log_hazard(cluster, v, m)
+        return np.asarray(np.exp(np.minimum(mean + z * sd, 20.0)))
+
+    def fall_probability(
+        self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray, distance_m: np.ndarray
+    ) -> np.ndarray:
+        """Probability of a fall within ``distance_m`` (posterior mean hazard)."""
+        lam = self.hazard(cluster, v, m)
+        return np.asarray(-np.expm1(-lam * np.asarray(distance_m, np.float64)))
+
+
+def _softplus(x: torch.Tensor) -> torch.Tensor:
+    return torch.nn.functional.softplus(x)
+
+
+def _inv_softplus(y: float) -> float:
+    return float(math.log(math.expm1(max(y, 1e-6))))
+
+
+def _lbfgs(params: list[torch.Tensor], closure_fn: object, steps: int = 200) -> None:
+    opt = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = closure_fn()  # type: ignore[operator]
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+
+
+def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
+    """Fit the two stages (see the module docstring) on one split's rows."""
+    k_n = config.clusters
+    k = torch.as_tensor(np.asarray(data.cluster, np.int64))
+    v = torch.as_tensor(np.asarray(data.speed, np.float64))
+    m = torch.as_tensor(np.nan_to_num(np.asarray(data.payload, np.float64), nan=0.0))
+    d = torch.as_tensor(np.maximum(np.asarray(data.exposure_m, np.float64), 0.0))
+    z_near = torch.as_tensor(np.asarray(data.near_miss, np.float64))
+    y_fall = torch.as_tensor(np.asarray(data.falls, np.float64))
+    tiny = 1e-12
+    total_d = float(d.sum())
+    rate = (float(z_near.sum()) + 0.5) / max(total_d, 1e-6)
+
+    # Stage 1: near-miss rate, per-cluster intercepts and non-negative slopes, shrunk to pooled.
+    a0 = torch.tensor(math.log(rate), dtype=torch.float64, requires_grad=True)
+    b0 = torch.tensor(_inv_softplus(0.5), dtype=torch.float64, requires_grad=True)
+    c0 = torch.tensor(_inv_softplus(0.05), dtype=torch.float64, requires_grad=True)
+    da = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+    db = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+    dc = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+
+    def near_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc)
+
+    def near_nll() -> torch.Tensor:
+        a, b, c = near_terms()
+        log_mu = a[k] + b[k] * v + c[k] * m
+        nll = (torch.exp(log_mu) * d).sum() - (z_near * (log_mu + torch.log(d + tiny))).sum()
+        prior = 0.5 * config.shrinkage * ((da**2).sum() + (db**2).sum() + (dc**2).sum())
+        return (nll + prior) / max(len(v), 1)
+
+    _lbfgs([a0, b0, c0, da, db, dc], near_nll)
+    with torch.no_grad():
+        a, b, c = (t.detach().clone() for t in near_terms())
+        log_mu = a[k] + b[k] * v + c[k] * m
+        moving = d > 0
+        ell_mean = float((log_mu[moving] * d[moving]).sum() / d[moving].sum()) if bool(moving.any()) else 0.0
+        ell = log_mu - ell_mean
+
+    n_params = 2 * k_n + 3
+    falls_total = float(y_fall.sum())
+    if config.labels == "near-miss" or falls_total < 1.0:
+        # Falls withheld (or none recorded): the fall rate is the near-miss rate times the prior ratio.
+        theta = np.zeros(n_params)
+        theta[0] = ell_mean + config.near_miss_log_ratio
+        theta[1] = 1.0
+        cov = np.zeros((n_params, n_params))
+        cov[0, 0] = config.near_miss_log_ratio_sd**2
+        labels = "near-miss"
+    else:
+        # Stage 2: falls calibrate the near-miss rate (γ0, γ1 ≥ 0) plus shrunk per-cluster offsets, a
+        # small non-negative direct speed slope and per-cluster non-negative payload slopes (payload
+        # matters almost only on the roughest ground, docs/model.md).
+        g0 = torch.tensor(math.log(falls_total / max(total_d, 1e-6)), dtype=torch.float64, requires_grad=True)
+        g1r = torch.tensor(_inv_softplus(1.0), dtype=torch.float64, requires_grad=True)
+        dl = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
+        svr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+        smr = torch.full((k_n,), _inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+
+        def fall_nll_of(theta_t: torch.Tensor) -> torch.Tensor:
+            g0_, g1_, dl_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n]
+            sv_, sm_ = theta_t[2 + k_n], theta_t[3 + k_n :]
+            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_[k] * m
+            nll = (torch.exp(log_lam) * d).sum() - (y_fall * (log_lam + torch.log(d + tiny))).sum()
+            # Priors: offsets and payload slopes shrunk like the near-miss deviations; γ1 near 1;
+            # direct slopes small (unit sd).
+            sm_bar = sm_.mean()
+            prior = (
+                0.5 * config.shrinkage * ((dl_**2).sum() + ((sm_ - sm_bar) ** 2).sum())
+                + 0.5 * (g1_ - 1.0) ** 2
+                + 0.5 * (sv_**2 + sm_bar**2)
+            )
+            return nll + prior
+
+        def constrained() -> torch.Tensor:
+            return torch.cat([g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)])
+
+        def stage2() -> torch.Tensor:
+            return fall_nll_of(constrained()) / max(len(v), 1)
+
+        _lbfgs([g0, g1r, dl, svr, smr], stage2)
+        with torch.no_grad():
+            theta_t = constrained().detach()
+        hess = torch.autograd.functional.hessian(fall_nll_of, theta_t).numpy()
+        hess = 0.5 * (hess + hess.T) + 1e-6 * np.eye(n_params)
+        cov = np.linalg.pinv(hess)
+        theta = theta_t.numpy()
+        labels = "falls+near-miss"
+    return HazardModel(
+        labels=labels,
+        clusters=k_n,
+        near_a=a.tolist(),
+        near_b=b.tolist(),
+        near_c=c.tolist(),
+        ell_mean=ell_mean,
+        gamma0=float(theta[0]),
+        gamma1=float(theta[1]),
+        delta=[float(x) for x in theta[2 : 2 + k_n]],
+        slope_v=float(theta[2 + k_n]),
+        slope_m=float(np.mean(theta[3 + k_n :])),
+        slope_m_k=[float(x) for x in theta[3 + k_n :]],
+        cov=cov.tolist(),
+        falls_fitted=falls_total,
+        near_misses_fitted=float(z_near.sum()),
+        exposure_m=total_d,
+    )
+
+
+def row_exposure(
+    stamp_ns: np.ndarray, group: np.ndarray, v_applied: np.ndarray, max_dt_s: float = 0.5
+) -> np.ndarray:
+    """Metres walked in each row's interval (to the next row of its group; the median dt for the last)."""
+    stamps = np.asarray(stamp_ns, np.int64)
+    dt = np.zeros(len(stamps))
+    for rows in group_runs(group, stamps):
+        gaps = np.diff(stamps[rows]) / _NS
+        fill = float(np.median(gaps)) if len(gaps) else 0.1
+        dt[rows] = np.minimum(np.append(gaps, fill), max_dt_s)
+    return np.maximum(np.nan_to_num(np.asarray(v_applied, np.float64), nan=0.0), 0.0) * dt
+
+
+def fall_shares(
+    time_to_fall_s: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float
+) -> np.ndarray:
+    """Each recorded fall spread evenly over its group's rows in the ``window_s`` before it."""
+    ttf = np.asarray(time_to_fall_s, np.float64)
+    stamps = np.asarray(stamp_ns, np.int64)
+    out = np.zeros(len(ttf))
+    near = np.flatnonzero(np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s))
+    if not len(near):
+        return out
+    fall_at = stamps[near] + ttf[near] * _NS
+    # one event per group and fall time (to 0.1 s: the rows of one fall agree on it to the ns)
+    event = np.asarray([f"{group[i]}@{round(f / 1e8)}" for i, f in zip(near, fall_at, strict=True)])
+    _, inverse, counts = np.unique(event, return_inverse=True, return_counts=True)
+    out[near] = 1.0 / counts[inverse]
+    return out
+
+
+def brier_score(prob: np.ndarray, label: np.ndarray) -> float:
+    """Mean squared error of probabilities against 0/1 outcomes."""
+    p = np.asarray(prob, np.float64)
+    y = np.asarray(label, np.float64)
+    return float(np.mean((p - y) ** 2)) if len(p) else float("nan")
+
+
+def reliability_table(prob: np.ndarray, label: np.ndarray, bins: int = 10) -> list[dict[str, float]]:
+    """Rows of equal count sorted by predicted probability: mean prediction vs observed frequency."""
+    p = np.asarray(prob, np.float64)
+    y = np.asarray(label, np.float64)
+    if len(p) == 0:
+        return []
+    order = np.argsort(p, kind="mergesort")
+    out = []
+    for part in np.array_split(order, min(bins, len(p))):
+        if len(part):
+            out.append(
+                {
+                    "p_lo": float(p[part].min()),
+                    "p_hi": float(p[part].max()),
+                    "predicted": float(p[part].mean()),
+                    "observed": float(y[part].mean()),
+                    "n": len(part),
+                    "falls": float(y[part].sum()),
+                }
+            )
+    return out

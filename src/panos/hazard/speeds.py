@@ -1,0 +1,119 @@
+"""Target speeds of the learned hazard: the decision rule (:mod:`panos.hazard.rule`) on ``λ``.
+
+Per (context, payload) the target is the commanded speed on a grid inside the range driven in
+training whose expected cost of a metre ``1/v + C · λ(context, v, payload)`` is least; ``λ`` is the
+posterior mean hazard, or its upper credible bound ``exp(log λ + z·sd)`` when ``ucb_z > 0``.
+
+The price ``C`` (``fall_cost_s``) is the user's setting; without one it is derived from the course
+budget (:func:`derive_fall_cost`): the smallest ``C`` at which the model's own expected falls on a
+course of ``course_length_m`` with the training bags' mix of (context, payload) — each pair weighted
+by the metres walked in it — meet ``fall_budget``. The mix is the only course the training data
+knows; a deployment that drives another mix can set ``C`` itself.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from panos.hazard.model import HazardConfig, HazardModel
+from panos.hazard.rule import Price, metre_choice, price_for_budget, speed_grid
+
+
+def _pairs(cluster: np.ndarray, payload: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distinct (cluster, payload to 10 g) pairs and each row's pair index."""
+    k = np.asarray(cluster, np.int64)
+    m = np.round(np.nan_to_num(np.asarray(payload, np.float64), nan=0.0), 2)
+    pairs, inverse = np.unique(np.stack([k.astype(np.float64), m], axis=1), axis=0, return_inverse=True)
+    return pairs[:, 0].astype(np.int64), pairs[:, 1], np.asarray(inverse).reshape(-1)
+
+
+def hazard_curves(
+    model: HazardModel, cluster: np.ndarray, payload: np.ndarray, grid: np.ndarray, z: float
+) -> np.ndarray:
+    """(P, G) falls per metre of each (cluster, payload) row at each grid speed (bound ``z``)."""
+    k = np.repeat(np.asarray(cluster, np.int64), len(grid))
+    m = np.repeat(np.asarray(payload, np.float64), len(grid))
+    v = np.tile(np.asarray(grid, np.float64), len(np.asarray(cluster)))
+    return model.hazard(k, v, m, z=z).reshape(len(np.asarray(cluster)), len(grid))
+
+
+def rule_speeds(
+    model: HazardModel,
+    cluster: np.ndarray,
+    payload: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    config: HazardConfig,
+    fall_cost_s: float,
+) -> np.ndarray:
+    """Per row, the grid speed in ``[v_lo, v_hi]`` of least ``1/v + C·λ`` (rows sharing a
+    (cluster, payload) are solved once)."""
+    if len(np.asarray(cluster)) == 0:
+        return np.zeros(0)
+    grid = speed_grid(v_lo, v_hi, config.speed_step)
+    ks, ms, inverse = _pairs(cluster, payload)
+    lam = hazard_curves(model, ks, ms, grid, config.ucb_z)
+    return np.asarray(grid[metre_choice(grid, lam, fall_cost_s)][inverse])
+
+
+def mix_falls(
+    model: HazardModel,
+    cluster: np.ndarray,
+    payload: np.ndarray,
+    metres: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    config: HazardConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`expected_course_falls` needs, computed once: the grid, the (P, G) hazard curves
+    of the rows' (cluster, payload) pairs, the same curves at the posterior mean, and each pair's
+    share of the metres."""
+    grid = speed_grid(v_lo, v_hi, config.speed_step)
+    ks, ms, inverse = _pairs(cluster, payload)
+    w = np.bincount(inverse, weights=np.maximum(np.asarray(metres, np.float64), 0.0), minlength=len(ks))
+    share = w / w.sum() if w.sum() > 0 else np.full(len(ks), 1.0 / max(len(ks), 1))
+    return (
+        grid,
+        hazard_curves(model, ks, ms, grid, config.ucb_z),
+        hazard_curves(model, ks, ms, grid, 0.0),
+        share,
+    )
+
+
+def expected_course_falls(
+    grid: np.ndarray, lam_rule: np.ndarray, lam_mean: np.ndarray, share: np.ndarray, course_m: float, c: float
+) -> float:
+    """Expected falls on ``course_m`` of the mix when each pair drives the rule's speed at price
+    ``c`` (chosen on ``lam_rule``, the hazard the targets use; counted on the posterior mean)."""
+    pick = metre_choice(grid, lam_rule, c)
+    lam = lam_mean[np.arange(len(pick)), pick]
+    return float(course_m * (share * lam).sum())
+
+
+def derive_fall_cost(
+    model: HazardModel,
+    cluster: np.ndarray,
+    payload: np.ndarray,
+    metres: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    config: HazardConfig,
+) -> Price:
+    """The price of a fall at which the training mix's course meets the budget (module docstring).
+
+    Args:
+        model: the fitted hazard.
+        cluster: (N,) context of each training row.
+        payload: (N,) its payload covariate.
+        metres: (N,) metres walked in each row (the mix's weights).
+        v_lo: slowest target speed.
+        v_hi: fastest target speed.
+        config: the budget (``fall_budget``, ``course_length_m``) and the rule's settings.
+    """
+    grid, lam_rule, lam_mean, share = mix_falls(model, cluster, payload, metres, v_lo, v_hi, config)
+    budget = -math.log1p(-config.fall_budget)
+    return price_for_budget(
+        lambda c: expected_course_falls(grid, lam_rule, lam_mean, share, config.course_length_m, c), budget
+    )
