@@ -67,3 +67,35 @@ def test_near_miss_training_reports_its_mode(
     report = train(cfg, [small_dataset], tmp_path / "run", progress=False).report
     assert report["hazard"]["labels"] == "near-miss"  # type: ignore[index]
     assert np.isfinite(report["val_target_mean"])  # type: ignore[arg-type]
+
+
+def test_fall_cost_flag() -> None:
+    cfg = build_config(None, None, None, None, None, None, None, "near-miss", 900.0)
+    assert cfg.hazard.fall_cost_s == 900.0 and cfg.hazard.labels == "near-miss"
+    assert build_config(None, None, None, None, None, None, None).hazard.fall_cost_s is None
+    with pytest.raises(UsageError, match="--fall-cost-s"):
+        build_config(None, None, None, None, None, None, None, None, -1.0)
+
+
+def test_default_price_is_derived_from_the_budget_and_reported(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    # The synthetic bags fall often: on a 30 m course no price keeps any budget; on a 0.3 m one
+    # the budget binds, so the derived price is the one that meets it.
+    def run(budget: float, name: str) -> dict:
+        hazard = {"clusters": 4, "fall_budget": budget, "course_length_m": 0.3}
+        report = train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / name, progress=False)
+        return report.report["hazard"]  # type: ignore[return-value]
+
+    loose, tight = run(0.15, "loose"), run(0.08, "tight")
+    assert loose["fall_cost_source"] == tight["fall_cost_source"] == "derived from fall_budget"
+    assert loose["ucb_z"] == 0.0  # the posterior mean by default
+    mode = loose["labels"]
+    for report, budget in ((loose, 0.15), (tight, 0.08)):
+        r = report["modes"][mode]
+        assert r["fall_cost_s"] == report["fall_cost_s"] and r["fall_cost_status"] == "met"
+        # the model's own course fall probability on the training mix meets the budget, within 2 %
+        assert 0.98 * budget <= r["predicted_course_fall_prob"] <= budget
+    # a tighter budget is a dearer fall and a slower target
+    assert tight["fall_cost_s"] > loose["fall_cost_s"]
+    assert tight["modes"][mode]["val_target_mean_mps"] < loose["modes"][mode]["val_target_mean_mps"]

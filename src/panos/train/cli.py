@@ -8,6 +8,7 @@ one ``error:`` line (see :mod:`panos.cli`).
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,9 +33,11 @@ def build_config(
     model_path: str | None,
     device: str | None,
     hazard_labels: str | None = None,
+    fall_cost_s: float | None = None,
 ) -> TrainConfig:
     """A :class:`TrainConfig` from an optional file, with command-line overrides on top."""
     from panos.config import load_config
+    from panos.hazard.model import HazardConfig
     from panos.model.configuration import variant_config
     from panos.model.losses import DefaultLossConfig, PaperLossConfig
     from panos.train.config import TrainConfig
@@ -63,6 +66,16 @@ def build_config(
             )
         labels = "falls+near-miss" if hazard_labels == "falls" else hazard_labels
         update["hazard"] = config.hazard.model_copy(update={"labels": labels})
+    if fall_cost_s is not None:
+        if not (math.isfinite(fall_cost_s) and fall_cost_s > 0):
+            raise UsageError(
+                f"the price of a fall must be a positive number of seconds, got {fall_cost_s}",
+                "--fall-cost-s",
+                "give e.g. 2000, or leave it out to derive it from the fall budget",
+            )
+        hazard = update.get("hazard", config.hazard)
+        assert isinstance(hazard, HazardConfig)
+        update["hazard"] = hazard.model_copy(update={"fall_cost_s": fall_cost_s})
     if epochs is not None:
         update["epochs"] = epochs
     if device is not None:
@@ -101,6 +114,12 @@ def train_command(
         "--hazard-labels",
         help="falls+near-miss (default) | near-miss: fit the fall hazard with the recorded falls withheld.",
     ),
+    fall_cost_s: float | None = typer.Option(
+        None,
+        "--fall-cost-s",
+        help="The price of a fall in seconds: targets minimise 1/v + C·falls per metre. "
+        "Default: derived from the fall budget (hazard.fall_budget).",
+    ),
 ) -> None:
     """Train a speed head; writes config.json, model.safetensors, metrics, curves and report.json.
 
@@ -110,7 +129,9 @@ def train_command(
     from panos.data.store import SCHEMA_FILE
     from panos.train.checkpoint import prepare_run_dir
 
-    cfg = build_config(config, variant, loss, epochs, backbone, model_path, device, hazard_labels)
+    cfg = build_config(
+        config, variant, loss, epochs, backbone, model_path, device, hazard_labels, fall_cost_s
+    )
     seen: set[str] = set()
     for dataset in datasets:
         if os.path.realpath(dataset) in seen:  # the same rows twice would weigh them double, silently
@@ -159,8 +180,10 @@ def train_command(
                 "sequences": report.get("sequences"),
                 "risk_auc_vs_falls": report.get("risk_auc_vs_falls"),
                 "payload_mae_kg": report.get("payload_mae_kg"),
+                "fall_cost_s": hazard.get("fall_cost_s") if isinstance(hazard, dict) else None,
+                "ucb_z": hazard.get("ucb_z") if isinstance(hazard, dict) else None,
                 "hazard": {
-                    mode: {k: r.get(k) for k in ("brier", "auc", "val_target_mean_mps")}
+                    mode: {k: r.get(k) for k in ("brier", "auc", "val_target_mean_mps", "fall_cost_s")}
                     for mode, r in modes.items()
                 },
             },
@@ -193,8 +216,10 @@ def predict_command(
     import numpy as np
 
     from panos.data.store import Dataset
+    from panos.hazard.online import run_fall_cost
 
     predictor = _load_predictor(run_dir)
+    fall_cost = run_fall_cost(run_dir)
     data = Dataset(dataset)
     predictor.data.check_features(data.proprio_features, where=str(dataset))
     tokens = _dataset_tokens(predictor, dataset)
@@ -220,6 +245,7 @@ def predict_command(
             "payload_kg": None
             if payload is None or not np.isfinite(payload[i])
             else round(float(payload[i]), 4),
+            "fall_cost_s": fall_cost,
         }
         for i in range(len(data))
     ]
