@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from panos.cli import app
@@ -131,7 +132,14 @@ def test_gap_closed() -> None:
 
 def test_config_seed_shorthand_and_defaults() -> None:
     cfg = EvaluateConfig.model_validate({"name": "x", "courses": ["test"], "seeds": {"first": 3, "count": 2}})
-    assert cfg.seeds == [3, 4] and cfg.fall_budget_per_course == 0.02
+    assert cfg.seeds == [3, 4] and cfg.fall_budget == 0.02
+    # the earlier name is still read, and the budget is set once
+    old = EvaluateConfig.model_validate({"courses": ["test"], "fall_budget_per_course": 0.05})
+    assert old.fall_budget == 0.05
+    with pytest.raises(ValidationError, match="set the budget once"):
+        EvaluateConfig.model_validate(
+            {"courses": ["test"], "fall_budget": 0.05, "train": {"extra": {"hazard": {"fall_budget": 0.1}}}}
+        )
     assert cfg.reference_quantile is None  # the Jeffreys posterior mean (docs/evaluation.md)
     assert load_evaluate_config().reference_quantile is None
     assert cfg.collect.operator == "random" and cfg.collect.operator_options == {}

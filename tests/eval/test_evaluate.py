@@ -195,16 +195,17 @@ def test_model_jobs_are_planned_with_caution(tmp_path: Path) -> None:
     assert len(model_jobs) == 3 * 2 * 2
     assert ev.train_config_for("panos-paper", cfg.train)["loss"] == {"loss": "paper"}
     assert ev.train_config_for("extero-only", cfg.train)["variant"] == {"variant": "extero-only"}
-    # The fall budget reaches the training config only where it has the field.
-    with_budget = ev.train_config_for("panos", cfg.train, 0.02, train_fields={"fall_budget_per_course": None})
-    assert with_budget["fall_budget_per_course"] == 0.02
-    assert "fall_budget_per_course" not in ev.train_config_for("panos", cfg.train, 0.02, train_fields={})
-    # ... and otherwise the hazard model's course budget: the one the installed TrainConfig has
+    # The benchmark's one budget is the hazard's (one name from the config to the fit).
     shared = ev.train_config_for("panos", cfg.train, 0.015)
     assert shared["hazard"]["fall_budget"] == 0.015
     from panos.train.config import TrainConfig
 
     assert TrainConfig.model_validate(shared).hazard.fall_budget == 0.015
+    # panos-nearmiss: panos with the falls withheld from its hazard, the same budget
+    near = TrainConfig.model_validate(ev.train_config_for("panos-nearmiss", cfg.train, 0.015))
+    assert near.hazard.labels == "near-miss" and near.hazard.fall_budget == 0.015
+    assert near.variant.variant == "panos" and near.loss.loss == "default"
+    assert TrainConfig.model_validate(shared).hazard.labels == "falls+near-miss"
 
 
 def test_seed_groups_and_calibration_jobs(tmp_path: Path) -> None:

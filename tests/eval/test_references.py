@@ -213,3 +213,47 @@ def test_schedules_are_the_exact_optimum_and_awareness_never_costs_time() -> Non
     refs = rf.derive_references(_table(), {"c": LAYOUT * 2}, [0.0, 4.0], budget=0.05)
     for payload in (0.0, 4.0):
         assert refs.terrain[("c", payload)].time_s <= refs.blind[("c", payload)].time_s + 1e-9
+
+
+def test_a_schedule_reports_the_price_at_which_the_rule_keeps_its_budget() -> None:
+    """The references' per-patch options are the decision rule's (expected falls, seconds): at the
+    reported price the rule alone, patch by patch, keeps the budget, and a lower price breaks it."""
+    from panos.hazard.rule import cheapest
+
+    model = rf.fit_hazard(_table(), rule="isotonic-mle")
+    for budget in (0.02, 0.2):
+        plan = rf.schedule_plan(model, LAYOUT, [model.payloads.index(4.0)], budget)
+        assert plan.fall_cost_s is not None and plan.price_status == "met"
+        options = [
+            [
+                rf.patch_option(model, t, length, i, [model.payloads.index(4.0)])
+                for i in range(len(model.speeds))
+            ]
+            for _, t, length in LAYOUT
+        ]
+
+        def falls(c: float, rows: list[list[tuple[float, float]]] = options) -> float:
+            out = 0.0
+            for row in rows:
+                f = np.asarray([x for x, _ in row])
+                out += float(f[int(cheapest(np.asarray([t for _, t in row]), f, c))])
+            return out
+
+        cap = -np.log1p(-budget)
+        assert falls(plan.fall_cost_s) <= cap + 1e-12
+        assert falls(0.5 * plan.fall_cost_s) > cap
+        # the exact programme is never slower than the rule's choices at that price
+        rule_time = sum(
+            row[
+                int(
+                    cheapest(
+                        np.asarray([t for _, t in row]), np.asarray([f for f, _ in row]), plan.fall_cost_s
+                    )
+                )
+            ][1]
+            for row in options
+        )
+        assert plan.time_s <= rule_time + 1e-9
+    dear = rf.schedule_plan(model, LAYOUT, [model.payloads.index(4.0)], 0.02).fall_cost_s
+    cheap = rf.schedule_plan(model, LAYOUT, [model.payloads.index(4.0)], 0.2).fall_cost_s
+    assert dear is not None and cheap is not None and dear > cheap

@@ -154,7 +154,7 @@ def test_references_from_the_sweep(rows: list[dict[str, Any]]) -> None:
     text = tables.references_markdown(data)
     assert "**Not within budget**" in text and "oracle-terrain on mixed at 3 kg" in text
     # With a budget this little evidence can show, the schedules slow exactly where runs fell.
-    cfg = _cfg(fall_budget_per_course=0.5)
+    cfg = _cfg(fall_budget=0.5)
     records = records_from_rows(rows)
     refs = derive(cfg, records)
     assert refs.oracle[("mixed", 0.0)].speeds == [1.2] * 5

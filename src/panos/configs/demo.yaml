@@ -18,7 +18,7 @@ caution_levels: [0.0, 0.75]
 seed_groups:
   - methods: ["*@*"]
     seeds: [0]
-fall_budget_per_course: 0.02
+fall_budget: 0.02
 collect:
   courses: [mixed]
   payloads_kg: [0.0, 3.0]

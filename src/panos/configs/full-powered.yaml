@@ -21,7 +21,7 @@ caution: 0.25
 careful_caution: 1.0
 pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.5, 0.75]
-fall_budget_per_course: 0.02
+fall_budget: 0.02
 collect:
   courses: [mixed]
   payloads_kg: [0.0, 1.0, 2.0, 3.0, 4.0]

@@ -17,7 +17,7 @@ seed_groups:
     seeds: []
   - courses: [mixed-b]
     seeds: {first: 0, count: 2}
-  - methods: [panos, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
+  - methods: [panos, panos-nearmiss, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
     seeds: {first: 0, count: 32}
   - methods: ["*@*"]
     seeds: {first: 0, count: 1}
@@ -31,12 +31,14 @@ calibration_seeds: {first: 500, count: 24}
 calibration_courses: [mixed]
 sweep_speeds_mps: [0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2]
 nominal_speed_mps: 1.0
-methods: [oracle, oracle-terrain, oracle-terrain-blind, extero-only, pca-vision, panos-paper, panos, panos-careful]
+# panos-nearmiss: panos trained with --hazard-labels near-miss (its hazard never sees a recorded
+# fall), on panos's seeds, so the two compare pairwise.
+methods: [oracle, oracle-terrain, oracle-terrain-blind, extero-only, pca-vision, panos-paper, panos, panos-nearmiss, panos-careful]
 caution: 0.25
 careful_caution: 1.0
 pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.75]
-fall_budget_per_course: 0.02
+fall_budget: 0.02
 # The references' hazard: the Jeffreys posterior mean (null), calibrated out of sample
 # (benchmarks/references.py); a level in (0, 1) takes that upper credible quantile instead.
 reference_quantile: null

@@ -17,7 +17,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    AliasChoices,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from panos.eval.methods import DEFAULT_METHODS, TRAININGS, Method, constant_method, parse_method
 from panos.eval.targets import TargetSpec
@@ -110,8 +118,8 @@ class TrainSettings(BaseModel):
         batch_size: sequences per batch.
         backbone: visual backbone (``patchstats``: offline, no download).
         backbone_image_size: side of the images fed to the backbone.
-        extra: further ``TrainConfig`` fields, passed as they are (the config's
-            ``fall_budget_per_course`` is added when the training config has that field).
+        extra: further ``TrainConfig`` fields, passed as they are (the benchmark's ``fall_budget``
+            becomes ``hazard.fall_budget``; setting that here to another value is refused).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -143,8 +151,10 @@ class EvaluateConfig(BaseModel):
         careful_caution: caution of ``panos-careful``.
         caution_levels: caution levels of the Pareto curves: ``<m>@C`` for each of ``pareto_methods``.
         pareto_methods: trained methods swept over ``caution_levels``.
-        fall_budget_per_course: the tolerated fall probability per course run, shared by the
-            references, the learned methods' training and the targets.
+        fall_budget: the tolerated fall probability per course run, one setting shared by the
+            references, the learned methods' training (``hazard.fall_budget``: it sets their default
+            price of a fall) and the targets. ``fall_budget_per_course``, its earlier name, is
+            accepted in files.
         reference_quantile: the references' per-crossing hazard is the Jeffreys posterior of the
             calibration evidence (:mod:`panos.eval.references`); None takes its mean (the
             predictive fall probability, calibrated out of sample: ``docs/evaluation.md``), a
@@ -175,7 +185,9 @@ class EvaluateConfig(BaseModel):
     careful_caution: float = Field(default=1.0, ge=0.0, le=1.0)
     caution_levels: list[float] = Field(default_factory=list)
     pareto_methods: list[str] = Field(default_factory=lambda: ["panos"])
-    fall_budget_per_course: float = Field(default=0.02, gt=0.0, lt=1.0)
+    fall_budget: float = Field(
+        default=0.02, gt=0.0, lt=1.0, validation_alias=AliasChoices("fall_budget", "fall_budget_per_course")
+    )
     reference_quantile: float | None = Field(default=None, gt=0.0, lt=1.0)
     targets: list[TargetSpec] = Field(default_factory=list)
     regulator: dict[str, Any] = Field(default_factory=dict)
@@ -225,6 +237,12 @@ class EvaluateConfig(BaseModel):
         for name in self.pareto_methods:
             if name not in TRAININGS:
                 raise ValueError(f"pareto_methods: {name!r} is not a trained method ({', '.join(TRAININGS)})")
+        budget = (self.train.extra.get("hazard") or {}).get("fall_budget")
+        if budget is not None and budget != self.fall_budget:
+            raise ValueError(
+                f"train.extra.hazard.fall_budget ({budget}) differs from fall_budget ({self.fall_budget}): "
+                "set the budget once, as fall_budget"
+            )
         for level in self.caution_levels:
             if not 0.0 <= level <= 1.0:
                 raise ValueError(f"caution level {level} outside [0, 1]")

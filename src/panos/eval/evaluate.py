@@ -198,7 +198,7 @@ def derive(config: EvaluateConfig, records: Sequence[RunRecord]) -> References:
         table,
         course_layouts(config.courses),
         config.payloads_kg,
-        config.fall_budget_per_course,
+        config.fall_budget,
         calibrated,
         quantile=config.reference_quantile,
     )

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from panos.config import atomic_write_json, json_safe
-from panos.eval.methods import TRAININGS
+from panos.eval.methods import TRAINING_HAZARD, TRAININGS
 
 
 @dataclass(frozen=True)
@@ -314,22 +314,14 @@ def execute_train(job: TrainJob) -> str:
     return str(out)
 
 
-#: The training config field that takes the benchmark's fall budget (added when TrainConfig has it).
-TRAIN_BUDGET_FIELD = "fall_budget_per_course"
-
-
-def train_config_for(
-    training: str, settings: Any, fall_budget: float | None = None, train_fields: Any = None
-) -> dict[str, Any]:
+def train_config_for(training: str, settings: Any, fall_budget: float | None = None) -> dict[str, Any]:
     """``TrainConfig`` fields of one model method.
 
     Args:
         training: key of :data:`TRAININGS`.
         settings: the config's ``TrainSettings``.
-        fall_budget: the benchmark's course fall budget, passed as ``fall_budget_per_course`` when
-            the training config has that field (``train_fields``, default TrainConfig's) and
-            ``settings.extra`` does not set it.
-        train_fields: the field names of the training config.
+        fall_budget: the benchmark's course fall budget: the training's ``hazard.fall_budget`` (one
+            setting from the benchmark config to the fit; it sets the default price of a fall).
     """
     variant, loss = TRAININGS[training]
     cfg: dict[str, Any] = {
@@ -340,15 +332,9 @@ def train_config_for(
         "batch_size": settings.batch_size,
         **settings.extra,
     }
-    if fall_budget is not None and TRAIN_BUDGET_FIELD not in cfg:
-        if train_fields is None:
-            from panos.train.config import TrainConfig
-
-            train_fields = TrainConfig.model_fields
-        if TRAIN_BUDGET_FIELD in train_fields:
-            cfg[TRAIN_BUDGET_FIELD] = fall_budget
-        elif "hazard" in train_fields:  # the hazard model's course budget (panos.model.hazard)
-            hazard = dict(cfg.get("hazard") or {})
-            hazard.setdefault("fall_budget", fall_budget)
-            cfg["hazard"] = hazard
+    hazard = {**dict(cfg.get("hazard") or {}), **TRAINING_HAZARD.get(training, {})}
+    if fall_budget is not None:
+        hazard["fall_budget"] = fall_budget
+    if hazard:
+        cfg["hazard"] = hazard
     return cfg

@@ -1,7 +1,8 @@
 """Method names of the benchmark, parsed explicitly (nothing is looked up by reflection).
 
 Accepted names: ``constant:V``, ``oracle``, ``oracle-terrain``, ``oracle-terrain-blind``, the trained
-methods ``panos``, ``panos-paper``, ``extero-only``, ``pca-vision`` (each at the config's
+methods ``panos``, ``panos-nearmiss`` (``panos`` trained with the falls withheld from its hazard,
+``--hazard-labels near-miss``), ``panos-paper``, ``extero-only``, ``pca-vision`` (each at the config's
 ``caution``), ``panos-careful`` (``careful_caution``) and ``<trained>@C`` (that model at caution ``C``,
 e.g. ``panos@0.5`` or ``extero-only@0.75``: the points of a method's Pareto curve).
 """
@@ -21,14 +22,20 @@ REFERENCES: tuple[str, ...] = (ORACLE, ORACLE_TERRAIN, ORACLE_BLIND)
 NOMINAL = "constant:1.0"
 PANOS = "panos"
 PANOS_CAREFUL = "panos-careful"
+PANOS_NEARMISS = "panos-nearmiss"
 
 #: Trained model methods → (model variant, loss) of the training run they use.
 TRAININGS: dict[str, tuple[str, str]] = {
     "panos": ("panos", "default"),
+    "panos-nearmiss": ("panos", "default"),
     "panos-paper": ("panos", "paper"),
     "extero-only": ("extero-only", "default"),
     "pca-vision": ("pca-vision", "default"),
 }
+
+#: Hazard settings of a trained method beyond its (variant, loss): ``panos-nearmiss`` is ``panos``
+#: whose hazard never sees a recorded fall (a robot rarely falls; what withholding them costs).
+TRAINING_HAZARD: dict[str, dict[str, str]] = {"panos-nearmiss": {"labels": "near-miss"}}
 
 DEFAULT_METHODS: tuple[str, ...] = (
     ORACLE,

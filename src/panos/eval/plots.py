@@ -128,7 +128,7 @@ def plot_pareto(data: ReportData, path: Path) -> None:
                         fontsize=6,
                         color="0.35",
                     )
-        ax.axvline(data.config.fall_budget_per_course, color="r", lw=0.8, ls=":", label="fall budget")
+        ax.axvline(data.config.fall_budget, color="r", lw=0.8, ls=":", label="fall budget")
         unseen = " (unseen)" if payload in data.unseen_payloads else ""
         ax.set_title("pooled" if payload is None else f"payload {payload:g} kg{unseen}")
         ax.set_xlabel("fall rate per run")

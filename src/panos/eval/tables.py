@@ -251,7 +251,7 @@ def at_budget_markdown(data: ReportData) -> str:
     """Per family and payload, the fastest setting within the fall budget (matched fall rate)."""
     from panos.eval.analysis import at_budget
 
-    best = at_budget(data.pareto, data.config.fall_budget_per_course)
+    best = at_budget(data.pareto, data.config.fall_budget)
     body = []
     for (family, payload), p in sorted(
         best.items(), key=lambda kv: (kv[0][0], kv[0][1] is None, kv[0][1] or 0)
@@ -292,7 +292,7 @@ def render_markdown(data: ReportData, title: str = "PANOS closed-loop benchmark"
         f"Courses: {', '.join(courses)}; payloads (kg): {', '.join(f'{p:g}' for p in data.payloads)}"
         + (f" (never seen in training: {unseen})" if unseen else "")
         + f"; {len(data.records)} runs ({n_cal} of them the calibration sweep); fall budget "
-        f"{100 * data.config.fall_budget_per_course:.1f}% per course. Fall figures: falls/runs with "
+        f"{100 * data.config.fall_budget:.1f}% per course. Fall figures: falls/runs with "
         "their Wilson 95 % interval.\n",
         "## Table I: mean jerk per IMU (m/s³) and vibration cost\n",
         "Jerk and vibration averaged over every run as driven (falls included); 'with payload' pools "

@@ -102,7 +102,7 @@ def ensure_models(
 ) -> dict[str, Path]:
     """Trained run directory per training key, producing the missing ones."""
     runs = {t: model_run_dir(root, t) for t in sorted(set(trainings))}
-    wanted = {t: train_config_for(t, config.train, config.fall_budget_per_course) for t in runs}
+    wanted = {t: train_config_for(t, config.train, config.fall_budget) for t in runs}
     for t, run in runs.items():
         if stored_settings_differ(run, wanted[t]):
             # trained (or started) with other settings: its model and its runs are not this config's
