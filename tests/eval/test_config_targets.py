@@ -106,8 +106,20 @@ def test_targets_evaluate_with_intervals_and_missing_keys() -> None:
     worse = check(kind="fall_not_worse", method="b", reference="a", pooled=True)
     assert worse[0].passed is False and "p = 0.031" in worse[0].measured  # 5 vs 0 discordant: 1/32
     assert check(kind="fall_not_worse", method="a", reference="b", pooled=True)[0].passed is True
+    # A rate check passes only when its whole Wilson interval keeps the threshold: 0/20 and 1/20
+    # (intervals 0–16 % and 0.9–24 %) cannot show 6 %, they are underpowered, never PASS ...
     floor = check(kind="fall_rate_max", method="a", threshold=0.06)
-    assert [r.passed for r in floor] == [True, True] and "1/20 = 5.00%" in floor[1].measured
+    assert [r.verdict.startswith("n/a (underpowered") for r in floor] == [True, True]
+    assert "1/20 = 5.00%" in floor[1].measured and floor[0].passed is None
+    # ... they do show 25 %; 6/20 (interval 14.5–52 %) shows that 10 % is broken
+    assert [r.passed for r in check(kind="fall_rate_max", method="a", threshold=0.25)] == [True, True]
+    assert check(kind="fall_rate_max", method="b", threshold=0.1)[1].passed is False
+    # the demo's "safe floor": 0/5 runs (interval 0–43 %) against 0.5 % is not a PASS
+    demo = {"c": [_run("c", 0.0, s, False, 10.0) for s in range(5)]}
+    spec = TargetSpec(kind="fall_rate_max", method="c", threshold=0.005)
+    (hollow,) = evaluate_target(spec, demo, [0.0], [0.0])
+    assert hollow.passed is None and hollow.verdict.startswith("n/a (underpowered")
+    assert "0/5 = 0.00% [0.00, 43.45]" in hollow.measured
     assert check(kind="fall_rate_max", method="a", threshold=0.06, bound="upper")[1].passed is False
     mae = check(kind="payload_mae", method="a", payloads="unseen", threshold=0.25)
     assert len(mae) == 1 and mae[0].passed is True and mae[0].scope == "3 kg (unseen)"
@@ -115,6 +127,48 @@ def test_targets_evaluate_with_intervals_and_missing_keys() -> None:
     assert missing[0].verdict == "n/a (missing key: per_patch mean_command_mps)"
     assert check(kind="time_ratio", method="a", reference="zzz", threshold=1)[0].note == "not run: zzz"
     assert check(kind="fall_rate_max", method="a", min_pairs=50)[0].note.startswith("underpowered")
+    # A check against a reference flagged not within budget at a payload in scope is n/a there.
+    flagged = evaluate_target(
+        TargetSpec(kind="time_ratio", method="a", reference="b", threshold=0.9),
+        runs,
+        [0.0, 3.0],
+        seen,
+        500,
+        0,
+        over_budget={"b": {3.0}},
+    )
+    assert flagged[0].passed is True
+    assert flagged[1].passed is None and flagged[1].verdict == "n/a (reference not within budget: b at 3 kg)"
+
+
+def test_interval_checks_read_underpowered_when_they_straddle() -> None:
+    # payload MAE 0.2 ± spread against 0.21: the bootstrap interval straddles it
+    runs = {
+        "a": [
+            _run("a", 0.0, s, False, 10.0, payload_estimate_kg=0.2 + (0.1 if s % 2 else -0.1))
+            for s in range(6)
+        ]
+    }
+    spec = TargetSpec(kind="payload_mae", method="a", threshold=0.2)
+    (res,) = evaluate_target(spec, runs, [0.0], [0.0], 500, 0)
+    assert res.passed is None and "straddles" in res.note
+    (clear,) = evaluate_target(spec.model_copy(update={"threshold": 0.35}), runs, [0.0], [0.0], 500, 0)
+    assert clear.passed is True
+
+
+def test_fall_calibrated_compares_predicted_with_measured_falls() -> None:
+    runs = {
+        "a": [_run("a", 0.0, s, s < 2, 10.0, predicted_fall_prob=0.08) for s in range(20)],
+        "b": [_run("b", 0.0, s, s < 2, 10.0, predicted_fall_prob=0.6) for s in range(20)],
+        "c": [_run("c", 0.0, s, False, 10.0) for s in range(20)],
+    }
+    spec = TargetSpec(kind="fall_calibrated", method="a")
+    (ok,) = evaluate_target(spec, runs, [0.0], [0.0])
+    assert ok.passed is True and "predicted 8.00%" in ok.measured and "2/20" in ok.measured
+    (over,) = evaluate_target(spec.model_copy(update={"method": "b"}), runs, [0.0], [0.0])
+    assert over.passed is False  # 60 % predicted, 2/20 measured (interval 2.8–30 %)
+    (none,) = evaluate_target(spec.model_copy(update={"method": "c"}), runs, [0.0], [0.0])
+    assert none.verdict == "n/a (missing key: predicted_fall_prob)"
 
 
 def test_gap_closed() -> None:

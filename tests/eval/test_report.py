@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -201,7 +202,17 @@ def test_table_one_numbers(rows: list[dict[str, Any]]) -> None:
 
 
 def test_targets_and_comparisons(rows: list[dict[str, Any]]) -> None:
-    data = _data(rows)
+    # 3 seeds leave every reference not within budget: a check against one is n/a, never PASS
+    flagged = {(t.target, t.scope): t for t in _data(rows).targets}
+    assert flagged[("t-ratio", "3 kg")].verdict == "n/a (reference not within budget: oracle-terrain at 3 kg)"
+    # the same runs against references that kept their budget
+    cfg = _cfg()
+    records = records_from_rows(rows)
+    refs = derive(cfg, records)
+    for plans in (refs.oracle, refs.terrain, refs.blind):
+        for key, plan in plans.items():
+            plans[key] = dataclasses.replace(plan, within_budget=True)
+    data = rp.build_report_data(records, cfg, refs, versions={"mujoco": "x"})
     checks = {(t.target, t.scope): t for t in data.targets}
     # panos 30/0.8 = 37.5 s vs oracle-terrain 30/0.85 = 35.3 s → 1.0625 ≤ 1.1 at every payload.
     assert checks[("t-ratio", "3 kg")].passed is True and "1.062" in checks[("t-ratio", "3 kg")].measured

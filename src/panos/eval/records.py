@@ -86,6 +86,9 @@ class RunRecord:
         slip_mps: mean foot slip.
         patches: per-patch results in course order.
         payload_estimate_kg: the model's mean payload estimate (NaN when absent).
+        predicted_fall_prob: a model run's probability of a fall over the run from its own hazard
+            model, along the path and speeds it drove (NaN when absent).
+        fall_cost_s: the price of a fall (s) behind the model's targets (NaN when absent).
         raw: the full row as stored (every key of ``metrics.json``).
     """
 
@@ -102,6 +105,8 @@ class RunRecord:
     slip_mps: float
     patches: tuple[PatchRecord, ...]
     payload_estimate_kg: float
+    predicted_fall_prob: float
+    fall_cost_s: float
     raw: dict[str, Any] = field(repr=False, compare=False)
 
     @property
@@ -196,6 +201,8 @@ def record_from_row(row: Mapping[str, Any]) -> RunRecord:
         slip_mps=num(_first(row, "slip_mps")),
         patches=_patches(row),
         payload_estimate_kg=num(row.get("payload_estimate_kg")),
+        predicted_fall_prob=num(row.get("predicted_fall_prob")),
+        fall_cost_s=num(row.get("fall_cost_s")),
         raw=dict(row),
     )
 

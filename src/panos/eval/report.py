@@ -134,8 +134,20 @@ def build_report_data(
         versions=dict(versions or {}),
     )
     seen = [p for p in payloads if p not in config.unseen_payloads_kg]
-    data.targets = evaluate_targets(config.targets, by_method, payloads, seen, samples, seed)
+    data.targets = evaluate_targets(
+        config.targets, by_method, payloads, seen, samples, seed, over_budget_references(references)
+    )
     return data
+
+
+def over_budget_references(refs: References) -> dict[str, set[float]]:
+    """Reference method → the payloads where its plan (on any course) was flagged not within budget."""
+    out: dict[str, set[float]] = {}
+    for name, plans in ((ORACLE, refs.oracle), (ORACLE_TERRAIN, refs.terrain), (ORACLE_BLIND, refs.blind)):
+        for (_, payload), plan in plans.items():
+            if not plan.within_budget:
+                out.setdefault(name, set()).add(payload)
+    return out
 
 
 def references_json(refs: References) -> dict[str, Any]:

@@ -21,16 +21,25 @@ Kinds (``a`` = ``method``, ``b`` = ``reference``, runs paired on course × paylo
   ``op`` (``ge``/``le``) threshold.
 - ``payload_mae``: mean |``payload_estimate_kg`` − payload| of ``a`` ≤ threshold.
 - ``jerk_reduction``: ``1 − J̄_a / J̄_b`` ≥ threshold (paired bootstrap interval).
+- ``fall_calibrated`` ("calibrated in closed loop"): the mean ``predicted_fall_prob`` of ``a``'s runs
+  (its own hazard model along what it drove) lies inside the Wilson 95 % interval of its measured
+  fall rate.
 
 ``payloads``: a list, or ``all`` / ``seen`` / ``unseen`` (relative to the training payloads);
 each payload is checked on its own unless ``pooled``. A target whose input key is missing from the
 runs reports ``n/a (missing key)``; a method that was not run, ``n/a (not run)``.
+
+No check passes hollow: a threshold check whose 95 % interval straddles its threshold reads
+``n/a (underpowered)`` — PASS needs the whole interval on the right side, FAIL the whole interval
+on the wrong side (0/5 falls, interval 0–43 %, does not show a 0.5 % rate) — and a check measured
+against a reference whose plan was flagged not within budget (at a payload in scope) reads
+``n/a (reference not within budget)``: a slowest-speed fallback is not the reference it names.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -48,6 +57,7 @@ TargetKind = Literal[
     "per_patch_command",
     "payload_mae",
     "jerk_reduction",
+    "fall_calibrated",
 ]
 
 _NEEDS_REFERENCE = {"fall_not_worse", "time_ratio", "paired_time_faster", "gap_closed", "jerk_reduction"}
@@ -147,6 +157,26 @@ def _ci(lo: float, hi: float, d: int = 3, scale: float = 1.0) -> str:
     return f" [{lo * scale:.{d}f}, {hi * scale:.{d}f}]"
 
 
+def _side(lo: float, hi: float, threshold: float, op: Literal["ge", "le"]) -> bool | None:
+    """PASS/FAIL of ``value op threshold`` from its interval: True when the whole interval keeps
+    the requirement, False when the whole interval breaks it, None (underpowered) when it straddles
+    it or is unknown."""
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return None
+    if op == "le":
+        return True if hi <= threshold else (False if lo > threshold else None)
+    return True if lo >= threshold else (False if hi < threshold else None)
+
+
+def _held(
+    spec: TargetSpec, scope: str, req: str, measured: str, lo: float, hi: float, op: Literal["ge", "le"]
+) -> TargetResult:
+    """A threshold check decided by its interval (:func:`_side`)."""
+    verdict = _side(lo, hi, spec.threshold, op)
+    note = "" if verdict is not None else "underpowered: the 95 % interval straddles the threshold"
+    return TargetResult(spec.label, spec.kind, scope, req, measured, verdict, note)
+
+
 def _payload_sets(spec: TargetSpec, payloads: Sequence[float], seen: Sequence[float]) -> list[list[float]]:
     if isinstance(spec.payloads, list):
         chosen = [p for p in payloads if p in spec.payloads]
@@ -175,13 +205,49 @@ def evaluate_target(
     seen_payloads: Sequence[float],
     samples: int = 2000,
     seed: int = 0,
+    over_budget: Mapping[str, Collection[float]] | None = None,
 ) -> list[TargetResult]:
-    """The checks of one target (one per payload, or one pooled)."""
+    """The checks of one target (one per payload, or one pooled).
+
+    Args:
+        spec: the target.
+        runs: method → its runs.
+        payloads: the evaluation payloads.
+        seen_payloads: the training payloads.
+        samples: bootstrap resamples.
+        seed: bootstrap seed.
+        over_budget: reference method → payloads where its plan was flagged not within budget (a
+            check against it at such a payload reads n/a).
+    """
     unseen = [p for p in payloads if p not in seen_payloads]
     sets = _payload_sets(spec, payloads, seen_payloads)
     if not sets:
         return [TargetResult(spec.label, spec.kind, "—", "", "—", None, "no such payload")]
-    return [_check(spec, runs, pls, _scope(pls, spec, unseen), samples, seed) for pls in sets]
+    out = []
+    for pls in sets:
+        scope = _scope(pls, spec, unseen)
+        flagged = [
+            f"{m} at {p:g} kg"
+            for m in (spec.reference, spec.baseline)
+            if m and over_budget and m in over_budget
+            for p in pls
+            if p in over_budget[m]
+        ]
+        if flagged:
+            out.append(
+                TargetResult(
+                    spec.label,
+                    spec.kind,
+                    scope,
+                    "",
+                    "—",
+                    None,
+                    f"reference not within budget: {', '.join(flagged)}",
+                )
+            )
+            continue
+        out.append(_check(spec, runs, pls, scope, samples, seed))
+    return out
 
 
 def _check(
@@ -212,11 +278,11 @@ def _check(
     if kind == "fall_rate_max":
         k, n = sum(r.falls for r in a), len(a)
         lo, hi = wilson(k, n)
-        value = hi if spec.bound == "upper" else k / n
         req = f"fall rate{' (upper 95 % bound)' if spec.bound == 'upper' else ''} ≤ {100 * t:.2f}%"
-        return TargetResult(
-            spec.label, kind, scope, req, f"{k}/{n} = {100 * k / n:.2f}%{_ci(lo, hi, 2, 100)}", value <= t
-        )
+        measured = f"{k}/{n} = {100 * k / n:.2f}%{_ci(lo, hi, 2, 100)}"
+        if spec.bound == "upper":  # the interval's upper end is the measurement: no straddle to judge
+            return TargetResult(spec.label, kind, scope, req, measured, hi <= t)
+        return _held(spec, scope, req, measured, lo, hi, "le")
     if kind == "fall_not_worse":
         c = compare(spec.method, a, spec.reference or "", b, samples=samples, seed=seed)
         req = f"not more falls than {spec.reference} (exact one-sided McNemar p ≥ {spec.alpha:g})"
@@ -233,9 +299,7 @@ def _check(
         req = f"mean time ≤ {t:g} × {spec.reference}'s"
         if not math.isfinite(r):
             return na(req, "no run finished by both")
-        return TargetResult(
-            spec.label, kind, scope, req, f"{_f(r)}×{_ci(lo, hi)} on {len(pairs)} pairs", r <= t
-        )
+        return _held(spec, scope, req, f"{_f(r)}×{_ci(lo, hi)} on {len(pairs)} pairs", lo, hi, "le")
     if kind == "paired_time_faster":
         c = compare(spec.method, a, spec.reference or "", b, samples=samples, seed=seed)
         req = f"paired time difference vs {spec.reference}: 95 % interval below {-t if t else 0:g} s"
@@ -244,7 +308,9 @@ def _check(
         measured = (
             f"{c.time_diff_s:+.2f} s{_ci(c.time_diff_lo_s, c.time_diff_hi_s, 2)} on {c.n_time_pairs} pairs"
         )
-        return TargetResult(spec.label, kind, scope, req, measured, c.time_diff_hi_s < -t)
+        verdict = True if c.time_diff_hi_s < -t else (False if c.time_diff_lo_s >= -t else None)
+        note = "" if verdict is not None else "underpowered: the 95 % interval straddles the threshold"
+        return TargetResult(spec.label, kind, scope, req, measured, verdict, note)
     if kind == "gap_closed":
         by_b = {r.pair_key: r for r in b}
         by_base = {r.pair_key: r for r in base}
@@ -264,13 +330,15 @@ def _check(
             return na(req, "no gap to close" if triples else "no run finished by all three")
         frac, lo, hi = bootstrap_ratio_ci(gains, gaps, samples, seed)
         c = compare(spec.method, a, spec.baseline or "", base, samples=samples, seed=seed)
-        ok = frac >= t and c.p_a_worse >= spec.alpha
+        gap_side = _side(lo, hi, t, "ge")
+        ok: bool | None = False if (gap_side is False or c.p_a_worse < spec.alpha) else gap_side
         measured = (
             f"{100 * frac:.0f}%{_ci(lo, hi, 0, 100)} of a {sum(gaps) / len(gaps):.2f} s gap on "
             f"{len(triples)} runs; falls {fmt_rate(c.falls_a, c.n_pairs)} vs "
             f"{fmt_rate(c.falls_b, c.n_pairs)} (p = {c.p_a_worse:.3f})"
         )
-        return TargetResult(spec.label, kind, scope, req, measured, ok)
+        note = "" if ok is not None else "underpowered: the 95 % interval straddles the threshold"
+        return TargetResult(spec.label, kind, scope, req, measured, ok, note)
     if kind == "per_patch_command":
         req = f"mean command on {spec.terrain} {'≥' if spec.op == 'ge' else '≤'} {t:g} m/s"
         if not any(
@@ -288,9 +356,8 @@ def _check(
         m, lo, hi = bootstrap_mean_ci(values, samples, seed)
         if not math.isfinite(m):
             return na(req, f"no {spec.terrain} patch driven")
-        ok = m >= t if spec.op == "ge" else m <= t
-        return TargetResult(
-            spec.label, kind, scope, req, f"{m:.3f} m/s{_ci(lo, hi)} over {len(values)} patches", ok
+        return _held(
+            spec, scope, req, f"{m:.3f} m/s{_ci(lo, hi)} over {len(values)} patches", lo, hi, spec.op
         )
     if kind == "payload_mae":
         req = f"payload estimate MAE ≤ {t:g} kg"
@@ -300,9 +367,20 @@ def _check(
         if not errors:
             return na(req, "missing key: payload_estimate_kg")
         m, lo, hi = bootstrap_mean_ci(errors, samples, seed)
-        return TargetResult(
-            spec.label, kind, scope, req, f"{m:.3f} kg{_ci(lo, hi)} over {len(errors)} runs", m <= t
+        return _held(spec, scope, req, f"{m:.3f} kg{_ci(lo, hi)} over {len(errors)} runs", lo, hi, "le")
+    if kind == "fall_calibrated":
+        req = "mean predicted_fall_prob inside the Wilson 95 % interval of the measured fall rate"
+        predicted = [r.predicted_fall_prob for r in a if math.isfinite(r.predicted_fall_prob)]
+        if not predicted:
+            return na(req, "missing key: predicted_fall_prob")
+        k, n = sum(r.falls for r in a), len(a)
+        lo, hi = wilson(k, n)
+        mean_p = sum(predicted) / len(predicted)
+        measured = (
+            f"predicted {100 * mean_p:.2f}% (mean of {len(predicted)} runs) vs measured "
+            f"{k}/{n} = {100 * k / n:.2f}%{_ci(lo, hi, 2, 100)}"
         )
+        return TargetResult(spec.label, kind, scope, req, measured, lo <= mean_p <= hi)
     # jerk_reduction
     pairs = paired(a, b)
     r, lo, hi = bootstrap_ratio_ci(
@@ -311,8 +389,8 @@ def _check(
     req = f"mean jerk ≥ {100 * t:.0f}% below {spec.reference}'s"
     if not math.isfinite(r):
         return na(req, "no paired runs with jerk")
-    return TargetResult(
-        spec.label, kind, scope, req, f"{100 * (1 - r):.1f}%{_ci(1 - hi, 1 - lo, 1, 100)} lower", 1 - r >= t
+    return _held(
+        spec, scope, req, f"{100 * (1 - r):.1f}%{_ci(1 - hi, 1 - lo, 1, 100)} lower", 1 - hi, 1 - lo, "ge"
     )
 
 
@@ -323,9 +401,10 @@ def evaluate_targets(
     seen_payloads: Sequence[float],
     samples: int = 2000,
     seed: int = 0,
+    over_budget: Mapping[str, Collection[float]] | None = None,
 ) -> list[TargetResult]:
-    """Every check of every target, in config order."""
+    """Every check of every target, in config order (``over_budget``: see :func:`evaluate_target`)."""
     out: list[TargetResult] = []
     for spec in specs:
-        out += evaluate_target(spec, runs, payloads, seen_payloads, samples, seed)
+        out += evaluate_target(spec, runs, payloads, seen_payloads, samples, seed, over_budget)
     return out
