@@ -99,3 +99,29 @@ def test_default_price_is_derived_from_the_budget_and_reported(
     # a tighter budget is a dearer fall and a slower target
     assert tight["fall_cost_s"] > loose["fall_cost_s"]
     assert tight["modes"][mode]["val_target_mean_mps"] < loose["modes"][mode]["val_target_mean_mps"]
+
+
+def test_a_trained_run_gives_its_hazard_curve_at_run_time(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    from panos.hazard.online import RunHazard
+
+    run = tmp_path / "run"
+    # a budget that binds on this data (see above), so the targets differ by context
+    cfg = make_config(epochs=1, hazard={"clusters": 4, "fall_budget": 0.15, "course_length_m": 0.3})
+    hazard = train(cfg, [small_dataset], run, progress=False).report["hazard"]
+    assert isinstance(hazard, dict) and hazard["modes"][hazard["labels"]]["fall_cost_status"] == "met"
+    loaded = RunHazard.from_run(run)
+    assert (
+        loaded is not None and loaded.mode == hazard["labels"] and loaded.fall_cost_s == hazard["fall_cost_s"]
+    )
+    # the decision rule on the live curve at the training price is the training target
+    table = hazard["modes"][hazard["labels"]]["safe_speed_by_cluster_and_payload"]
+    for k, by_payload in table.items():
+        for p, speed in by_payload.items():
+            assert loaded.best_speed(int(k), float(p)) == pytest.approx(speed)
+    assert len({s for by_payload in table.values() for s in by_payload.values()}) > 1
+    # and a dearer fall at deployment is never faster
+    assert all(
+        loaded.best_speed(k, 4.0, 10 * hazard["fall_cost_s"]) <= loaded.best_speed(k, 4.0) for k in range(4)
+    )

@@ -128,32 +128,48 @@ class RunHazard:
 class FallOdometer:
     """``Σ λ·Δx`` along a run: the predicted probability of a fall over what was driven.
 
-    Each control step adds the hazard per metre at the step's context, commanded speed and payload
-    times the metres walked in it; the run's fall probability is ``1 − exp(−Σ λ·Δx)``.
+    Counted per camera frame, as training counts its rows (:func:`panos.hazard.model.row_exposure`):
+    each frame's interval to the next (at most ``max_dt_s``) adds the hazard per metre at the frame's
+    context, commanded speed and payload estimate times the metres walked in it (odometry speed ×
+    interval). The run's fall probability is ``1 − exp(−Σ λ·Δx)``; the run-up before the first frame
+    is not counted.
     """
 
     hazard: RunHazard
+    max_dt_s: float = 0.5
     expected_falls: float = 0.0
     metres: float = 0.0
-    _cluster: int | None = field(default=None, repr=False)
+    _last: tuple[int, float, float] | None = field(default=None, repr=False)
+    """(stamp ns, λ per metre, odometry speed) of the previous frame."""
 
     def reset(self) -> None:
         """Start a run."""
         self.expected_falls = 0.0
         self.metres = 0.0
-        self._cluster = None
+        self._last = None
 
-    def see(self, tokens: np.ndarray) -> None:
-        """A new frame's tokens set the context of the steps that follow."""
-        self._cluster = self.hazard.context(tokens)
-
-    def step(self, speed_mps: float, payload_kg: float | None, metres: float) -> None:
-        """Count ``metres`` walked at commanded ``speed_mps`` (nothing before the first frame)."""
-        if self._cluster is None or not (math.isfinite(metres) and metres > 0 and math.isfinite(speed_mps)):
-            return
+    def frame(
+        self,
+        stamp_ns: int,
+        tokens: np.ndarray,
+        command_mps: float,
+        v_applied_mps: float,
+        payload_kg: float | None,
+    ) -> None:
+        """A new camera frame: close the previous frame's interval, open this one's."""
+        if self._last is not None:
+            t0, lam0, v0 = self._last
+            dt = min(max((stamp_ns - t0) / 1e9, 0.0), self.max_dt_s)
+            dx = max(v0, 0.0) * dt if math.isfinite(v0) else 0.0
+            self.expected_falls += lam0 * dx
+            self.metres += dx
         m = 0.0 if payload_kg is None or not math.isfinite(payload_kg) else float(payload_kg)
-        self.expected_falls += self.hazard.rate(self._cluster, max(speed_mps, 0.0), m) * metres
-        self.metres += metres
+        v = max(command_mps, 0.0) if math.isfinite(command_mps) else 0.0
+        self._last = (
+            int(stamp_ns),
+            self.hazard.rate(self.hazard.context(tokens), v, m),
+            float(v_applied_mps),
+        )
 
     @property
     def fall_probability(self) -> float:

@@ -24,12 +24,15 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from panos.runtime.regulator import Regulator, RegulatorConfig
 from panos.runtime.safety import SafetyLimits
+
+if TYPE_CHECKING:
+    from panos.hazard.online import FallOdometer
 
 _NS = 1_000_000_000
 #: Attribute names under which a predictor may expose its latest payload estimate (kg).
@@ -243,6 +246,9 @@ class ModelController:
             once per camera frame with the proprio vector at the frame's stamp, its 1-s estimate is
             passed to a head whose ``predict`` takes ``payload_kg`` (an ONNX head computes its own
             per-frame estimate in the graph).
+        fall_odometer: the run's own hazard along what it drives (``panos.hazard.online``); None:
+            the run has no hazard model (``predicted_fall_prob`` is then None).
+        fall_cost_s: the price of a fall (s) the head's targets were trained at (None: unknown).
 
     Attributes:
         payload_estimate_kg: the latest payload estimate, kg (None before the first frame or
@@ -264,6 +270,8 @@ class ModelController:
         async_encode: bool = False,
         name: str = "model",
         payload_tracker: PayloadWindow | None = None,
+        fall_odometer: FallOdometer | None = None,
+        fall_cost_s: float | None = None,
     ) -> None:
         self.encoder = encoder
         self.head = head
@@ -299,6 +307,10 @@ class ModelController:
 
         self.payload_tracker = payload_tracker
         self.payload_estimate_kg: float | None = None
+        self.fall_odometer = fall_odometer
+        self.fall_cost_s = fall_cost_s
+        """The price of a fall (s) behind the head's targets (a run's ``metrics.json`` key)."""
+        self._hazard_frame_ns: int | None = None
         try:
             self._head_takes_payload = "payload_kg" in inspect.signature(head.predict).parameters
         except (TypeError, ValueError):
@@ -336,6 +348,9 @@ class ModelController:
         self.payload_estimate_kg = None
         if self.payload_tracker is not None:
             self.payload_tracker.reset()
+        if self.fall_odometer is not None:
+            self.fall_odometer.reset()
+        self._hazard_frame_ns = None
         self.regulator.reset()
         if self.async_encode and self._worker is None:
             self._worker = TokenWorker(self.encoder)
@@ -409,6 +424,12 @@ class ModelController:
             self._tokens = self._worker.latest()
             if self._worker.last_image is not None:
                 self.last_image = self._worker.last_image
+        if (
+            self.fall_odometer is not None
+            and self._tokens is not None
+            and self._tokens[0] != self._hazard_frame_ns
+        ):
+            self._count_hazard(*self._tokens)
         proprio, proprio_age = self.sensors.proprio(now)
         speed: float | None = None
         conf: float | None = None
@@ -554,6 +575,28 @@ class ModelController:
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }
 
+    def _count_hazard(self, frame_ns: int, tokens: np.ndarray) -> None:
+        """A new frame for the fall odometer: its context, the command in force, the odometry speed
+        at the frame (the rows' exposure in training; the command when odometry is not there)."""
+        assert self.fall_odometer is not None
+        self._hazard_frame_ns = frame_ns
+        # the command in force: the one sent on the previous step (none yet: standing)
+        command = self.last_decision.sent_mps if self.last_decision is not None else 0.0
+        v_applied = math.nan
+        row = getattr(self.sensors, "row", None)
+        if callable(row):
+            got = row(frame_ns)
+            v_applied = float(getattr(got, "v_applied", math.nan))
+        if not math.isfinite(v_applied):
+            v_applied = command
+        self.fall_odometer.frame(frame_ns, tokens, command, v_applied, self.payload_estimate_run_mean_kg)
+
+    @property
+    def predicted_fall_prob(self) -> float | None:
+        """Probability of a fall over the current/last run from the run's own hazard model, along
+        the path and speeds it drove (None without a hazard model)."""
+        return None if self.fall_odometer is None else self.fall_odometer.fall_probability
+
     @property
     def payload_estimate_run_mean_kg(self) -> float | None:
         """Mean of the payload estimates of the current/last run (None without an estimator)."""
@@ -665,6 +708,9 @@ def make_model_controller(
     elif head != "torch":
         raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
     config = regulator_config(caution, **regulator_overrides)
+    from panos.hazard.online import FallOdometer, RunHazard, run_fall_cost
+
+    run_hazard = RunHazard.from_run(run_dir)
     return ModelController(
         encoder=predictor,
         head=run_head,
@@ -674,4 +720,6 @@ def make_model_controller(
         async_encode=async_encode,
         name=f"model:{run_dir}",
         payload_tracker=predictor.payload_tracker(),
+        fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
+        fall_cost_s=run_fall_cost(run_dir),
     )

@@ -118,6 +118,9 @@ def run_course(
     if hasattr(ctrl, "payload_estimate_run_mean_kg"):
         # A model controller's payload estimate, mean over the run (None: the head has no estimator).
         metrics["payload_estimate_kg"] = ctrl.payload_estimate_run_mean_kg
+    for key in ("predicted_fall_prob", "fall_cost_s"):
+        if hasattr(ctrl, key):  # a model controller's own hazard along the run, its price of a fall
+            metrics[key] = getattr(ctrl, key)
     if out_dir is not None:
         run_dir = Path(out_dir)
         run_dir.mkdir(parents=True, exist_ok=True)

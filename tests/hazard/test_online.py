@@ -1,0 +1,99 @@
+"""The hazard at run time: a model controller's predicted fall probability along what it drove."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tests.runtime.test_controller import CAMERA, JOINTS, NS, FakeModel, FakeSensors
+
+from panos.hazard.contexts import KMeans
+from panos.hazard.model import HazardModel
+from panos.hazard.online import FallOdometer, RunHazard
+from panos.runtime.controller import LiveObservation, ModelController
+from panos.runtime.regulator import Regulator, RegulatorConfig
+
+G0, SV = -9.0, 2.0  # log λ = G0 + SV·v in the one context
+
+
+def _hazard() -> RunHazard:
+    model = HazardModel(
+        labels="falls+near-miss",
+        clusters=1,
+        near_a=[0.0],
+        near_b=[0.0],
+        near_c=[0.0],
+        ell_mean=0.0,
+        gamma0=G0,
+        gamma1=0.0,
+        delta=[0.0],
+        slope_v=SV,
+        slope_m=0.0,
+        slope_m_k=[0.0],
+        cov=[[0.0] * 5 for _ in range(5)],
+        falls_fitted=1.0,
+        near_misses_fitted=1.0,
+        exposure_m=1.0,
+    )
+    kmeans = KMeans(mean=[0.0, 0.0], scale=[1.0, 1.0], components=[[1.0, 0.0]], norm=1.0, centroids=[[0.0]])
+    return RunHazard(kmeans=kmeans, model=model, mode="falls+near-miss", fall_cost_s=1234.0)
+
+
+class TwoTokenModel(FakeModel):
+    """Two tokens per frame (a pooled std needs two)."""
+
+    def encode_images(self, images: np.ndarray) -> np.ndarray:
+        one = super().encode_images(images)
+        return np.concatenate([one, one], axis=1)
+
+
+def test_rate_is_the_model_posterior_mean() -> None:
+    h = _hazard()
+    assert h.rate(0, 0.7, 2.0) == pytest.approx(float(h.model.hazard(0, 0.7, 2.0)[0]))
+    assert h.best_speed(0, 0.0) == pytest.approx(
+        float(np.asarray(h.curve(0, 0.0)[0])[np.argmin(1 / h.curve(0, 0.0)[0] + 1234.0 * h.curve(0, 0.0)[1])])
+    )
+
+
+def test_controller_sums_the_hazard_over_the_frames_it_drove() -> None:
+    model = TwoTokenModel()
+    ctrl = ModelController(
+        encoder=model,
+        head=model,
+        proprio_features=["a", "b"],
+        sensors_factory=FakeSensors,
+        regulator=Regulator(RegulatorConfig(caution=0.0)),
+        fall_odometer=FallOdometer(_hazard()),
+        fall_cost_s=1234.0,
+    )
+    ctrl.reset(None)
+    out = []
+    image = np.full((4, 4, 3), 102, np.uint8)
+    for k in range(200):  # 4 s at 50 Hz, a frame every 5th step
+        t = k * 0.02
+        msgs = [(JOINTS, [9.0, 0.5], int(t * NS))] + ([(CAMERA, image, int(t * NS))] if k % 5 == 0 else [])
+        out.append(ctrl.command(LiveObservation(t, int(t * NS), msgs)))
+    # each frame's 0.1 s interval to the next, at the command in force when it came (no odometry
+    # here: the command is the speed walked); the last frame's interval is still open
+    commands = [0.0] + [out[5 * j - 1] for j in range(1, 40)]
+    expected = sum(math.exp(G0 + SV * c) * c * 0.1 for c in commands[:39])
+    assert ctrl.fall_odometer is not None
+    assert ctrl.fall_odometer.expected_falls == pytest.approx(expected, rel=1e-9)
+    assert ctrl.predicted_fall_prob == pytest.approx(-math.expm1(-expected), rel=1e-9)
+    assert ctrl.fall_odometer.metres == pytest.approx(sum(c * 0.1 for c in commands[:39]))
+    assert ctrl.fall_cost_s == 1234.0
+    ctrl.reset(None)
+    assert ctrl.predicted_fall_prob == 0.0
+
+
+def test_a_controller_without_a_hazard_reports_none() -> None:
+    model = FakeModel()
+    ctrl = ModelController(
+        encoder=model,
+        head=model,
+        proprio_features=["a", "b"],
+        sensors_factory=FakeSensors,
+        regulator=Regulator(RegulatorConfig()),
+    )
+    assert ctrl.predicted_fall_prob is None and ctrl.fall_cost_s is None
