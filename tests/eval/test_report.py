@@ -299,3 +299,17 @@ def test_a_blind_reference_within_budget_at_this_payload_says_why_it_is_slowest(
     assert _budget_note(True, 0.01, 0.02) == ""
     assert _budget_note(False, 0.05, 0.02) == " (over budget)"
     assert "another payload" in _budget_note(False, 0.009, 0.02)
+
+
+def test_predicted_vs_measured_falls_table(rows: list[dict[str, Any]]) -> None:
+    # panos predicts 1 % per run at every payload; its 0/3 runs (interval 0–56 %) contain it
+    marked = [
+        {**r, "predicted_fall_prob": 0.01, "fall_cost_s": 2500.0} if r["method"] == "panos" else r
+        for r in rows
+    ]
+    text = tables.fall_prediction_markdown(_data(marked))
+    lines = [line for line in text.splitlines() if line.startswith("| panos |")]
+    assert len(lines) == 3 and all("1.00%" in line and "0/3" in line and "| yes |" in line for line in lines)
+    assert "2500" in lines[0]
+    assert "panos-careful" not in text  # no prediction recorded: not in the table
+    assert "No run recorded" in tables.fall_prediction_markdown(_data(rows))

@@ -1,7 +1,8 @@
 # The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), meant to finish in
-# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 121 min
-# today, because the learned methods' certified speeds are slow, ~0.3 m/s, and their camera runs
-# take ~110 s of simulated time each; see benchmarks/results/full/README.md).
+# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 144 min
+# today with panos-nearmiss, 121 min without, because the cost model still prices the learned methods'
+# camera runs at the old ~0.3 m/s crawl, ~110 s of simulated time each; see
+# benchmarks/results/full/README.md).
 # Runs go where they buy power: the cheap camera-less constant sweep on 24 calibration seeds carries
 # the hazard table behind the references; each fall comparison a target names gets 96 paired runs
 # (32 seeds x 3 payloads); Pareto points (every learned method at cautions 0, 0.25, 0.75), the
@@ -79,6 +80,11 @@ targets:
   - {name: "faster than pca-vision", kind: paired_time_faster, method: panos, reference: pca-vision, pooled: true}
   - {name: "falls not above extero-only", kind: fall_not_worse, method: panos, reference: extero-only, pooled: true, min_pairs: 96}
   - {name: "falls not above pca-vision", kind: fall_not_worse, method: panos, reference: pca-vision, pooled: true, min_pairs: 96}
+  # Issue 18: each model's own hazard, calibrated in closed loop; falls withheld (panos-nearmiss).
+  - {name: "calibrated in closed loop", kind: fall_calibrated, method: panos}
+  - {name: "calibrated in closed loop, falls withheld", kind: fall_calibrated, method: panos-nearmiss}
+  - {name: "falls withheld: within budget", kind: fall_rate_max, method: panos-nearmiss, pooled: true, threshold: 0.02}
+  - {name: "falls withheld: time vs oracle-terrain", kind: time_ratio, method: panos-nearmiss, reference: oracle-terrain, pooled: true, threshold: 1.3}
   # Issue 10: a course with a safe floor.
   - {name: "safe floor", kind: fall_rate_max, method: "constant:0.3", threshold: 0.005}
   # The paper's stability claim (issue 5).

@@ -7,7 +7,7 @@ from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
 from panos.eval.methods import NOMINAL, ORACLE, ORACLE_BLIND, ORACLE_TERRAIN, PANOS, PANOS_CAREFUL
-from panos.eval.statistics import fmt_rate
+from panos.eval.statistics import fmt_rate, wilson
 from panos.metrics.stability import IMU_NAMES, improvement
 
 if TYPE_CHECKING:
@@ -148,6 +148,52 @@ def _budget_note(within: bool, fall_prob: float, budget: float) -> str:
     return " (over budget)" if fall_prob > budget else " (slowest: over budget at another payload)"
 
 
+def fall_prediction_markdown(data: ReportData) -> str:
+    """Per model method × payload: its own predicted fall probability (mean over its runs of
+    ``predicted_fall_prob``) against its measured falls with their Wilson interval."""
+    body = []
+    for method in data.methods:
+        runs = data.runs_of(method)
+        if not any(math.isfinite(r.predicted_fall_prob) for r in runs):
+            continue
+        for payload in sorted({r.payload_kg for r in runs}):
+            sel = [r for r in runs if r.payload_kg == payload]
+            pred = [r.predicted_fall_prob for r in sel if math.isfinite(r.predicted_fall_prob)]
+            costs = [r.fall_cost_s for r in sel if math.isfinite(r.fall_cost_s)]
+            k, n = sum(r.falls for r in sel), len(sel)
+            lo, hi = wilson(k, n)
+            mean_p = sum(pred) / len(pred) if pred else math.nan
+            inside = "—" if not pred else ("yes" if lo <= mean_p <= hi else "no")
+            body.append(
+                [
+                    method,
+                    f"{payload:g}",
+                    f"{100 * mean_p:.2f}%" if pred else "—",
+                    fmt_rate(k, n),
+                    inside,
+                    fmt(sum(costs) / len(costs), 0) if costs else "—",
+                ]
+            )
+    if not body:
+        return "No run recorded `predicted_fall_prob`.\n"
+    return (
+        "Each model run's `predicted_fall_prob`: 1 − exp(−Σ λ·Δx) of its own hazard model along the "
+        "path and speeds it drove; `fall_cost_s`: the price of a fall its targets used.\n\n"
+        + table(
+            [
+                "method",
+                "payload kg",
+                "predicted falls (mean)",
+                "measured falls [95 % CI]",
+                "inside",
+                "price s/fall",
+            ],
+            body,
+        )
+        + "\n"
+    )
+
+
 def references_markdown(data: ReportData) -> str:
     """The references' speeds, predicted fall probability and measured time per course × payload."""
     refs = data.references
@@ -170,12 +216,13 @@ def references_markdown(data: ReportData) -> str:
                     fmt_rate(k, len(runs)),
                     fmt(plan.time_s, 1),
                     fmt(measured, 1),
+                    "—" if plan.fall_cost_s is None else f"{plan.fall_cost_s:.0f} ({plan.price_status})",
                 ]
             )
             if not plan.within_budget:
                 over.append(f"{name} on {course} at {payload:g} kg")
     header = ["reference", "course", "payload kg", "per-patch speeds m/s", "predicted falls"]
-    header += ["measured falls [95 % CI]", "predicted s", "measured s"]
+    header += ["measured falls [95 % CI]", "predicted s", "measured s", "price of a fall s"]
     gap_rows = []
     for (course, payload), plan in sorted(refs.terrain.items()):
         blind = refs.blind.get((course, payload))
@@ -207,7 +254,9 @@ def references_markdown(data: ReportData) -> str:
     return (
         f"Derived from the monotone hazard model ({refs.rule}: {estimate}) of {source}; course fall "
         f"budget {100 * refs.budget:.1f}%. Predicted falls are the model's course fall probability, "
-        "measured falls those of the reference's own evaluation runs."
+        "measured falls those of the reference's own evaluation runs. Price of a fall: the price at "
+        "which the decision rule (least time + price × expected falls, patch by patch) keeps the budget "
+        "(the learned targets make the same trade per metre)."
         + warning
         + "\n\n"
         + table(header, body)
@@ -304,6 +353,8 @@ def render_markdown(data: ReportData, title: str = "PANOS closed-loop benchmark"
         headline_table(data),
         "\n## Per payload\n",
         per_payload_table(data),
+        "\n## Predicted vs measured falls (each model's own hazard)\n",
+        fall_prediction_markdown(data),
         "\n## Improvement of PANOS over each baseline\n",
         "(baseline − method) / baseline: positive = PANOS lower (better).\n",
         improvement_table(data),
