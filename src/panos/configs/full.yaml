@@ -62,9 +62,9 @@ train:
   backbone: patchstats
   extra:
     hazard:
-      # The posterior mean of the fall hazard, not its 95 % bound (the shipped training default,
-      # ucb_z 1.645): 83 min of teleop with ~15 training falls puts every context's bound over the
-      # budget, every target at the 0.24 m/s floor (docs/model.md). The bound is for a full plan.
+      # The posterior mean of the fall hazard (the training default since the decision rule; the
+      # price of a fall, derived from fall_budget, carries the caution). The 95 % bound (1.645) put
+      # every target at the 0.24 m/s floor on 83 min of teleop with ~15 falls (docs/model.md).
       ucb_z: 0.0
 targets:
   # Issue 9: payload awareness.
