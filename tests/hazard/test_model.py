@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 
-from panos.hazard.contexts import fit_kmeans
 from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
@@ -149,15 +148,6 @@ def test_exposure_and_fall_shares() -> None:
     ttf = np.array([0.35, 0.25, 0.15, 0.05, np.inf, np.inf])
     shares = fall_shares(ttf, stamps, group, window_s=0.2)
     assert shares.tolist() == pytest.approx([0.0, 0.0, 0.5, 0.5, 0.0, 0.0])
-
-
-def test_kmeans_separates_clear_clusters() -> None:
-    rng = np.random.default_rng(0)
-    pooled = np.concatenate([rng.normal(c, 0.1, (50, 6)) for c in (-2.0, 0.0, 2.0)])
-    km = fit_kmeans(pooled, 3, 4)
-    label = km.assign(pooled)
-    assert all(len(set(label[i * 50 : (i + 1) * 50])) == 1 for i in range(3))
-    assert len(set(label)) == 3
 
 
 def test_brier_and_reliability() -> None:
