@@ -88,6 +88,12 @@ class RunHazard:
             (float(lo_hi[0]), float(lo_hi[1])) if isinstance(lo_hi, list) and len(lo_hi) == 2 else (0.3, 1.2)
         )
         z = report.get("ucb_z")
+        step = 0.05
+        try:
+            saved = json.loads((run / "config.json").read_text(encoding="utf-8")).get("hazard") or {}
+            step = float(saved.get("speed_step", step))
+        except (OSError, ValueError, AttributeError, TypeError):
+            pass
         return cls(
             kmeans=KMeans.model_validate(doc["kmeans"]),
             model=HazardModel.model_validate(models[mode]),
@@ -95,6 +101,7 @@ class RunHazard:
             fall_cost_s=run_fall_cost(run),
             ucb_z=float(z) if isinstance(z, int | float) else 0.0,
             speed_range=speed_range,
+            speed_step=step,
         )
 
     def context(self, tokens: np.ndarray) -> int:
