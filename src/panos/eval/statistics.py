@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from panos.eval.records import RunRecord
+from panos.eval.records import num as as_number
 from panos.hazard.crossings import (  # noqa: F401  (the tables live in panos.hazard; re-exported)
     HazardCell,
     HazardKey,
@@ -53,6 +54,23 @@ def mcnemar_one_sided(b: int, c: int) -> float:
     """Exact one-sided p-value that the first method falls *more* (``b``: pairs where only it fell)."""
     n = b + c
     return 1.0 if n == 0 else 1.0 - binom_cdf(b - 1, n)
+
+
+def fisher_greater(k1: int, n1: int, k2: int, n2: int) -> float:
+    """Exact one-sided Fisher p-value that group 1 (``k1`` of ``n1``) has the higher rate than group 2.
+
+    The probability, with both margins fixed, of group 1 holding ``k1`` or more of the ``k1 + k2``
+    events (hypergeometric upper tail).
+
+    Raises:
+        ValueError: a count outside ``[0, n]``.
+    """
+    if not (0 <= k1 <= n1 and 0 <= k2 <= n2):
+        raise ValueError(f"counts must lie within [0, n], got {k1}/{n1} and {k2}/{n2}")
+    k, n = k1 + k2, n1 + n2
+    total = math.comb(n, k)
+    tail = sum(math.comb(n1, i) * math.comb(n2, k - i) for i in range(k1, min(k, n1) + 1))
+    return tail / total
 
 
 def bootstrap_mean_ci(
@@ -110,6 +128,10 @@ class Stats:
     mean_jerk: float
     vibration_cost_cm: float
     slip_mps: float
+    stall_recoveries: int = 0
+    """Manoeuvres of the robot's own stall recovery over these runs (counted, never hidden)."""
+    runs_recovered: int = 0
+    """Runs in which the stall recovery acted at least once."""
 
     @property
     def fall_rate(self) -> float:
@@ -135,7 +157,14 @@ def aggregate(runs: Sequence[RunRecord]) -> Stats:
         mean_jerk=mean_of([r.mean_jerk for r in runs]),
         vibration_cost_cm=mean_of([r.vibration_cost_cm for r in runs]),
         slip_mps=mean_of([r.slip_mps for r in runs]),
+        stall_recoveries=sum(_recoveries(r) for r in runs),
+        runs_recovered=sum(1 for r in runs if _recoveries(r) > 0),
     )
+
+
+def _recoveries(run: RunRecord) -> int:
+    value = as_number(run.raw.get("stall_recoveries"))
+    return int(value) if math.isfinite(value) else 0  # rows from before the recovery: none
 
 
 def group_by(runs: Iterable[RunRecord], key: Callable[[RunRecord], Any]) -> dict[Any, list[RunRecord]]:

@@ -24,6 +24,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from panos.config import atomic_write_json, atomic_write_text, json_safe
+from panos.sim.falls import FallConfig
 from panos.sim.hazard import HazardTable, band_of, wilson_interval
 
 
@@ -41,6 +42,7 @@ class CollectPlan(BaseModel):
         speed_range_mps: ``random``: the speed range.
         seed: bag ``i`` of the plan (in :func:`plan_bags` order) uses ``seed + i``.
         camera: record the camera (training needs it).
+        stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`) while recording.
         band_edges_mps: lower edges of the report's speed bands (midway between grid speeds, so
             that a crossing's mean command, a little off its set speed near the patch ends,
             stays in its band).
@@ -62,6 +64,7 @@ class CollectPlan(BaseModel):
     speed_range_mps: tuple[float, float] = (0.2, 1.2)
     seed: int = 5000
     camera: bool = True
+    stall_recovery: bool = True
     band_edges_mps: list[float] = Field(default_factory=lambda: [0.0, 0.375, 0.625, 0.925, 1.15])
     hazard_terrains: list[str] = Field(default_factory=lambda: ["gravel", "pebble"])
     hazard_band_mps: tuple[float, float] = (0.375, 0.925)
@@ -97,6 +100,7 @@ class BagSpec(BaseModel):
     operator_options: dict[str, Any] = Field(default_factory=dict)
     speed_range_mps: tuple[float, float] = (0.2, 1.2)
     camera: bool = True
+    stall_recovery: bool = True
 
 
 def plan_bags(plan: CollectPlan) -> list[BagSpec]:
@@ -120,6 +124,7 @@ def plan_bags(plan: CollectPlan) -> list[BagSpec]:
                     operator_options=dict(plan.operator_options),
                     speed_range_mps=plan.speed_range_mps,
                     camera=plan.camera,
+                    stall_recovery=plan.stall_recovery,
                 )
             )
             i += 1
@@ -155,6 +160,7 @@ def record_bag(spec: BagSpec, out_dir: str | Path) -> str:
         operator=spec.operator,
         speed_grid=spec.speed_grid if per_patch else None,
         operator_options=spec.operator_options if per_patch else None,
+        stall_recovery=spec.stall_recovery,
     )
     atomic_write_text(done, json.dumps({"falls": summary["falls"], "laps": summary["laps"]}) + "\n")
     return str(bag)
@@ -172,6 +178,35 @@ def _bag_fields(plan: CollectPlan) -> Any:
     return json_safe(plan.model_dump(exclude=_REPORT_FIELDS))
 
 
+def collection_dir(plan: CollectPlan) -> Path:
+    """The plan's folder in the content-addressed collection cache (see :mod:`panos.sim.provenance`)."""
+    from panos.sim.provenance import cache_root, plan_key
+
+    return cache_root() / "collect" / f"{plan.course}-{plan_key(_bag_fields(plan))}"
+
+
+def prepare_plan_folder(plan: CollectPlan, out: Path) -> None:
+    """Create or reopen ``out`` for ``plan``'s bags: the plan is saved as ``plan.yaml``.
+
+    Raises:
+        ValueError: ``out`` holds another plan (any bag field differs), or bags recorded by another
+            simulator (:class:`panos.sim.provenance.StaleCollectionError`).
+    """
+    import yaml
+
+    from panos.sim.provenance import check_provenance
+
+    out.mkdir(parents=True, exist_ok=True)
+    saved = out / "plan.yaml"
+    if saved.exists():
+        old = CollectPlan.model_validate(yaml.safe_load(saved.read_text()) or {})
+        if _bag_fields(old) != _bag_fields(plan):
+            raise ValueError(f"{out} holds another plan ({saved}); use a new directory")
+    else:
+        atomic_write_text(saved, yaml.safe_dump(json_safe(plan.model_dump()), sort_keys=False))
+    check_provenance(out)
+
+
 def run_plan(
     plan: CollectPlan,
     out_dir: str | Path,
@@ -182,23 +217,14 @@ def run_plan(
 
     Resumable: finished bags (their ``.done`` marker) are skipped. The plan is saved as
     ``out_dir/plan.yaml`` beside the bags; a plan whose bags differ (any field but the report's
-    ``band_edges_mps``, ``hazard_terrains``, ``hazard_band_mps``, ``target_crossings``) is refused.
+    ``band_edges_mps``, ``hazard_terrains``, ``hazard_band_mps``, ``target_crossings``) is refused,
+    and so are bags recorded by another simulator (``provenance.json``).
 
     Raises:
-        ValueError: ``out_dir`` holds another plan.
+        ValueError: ``out_dir`` holds another plan or stale bags.
     """
-    import yaml
-
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    saved = out / "plan.yaml"
-    dumped = json_safe(plan.model_dump())
-    if saved.exists():
-        old = CollectPlan.model_validate(yaml.safe_load(saved.read_text()) or {})
-        if _bag_fields(old) != _bag_fields(plan):
-            raise ValueError(f"{out} holds another plan ({saved}); use a new directory")
-    else:
-        atomic_write_text(saved, yaml.safe_dump(dumped, sort_keys=False))
+    prepare_plan_folder(plan, out)
     specs = plan_bags(plan)
     todo = [s for s in specs if not done_marker(out / s.name).exists()]
     finished = len(specs) - len(todo)
@@ -269,6 +295,10 @@ def bag_crossings(bag: str | Path) -> dict[str, Any]:
     crossings: list[dict[str, Any]] = []
     open_: tuple[int, dict[str, Any]] | None = None
     falls = 0
+    marks = {
+        kind: sorted(ns for ns, ev in events if ev.get("event") == kind)
+        for kind in ("near_miss", "stall_recovery")
+    }
     for ns, ev in sorted(events, key=lambda e: e[0]):
         kind = ev.get("event")
         if kind == "patch" and ev.get("phase") == "enter":
@@ -286,8 +316,19 @@ def bag_crossings(bag: str | Path) -> dict[str, Any]:
             if open_ is not None and ev.get("reason") == "lap":  # the last patch ends at the course end
                 crossings.append(_crossing(open_, ns, open_[1], False, mean_cmd))
             open_ = None
+    for c in crossings:  # stumbles and step-outs during each crossing
+        c["near_misses"] = sum(1 for ns in marks["near_miss"] if c["start_ns"] <= ns <= c["end_ns"])
+        c["stall_recoveries"] = sum(1 for ns in marks["stall_recovery"] if c["start_ns"] <= ns <= c["end_ns"])
     seconds = (int(t[-1]) - int(t[0])) / 1e9 if len(t) > 1 else 0.0
-    return {"bag": str(bag), "metadata": meta, "crossings": crossings, "falls": falls, "seconds": seconds}
+    return {
+        "bag": str(bag),
+        "metadata": meta,
+        "crossings": crossings,
+        "falls": falls,
+        "seconds": seconds,
+        "near_misses": len(marks["near_miss"]),
+        "stall_recoveries": len(marks["stall_recovery"]),
+    }
 
 
 def _crossing(
@@ -324,6 +365,7 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
     per_bag = []
     total_s = 0.0
     total_falls = 0
+    near: dict[tuple[str, float, float], list[int]] = {}  # cell -> [near misses, stall recoveries]
     for spec in specs:
         bag = out / spec.name
         if not done_marker(bag).exists():
@@ -335,13 +377,11 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
         for c in info["crossings"]:
             if c["command_mps"] is None or c["terrain"] is None:
                 continue
-            table.add(
-                c["terrain"],
-                band_of(c["command_mps"], plan.band_edges_mps),
-                spec.payload_kg,
-                c["fell"],
-                c["metres"],
-            )
+            band = band_of(c["command_mps"], plan.band_edges_mps)
+            table.add(c["terrain"], band, spec.payload_kg, c["fell"], c["metres"])
+            counts = near.setdefault((c["terrain"], round(band, 4), round(spec.payload_kg, 4)), [0, 0])
+            counts[0] += int(c.get("near_misses", 0))
+            counts[1] += int(c.get("stall_recoveries", 0))
         per_bag.append(
             {
                 "name": spec.name,
@@ -350,6 +390,8 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
                 "seconds": info["seconds"],
                 "falls": info["falls"],
                 "crossings": len(info["crossings"]),
+                "near_misses": info["near_misses"],
+                "stall_recoveries": info["stall_recoveries"],
             }
         )
     lo, hi = plan.hazard_band_mps
@@ -358,9 +400,11 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
     for terrain in plan.hazard_terrains:
         for payload in plan.payloads_kg:
             for band in bands:
-                cell = table.cells.get((terrain, round(band, 4), round(payload, 4)))
+                key = (terrain, round(band, 4), round(payload, 4))
+                cell = table.cells.get(key)
                 n = cell.crossings if cell else 0
                 k = cell.falls if cell else 0
+                nm, sr = near.get(key, [0, 0])
                 coverage.append(
                     {
                         "terrain": terrain,
@@ -369,6 +413,8 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
                         "crossings": n,
                         "falls": k,
                         "ci95": list(wilson_interval(k, n)),
+                        "near_misses": nm,
+                        "stall_recoveries": sr,
                         "reached": n >= plan.target_crossings,
                         "missing": max(0, plan.target_crossings - n),
                     }
@@ -379,13 +425,27 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
         "bags_done": sum(1 for b in per_bag if b["done"]),
         "recorded_hours": total_s / 3600.0,
         "falls": total_falls,
-        "cells": table.rows(),
+        "near_misses": sum(c[0] for c in near.values()),
+        "stall_recoveries": sum(c[1] for c in near.values()),
+        "cells": [
+            {
+                **row,
+                **dict(
+                    zip(("near_misses", "stall_recoveries"), near.get(_cell_key(row), [0, 0]), strict=True)
+                ),
+            }
+            for row in table.rows()
+        ],
         "coverage": coverage,
         "bags": per_bag,
     }
     atomic_write_json(out / "plan.json", report)
     atomic_write_text(out / "plan.md", plan_markdown(report, table))
     return report
+
+
+def _cell_key(row: dict[str, Any]) -> tuple[str, float, float]:
+    return (str(row["terrain"]), round(float(row["speed_mps"]), 4), round(float(row["payload_kg"]), 4))
 
 
 def plan_markdown(report: dict[str, Any], table: HazardTable) -> str:
@@ -398,21 +458,26 @@ def plan_markdown(report: dict[str, Any], table: HazardTable) -> str:
         f"- bags: {report['bags_done']} of {report['bags_planned']} done "
         f"({plan['bags_per_payload']} per payload × {', '.join(f'{p:g}' for p in plan['payloads_kg'])} kg, "
         f"{plan['duration_s']:g} s each)",
-        f"- recorded: {report['recorded_hours']:.2f} h of simulated teleop, {report['falls']} falls",
+        f"- recorded: {report['recorded_hours']:.2f} h of simulated teleop, {report['falls']} falls, "
+        f"{report.get('near_misses', 0)} near misses during crossings (trunk dips under "
+        f"{FallConfig().near_miss_height_m:g} m that walked on), "
+        f"{report.get('stall_recoveries', 0)} stall recoveries",
         f"- target: {plan['target_crossings']} crossings per {', '.join(plan['hazard_terrains'])} × payload "
         f"× band in {lo:g}-{hi:g} m/s; reached in "
         f"{sum(c['reached'] for c in report['coverage'])} of {len(report['coverage'])} cells",
         "",
         "## Coverage of the hazardous band",
         "",
-        "| terrain | payload (kg) | band from (m/s) | falls / crossings | 95 % interval | missing |",
-        "|---|---:|---:|---:|---|---:|",
+        "| terrain | payload (kg) | band from (m/s) | falls / crossings | 95 % interval | near misses "
+        "| stall recoveries | missing |",
+        "|---|---:|---:|---:|---|---:|---:|---:|",
     ]
     for c in report["coverage"]:
         lo_ci, hi_ci = c["ci95"]
         lines.append(
             f"| {c['terrain']} | {c['payload_kg']:g} | {c['band_mps']:g} | {c['falls']}/{c['crossings']} | "
-            f"{100 * lo_ci:.1f}–{100 * hi_ci:.1f} % | {c['missing']} |"
+            f"{100 * lo_ci:.1f}–{100 * hi_ci:.1f} % | {c.get('near_misses', 0)} | "
+            f"{c.get('stall_recoveries', 0)} | {c['missing']} |"
         )
     lines += [
         "",
