@@ -313,3 +313,8 @@ def test_predicted_vs_measured_falls_table(rows: list[dict[str, Any]]) -> None:
     assert "2500" in lines[0]
     assert "panos-careful" not in text  # no prediction recorded: not in the table
     assert "No run recorded" in tables.fall_prediction_markdown(_data(rows))
+
+
+def test_panos_nearmiss_is_reported_beside_panos() -> None:
+    order = rp.method_order(["panos-careful", "extero-only", "panos-nearmiss", "panos", "constant:0.45"])
+    assert order.index("panos-nearmiss") == order.index("panos") + 1

@@ -29,7 +29,15 @@ from panos.config import atomic_write_json, atomic_write_text
 from panos.eval import analysis as an
 from panos.eval import plots, tables
 from panos.eval.config import EvaluateConfig
-from panos.eval.methods import ORACLE, ORACLE_BLIND, ORACLE_TERRAIN, PANOS, PANOS_CAREFUL, constant_speed
+from panos.eval.methods import (
+    ORACLE,
+    ORACLE_BLIND,
+    ORACLE_TERRAIN,
+    PANOS,
+    PANOS_CAREFUL,
+    PANOS_NEARMISS,
+    constant_speed,
+)
 from panos.eval.records import RunRecord
 from panos.eval.references import References
 from panos.eval.statistics import (
@@ -55,6 +63,7 @@ def method_order(methods: Sequence[str]) -> list[str]:
         "pca-vision",
         "panos-paper",
         PANOS,
+        PANOS_NEARMISS,
         PANOS_CAREFUL,
     ]
     ms = set(methods)
