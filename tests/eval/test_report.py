@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -154,7 +155,7 @@ def test_references_from_the_sweep(rows: list[dict[str, Any]]) -> None:
     text = tables.references_markdown(data)
     assert "**Not within budget**" in text and "oracle-terrain on mixed at 3 kg" in text
     # With a budget this little evidence can show, the schedules slow exactly where runs fell.
-    cfg = _cfg(fall_budget_per_course=0.5)
+    cfg = _cfg(fall_budget=0.5)
     records = records_from_rows(rows)
     refs = derive(cfg, records)
     assert refs.oracle[("mixed", 0.0)].speeds == [1.2] * 5
@@ -201,7 +202,17 @@ def test_table_one_numbers(rows: list[dict[str, Any]]) -> None:
 
 
 def test_targets_and_comparisons(rows: list[dict[str, Any]]) -> None:
-    data = _data(rows)
+    # 3 seeds leave every reference not within budget: a check against one is n/a, never PASS
+    flagged = {(t.target, t.scope): t for t in _data(rows).targets}
+    assert flagged[("t-ratio", "3 kg")].verdict == "n/a (reference not within budget: oracle-terrain at 3 kg)"
+    # the same runs against references that kept their budget
+    cfg = _cfg()
+    records = records_from_rows(rows)
+    refs = derive(cfg, records)
+    for plans in (refs.oracle, refs.terrain, refs.blind):
+        for key, plan in plans.items():
+            plans[key] = dataclasses.replace(plan, within_budget=True)
+    data = rp.build_report_data(records, cfg, refs, versions={"mujoco": "x"})
     checks = {(t.target, t.scope): t for t in data.targets}
     # panos 30/0.8 = 37.5 s vs oracle-terrain 30/0.85 = 35.3 s → 1.0625 ≤ 1.1 at every payload.
     assert checks[("t-ratio", "3 kg")].passed is True and "1.062" in checks[("t-ratio", "3 kg")].measured
@@ -288,3 +299,22 @@ def test_a_blind_reference_within_budget_at_this_payload_says_why_it_is_slowest(
     assert _budget_note(True, 0.01, 0.02) == ""
     assert _budget_note(False, 0.05, 0.02) == " (over budget)"
     assert "another payload" in _budget_note(False, 0.009, 0.02)
+
+
+def test_predicted_vs_measured_falls_table(rows: list[dict[str, Any]]) -> None:
+    # panos predicts 1 % per run at every payload; its 0/3 runs (interval 0–56 %) contain it
+    marked = [
+        {**r, "predicted_fall_prob": 0.01, "fall_cost_s": 2500.0} if r["method"] == "panos" else r
+        for r in rows
+    ]
+    text = tables.fall_prediction_markdown(_data(marked))
+    lines = [line for line in text.splitlines() if line.startswith("| panos |")]
+    assert len(lines) == 3 and all("1.00%" in line and "0/3" in line and "| yes |" in line for line in lines)
+    assert "2500" in lines[0]
+    assert "panos-careful" not in text  # no prediction recorded: not in the table
+    assert "No run recorded" in tables.fall_prediction_markdown(_data(rows))
+
+
+def test_panos_nearmiss_is_reported_beside_panos() -> None:
+    order = rp.method_order(["panos-careful", "extero-only", "panos-nearmiss", "panos", "constant:0.45"])
+    assert order.index("panos-nearmiss") == order.index("panos") + 1

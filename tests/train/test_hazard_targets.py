@@ -67,3 +67,61 @@ def test_near_miss_training_reports_its_mode(
     report = train(cfg, [small_dataset], tmp_path / "run", progress=False).report
     assert report["hazard"]["labels"] == "near-miss"  # type: ignore[index]
     assert np.isfinite(report["val_target_mean"])  # type: ignore[arg-type]
+
+
+def test_fall_cost_flag() -> None:
+    cfg = build_config(None, None, None, None, None, None, None, "near-miss", 900.0)
+    assert cfg.hazard.fall_cost_s == 900.0 and cfg.hazard.labels == "near-miss"
+    assert build_config(None, None, None, None, None, None, None).hazard.fall_cost_s is None
+    with pytest.raises(UsageError, match="--fall-cost-s"):
+        build_config(None, None, None, None, None, None, None, None, -1.0)
+
+
+def test_default_price_is_derived_from_the_budget_and_reported(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    # The synthetic bags fall often: on a 30 m course no price keeps any budget; on a 0.3 m one
+    # the budget binds, so the derived price is the one that meets it.
+    def run(budget: float, name: str) -> dict:
+        hazard = {"clusters": 4, "fall_budget": budget, "course_length_m": 0.3}
+        report = train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / name, progress=False)
+        return report.report["hazard"]  # type: ignore[return-value]
+
+    loose, tight = run(0.15, "loose"), run(0.08, "tight")
+    assert loose["fall_cost_source"] == tight["fall_cost_source"] == "derived from fall_budget"
+    assert loose["ucb_z"] == 0.0  # the posterior mean by default
+    mode = loose["labels"]
+    for report, budget in ((loose, 0.15), (tight, 0.08)):
+        r = report["modes"][mode]
+        assert r["fall_cost_s"] == report["fall_cost_s"] and r["fall_cost_status"] == "met"
+        # the model's own course fall probability on the training mix meets the budget, within 2 %
+        assert 0.98 * budget <= r["predicted_course_fall_prob"] <= budget
+    # a tighter budget is a dearer fall and a slower target
+    assert tight["fall_cost_s"] > loose["fall_cost_s"]
+    assert tight["modes"][mode]["val_target_mean_mps"] < loose["modes"][mode]["val_target_mean_mps"]
+
+
+def test_a_trained_run_gives_its_hazard_curve_at_run_time(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+) -> None:
+    from panos.hazard.online import RunHazard
+
+    run = tmp_path / "run"
+    # a budget that binds on this data (see above), so the targets differ by context
+    cfg = make_config(epochs=1, hazard={"clusters": 4, "fall_budget": 0.15, "course_length_m": 0.3})
+    hazard = train(cfg, [small_dataset], run, progress=False).report["hazard"]
+    assert isinstance(hazard, dict) and hazard["modes"][hazard["labels"]]["fall_cost_status"] == "met"
+    loaded = RunHazard.from_run(run)
+    assert (
+        loaded is not None and loaded.mode == hazard["labels"] and loaded.fall_cost_s == hazard["fall_cost_s"]
+    )
+    # the decision rule on the live curve at the training price is the training target
+    table = hazard["modes"][hazard["labels"]]["safe_speed_by_cluster_and_payload"]
+    for k, by_payload in table.items():
+        for p, speed in by_payload.items():
+            assert loaded.best_speed(int(k), float(p)) == pytest.approx(speed)
+    assert len({s for by_payload in table.values() for s in by_payload.values()}) > 1
+    # and a dearer fall at deployment is never faster
+    assert all(
+        loaded.best_speed(k, 4.0, 10 * hazard["fall_cost_s"]) <= loaded.best_speed(k, 4.0) for k in range(4)
+    )

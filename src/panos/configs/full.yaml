@@ -1,7 +1,8 @@
 # The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), meant to finish in
-# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 121 min
-# today, because the learned methods' certified speeds are slow, ~0.3 m/s, and their camera runs
-# take ~110 s of simulated time each; see benchmarks/results/full/README.md).
+# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 144 min
+# today with panos-nearmiss, 121 min without, because the cost model still prices the learned methods'
+# camera runs at the old ~0.3 m/s crawl, ~110 s of simulated time each; see
+# benchmarks/results/full/README.md).
 # Runs go where they buy power: the cheap camera-less constant sweep on 24 calibration seeds carries
 # the hazard table behind the references; each fall comparison a target names gets 96 paired runs
 # (32 seeds x 3 payloads); Pareto points (every learned method at cautions 0, 0.25, 0.75), the
@@ -17,7 +18,7 @@ seed_groups:
     seeds: []
   - courses: [mixed-b]
     seeds: {first: 0, count: 2}
-  - methods: [panos, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
+  - methods: [panos, panos-nearmiss, extero-only, pca-vision, "constant:0.45", oracle-terrain, oracle-terrain-blind]
     seeds: {first: 0, count: 32}
   - methods: ["*@*"]
     seeds: {first: 0, count: 1}
@@ -31,12 +32,14 @@ calibration_seeds: {first: 500, count: 24}
 calibration_courses: [mixed]
 sweep_speeds_mps: [0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2]
 nominal_speed_mps: 1.0
-methods: [oracle, oracle-terrain, oracle-terrain-blind, extero-only, pca-vision, panos-paper, panos, panos-careful]
+# panos-nearmiss: panos trained with --hazard-labels near-miss (its hazard never sees a recorded
+# fall), on panos's seeds, so the two compare pairwise.
+methods: [oracle, oracle-terrain, oracle-terrain-blind, extero-only, pca-vision, panos-paper, panos, panos-nearmiss, panos-careful]
 caution: 0.25
 careful_caution: 1.0
 pareto_methods: [panos, extero-only, pca-vision]
 caution_levels: [0.0, 0.75]
-fall_budget_per_course: 0.02
+fall_budget: 0.02
 # The references' hazard: the Jeffreys posterior mean (null), calibrated out of sample
 # (benchmarks/references.py); a level in (0, 1) takes that upper credible quantile instead.
 reference_quantile: null
@@ -61,9 +64,9 @@ train:
   backbone: patchstats
   extra:
     hazard:
-      # The posterior mean of the fall hazard, not its 95 % bound (the shipped training default,
-      # ucb_z 1.645): 83 min of teleop with ~15 training falls puts every context's bound over the
-      # budget, every target at the 0.24 m/s floor (docs/model.md). The bound is for a full plan.
+      # The posterior mean of the fall hazard (the training default since the decision rule; the
+      # price of a fall, derived from fall_budget, carries the caution). The 95 % bound (1.645) put
+      # every target at the 0.24 m/s floor on 83 min of teleop with ~15 falls (docs/model.md).
       ucb_z: 0.0
 targets:
   # Issue 9: payload awareness.
@@ -79,6 +82,11 @@ targets:
   - {name: "faster than pca-vision", kind: paired_time_faster, method: panos, reference: pca-vision, pooled: true}
   - {name: "falls not above extero-only", kind: fall_not_worse, method: panos, reference: extero-only, pooled: true, min_pairs: 96}
   - {name: "falls not above pca-vision", kind: fall_not_worse, method: panos, reference: pca-vision, pooled: true, min_pairs: 96}
+  # Issue 18: each model's own hazard, calibrated in closed loop; falls withheld (panos-nearmiss).
+  - {name: "calibrated in closed loop", kind: fall_calibrated, method: panos}
+  - {name: "calibrated in closed loop, falls withheld", kind: fall_calibrated, method: panos-nearmiss}
+  - {name: "falls withheld: within budget", kind: fall_rate_max, method: panos-nearmiss, pooled: true, threshold: 0.02}
+  - {name: "falls withheld: time vs oracle-terrain", kind: time_ratio, method: panos-nearmiss, reference: oracle-terrain, pooled: true, threshold: 1.3}
   # Issue 10: a course with a safe floor.
   - {name: "safe floor", kind: fall_rate_max, method: "constant:0.3", threshold: 0.005}
   # The paper's stability claim (issue 5).

@@ -29,7 +29,15 @@ from panos.config import atomic_write_json, atomic_write_text
 from panos.eval import analysis as an
 from panos.eval import plots, tables
 from panos.eval.config import EvaluateConfig
-from panos.eval.methods import ORACLE, ORACLE_BLIND, ORACLE_TERRAIN, PANOS, PANOS_CAREFUL, constant_speed
+from panos.eval.methods import (
+    ORACLE,
+    ORACLE_BLIND,
+    ORACLE_TERRAIN,
+    PANOS,
+    PANOS_CAREFUL,
+    PANOS_NEARMISS,
+    constant_speed,
+)
 from panos.eval.records import RunRecord
 from panos.eval.references import References
 from panos.eval.statistics import (
@@ -55,6 +63,7 @@ def method_order(methods: Sequence[str]) -> list[str]:
         "pca-vision",
         "panos-paper",
         PANOS,
+        PANOS_NEARMISS,
         PANOS_CAREFUL,
     ]
     ms = set(methods)
@@ -134,8 +143,20 @@ def build_report_data(
         versions=dict(versions or {}),
     )
     seen = [p for p in payloads if p not in config.unseen_payloads_kg]
-    data.targets = evaluate_targets(config.targets, by_method, payloads, seen, samples, seed)
+    data.targets = evaluate_targets(
+        config.targets, by_method, payloads, seen, samples, seed, over_budget_references(references)
+    )
     return data
+
+
+def over_budget_references(refs: References) -> dict[str, set[float]]:
+    """Reference method → the payloads where its plan (on any course) was flagged not within budget."""
+    out: dict[str, set[float]] = {}
+    for name, plans in ((ORACLE, refs.oracle), (ORACLE_TERRAIN, refs.terrain), (ORACLE_BLIND, refs.blind)):
+        for (_, payload), plan in plans.items():
+            if not plan.within_budget:
+                out.setdefault(name, set()).add(payload)
+    return out
 
 
 def references_json(refs: References) -> dict[str, Any]:
