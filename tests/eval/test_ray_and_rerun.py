@@ -61,4 +61,11 @@ def test_committed_runs_rerun_to_identical_metrics(path: Path) -> None:
         stored["course"], stored["payload_kg"], stored["controller"], stored["seed"], plot=False
     )
     fresh = json.loads(json.dumps(_strip(metrics)))
-    assert fresh == _strip(stored["metrics"]), f"{path.name}: metrics differ from the committed run"
+    committed = _strip(stored["metrics"])
+    # keys added since the run was committed (the stall recovery's counts, near misses, the fall
+    # rules' version) may be new; every committed figure must come back bit for bit, and these runs
+    # never needed the robot's stall recovery nor dipped under the fall height
+    assert {k: fresh[k] for k in committed} == committed, (
+        f"{path.name}: metrics differ from the committed run"
+    )
+    assert fresh["stall_recoveries"] == 0 and fresh["fall_rules"] == "f2"
