@@ -105,6 +105,28 @@ class LocalExecutor:
         return results
 
 
+def _probe(address: str, timeout_s: float = 5.0) -> None:
+    """Refuse a Ray address where nothing listens, within ``timeout_s``.
+
+    Raises:
+        RuntimeError: naming the address (``auto``/``local`` and addresses without a port are left
+            to Ray).
+    """
+    import socket
+
+    target = address.removeprefix("ray://")
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit() or not host:
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise RuntimeError(
+            f"no Ray cluster answers at --address {address} ({exc.strerror or exc}); start one there "
+            "(`ray start --head`) or give the head node's address"
+        ) from None
+
+
 class RayExecutor:
     """Each job a Ray task of one CPU, on the cluster at ``address`` (a local instance when None).
 
@@ -129,6 +151,7 @@ class RayExecutor:
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if self.address:
+                _probe(self.address)  # Ray waits for a dead address for minutes before it gives up
                 kwargs["address"] = self.address
             else:
                 kwargs["num_cpus"] = self.jobs

@@ -50,13 +50,16 @@ def run_cmd(
     wait: float = typer.Option(10.0, "--wait", min=0.0, help="Seconds to wait for the preset's topics."),
     log_file: Path | None = typer.Option(None, "--log", help="Summary + interventions JSON."),
     head: str = typer.Option("auto", "--head", help="auto (ONNX when exported), onnx or torch."),
+    link_timeout: float = typer.Option(
+        3.0, "--link-timeout", min=0.5, max=15.0, help="End the run when the robot is silent this long (s)."
+    ),
 ) -> None:
     """Drive a robot with a trained run (same regulator and safety guard as the simulator)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     from panos.config import atomic_write_json
     from panos.runtime.controller import SensorMismatchError, make_model_controller
     from panos.runtime.extras import MissingExtraError
-    from panos.runtime.loop import run_robot
+    from panos.runtime.loop import LinkLostError, run_robot
     from panos.runtime.ros2 import preset_topics
 
     if robot is RobotKind.spot and not hostname:
@@ -65,6 +68,12 @@ def run_cmd(
         _fail(f"--record {record}: the flight recorder writes MCAP (FILE.mcap)")
     if log_file is not None and log_file.is_dir():
         _fail(f"--log {log_file}: is a directory, give a file name")
+    for flag, path in (("--record", record), ("--log", log_file)):
+        # checked before the robot link and the live view start, not when the first write fails
+        if path is not None and not path.parent.resolve().is_dir():
+            _fail(f"{flag} {path}: the directory {path.parent} does not exist (create it first)")
+        if path is not None and not os.access(path.parent.resolve(), os.W_OK):
+            _fail(f"{flag} {path}: the directory {path.parent} is not writable")
     try:
         # The guard's slew limit and the filters count control periods: give them this rate's.
         controller = make_model_controller(
@@ -104,13 +113,23 @@ def run_cmd(
             if dview is not None and dview.port is not None:
                 typer.echo(f"live view: ws://127.0.0.1:{dview.port} (open it in Foxglove)", err=True)
         summary = run_robot(
-            link, controller, duration_s=duration, control_hz=rate, startup_timeout_s=wait, view=dview
+            link,
+            controller,
+            duration_s=duration,
+            control_hz=rate,
+            startup_timeout_s=wait,
+            view=dview,
+            link_timeout_s=link_timeout,
         )
+    except LinkLostError as exc:
+        if log_file is not None and exc.summary:
+            atomic_write_json(log_file, exc.summary)
+        _fail(f"{robot.value}: {exc}")
     except SensorMismatchError as exc:
         _fail(str(exc))
     except MissingExtraError as exc:
         _fail(str(exc))
-    except (ConnectionError, RuntimeError, OSError) as exc:
+    except (ConnectionError, RuntimeError, OSError, ValueError) as exc:
         _fail(f"{robot.value}: {exc}")
     if log_file is not None:
         atomic_write_json(log_file, summary)

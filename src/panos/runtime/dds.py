@@ -76,6 +76,95 @@ def loopback_config(interface: str | None) -> str | None:
     )
 
 
+def network_interfaces() -> list[str]:
+    """Names of this machine's network interfaces (``lo``, ``eth0``, …), sorted."""
+    import socket
+
+    try:
+        return sorted(name for _, name in socket.if_nameindex())
+    except OSError:  # no interface table on this platform: nothing to check against
+        return []
+
+
+def check_interface(interface: str | None) -> None:
+    """Refuse an ``--interface`` this machine does not have, naming the ones it has.
+
+    An IP address is passed through (Cyclone DDS also takes an interface by address).
+
+    Raises:
+        ValueError: the interface does not exist.
+    """
+    if not interface:
+        return
+    import ipaddress
+
+    try:
+        ipaddress.ip_address(interface)
+        return
+    except ValueError:
+        pass
+    names = network_interfaces()
+    if names and interface not in names:
+        raise ValueError(
+            f"--interface {interface}: no such network interface on this machine; it has: "
+            f"{', '.join(names)} (give the one connected to the robot; lo for loopback)"
+        )
+
+
+#: The Unitree SDK's own IDL of the Go2's state (``unitree_sdk2py.idl.unitree_go.msg.dds_``, what
+#: the robot and the SDK publish), as message definitions. Same type names as the ``unitree_go``
+#: package of unitree_ros2 that ingest reads, but temperatures are ``uint8`` there (``int8`` here)
+#: and ``SportModeState_`` ends in ``path_point[10]``. With XTypes type information on both sides
+#: DDS refuses to pair a reader of one with a writer of the other, so the ROS 2 link reads these
+#: topics with both (the fields the extractors read are the same in both).
+UNITREE_SDK_MSGS: dict[str, str] = {
+    "TimeSpec": "int32 sec\nuint32 nanosec\n",
+    "IMUState": (
+        "float32[4] quaternion\nfloat32[3] gyroscope\nfloat32[3] accelerometer\nfloat32[3] rpy\n"
+        "uint8 temperature\n"
+    ),
+    "MotorState": (
+        "uint8 mode\nfloat32 q\nfloat32 dq\nfloat32 ddq\nfloat32 tau_est\nfloat32 q_raw\n"
+        "float32 dq_raw\nfloat32 ddq_raw\nuint8 temperature\nuint32 lost\nuint32[2] reserve\n"
+    ),
+    "BmsState": (
+        "uint8 version_high\nuint8 version_low\nuint8 status\nuint8 soc\nint32 current\n"
+        "uint16 cycle\nuint8[2] bq_ntc\nuint8[2] mcu_ntc\nuint16[15] cell_vol\n"
+    ),
+    "LowState": (
+        "uint8[2] head\nuint8 level_flag\nuint8 frame_reserve\nuint32[2] sn\nuint32[2] version\n"
+        "uint16 bandwidth\nIMUState imu_state\nMotorState[20] motor_state\nBmsState bms_state\n"
+        "int16[4] foot_force\nint16[4] foot_force_est\nuint32 tick\nuint8[40] wireless_remote\n"
+        "uint8 bit_flag\nfloat32 adc_reel\nuint8 temperature_ntc1\nuint8 temperature_ntc2\n"
+        "float32 power_v\nfloat32 power_a\nuint16[4] fan_frequency\nuint32 reserve\nuint32 crc\n"
+    ),
+    "PathPoint": (
+        "float32 t_from_start\nfloat32 x\nfloat32 y\nfloat32 yaw\nfloat32 vx\nfloat32 vy\nfloat32 vyaw\n"
+    ),
+    "SportModeState": (
+        "TimeSpec stamp\nuint32 error_code\nIMUState imu_state\nuint8 mode\nfloat32 progress\n"
+        "uint8 gait_type\nfloat32 foot_raise_height\nfloat32[3] position\nfloat32 body_height\n"
+        "float32[3] velocity\nfloat32 yaw_speed\nfloat32[4] range_obstacle\nint16[4] foot_force\n"
+        "float32[12] foot_position_body\nfloat32[12] foot_speed_body\nPathPoint[10] path_point\n"
+    ),
+}
+
+#: Message types a ROS 2 link also reads with another wire definition (see :data:`UNITREE_SDK_MSGS`).
+WIRE_VARIANTS: tuple[str, ...] = ("unitree_go/msg/LowState", "unitree_go/msg/SportModeState")
+
+
+def unitree_sdk_typestore() -> Any:
+    """A ROS 2 typestore whose ``unitree_go`` types are the Unitree SDK's definitions."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, Any] = {}
+    for name, text in UNITREE_SDK_MSGS.items():
+        types.update(get_types_from_msg(text, f"unitree_go/msg/{name}"))
+    store.register(types)
+    return store
+
+
 class DdsTypes:
     """IDL structs for ROS 2 message types, built from a ``rosbags`` typestore.
 
@@ -199,27 +288,38 @@ class DdsNode:
         require("cyclonedds", "ros2")
         from cyclonedds.domain import Domain, DomainParticipant
 
+        check_interface(interface)
         self.types = types or DdsTypes()
         config = loopback_config(interface)
         # Cyclone allows one configured Domain per id and process; later nodes share it.
-        if config and domain_id not in _DOMAINS:
-            _DOMAINS[domain_id] = Domain(domain_id, config)
-        self.participant = DomainParticipant(domain_id)
-        self._topics: dict[str, Any] = {}
+        try:
+            if config and domain_id not in _DOMAINS:
+                _DOMAINS[domain_id] = Domain(domain_id, config)
+            self.participant = DomainParticipant(domain_id)
+        except Exception as exc:  # cyclonedds raises DDSException "Non specific error"
+            where = f"interface {interface}" if interface else "CYCLONEDDS_URI or the default interface"
+            raise ConnectionError(
+                f"cannot join DDS domain {domain_id} on {where}: {exc}; check --interface, "
+                "--domain-id and CYCLONEDDS_URI"
+            ) from None
+        self._topics: dict[tuple[str, int], Any] = {}
         self._readers: list[Any] = []
         self._writers: dict[str, Any] = {}
         self._queue: deque[Received] = deque(maxlen=10_000)
         self._lock = threading.Lock()
         self.received: dict[str, int] = {}
+        self._source: dict[str, tuple[str, int]] = {}
+        """Per topic, the (type, definitions) whose reader delivered first and is read from."""
         self.arrived = threading.Event()
         """Set whenever a sample of a ``trigger`` subscription arrives."""
 
-    def _topic(self, ros_topic: str, msgtype: str) -> Any:
+    def _topic(self, ros_topic: str, msgtype: str, types: DdsTypes | None = None) -> Any:
         from cyclonedds.topic import Topic
 
-        key = ros_topic
+        types = types or self.types
+        key = (ros_topic, id(types))
         if key not in self._topics:
-            self._topics[key] = Topic(self.participant, dds_topic(ros_topic), self.types.get(msgtype))
+            self._topics[key] = Topic(self.participant, dds_topic(ros_topic), types.get(msgtype))
         return self._topics[key]
 
     def subscribe(
@@ -229,15 +329,36 @@ class DdsNode:
         qos: Any | None = None,
         callback: Callable[[Received], None] | None = None,
         trigger: bool = False,
+        types: DdsTypes | None = None,
     ) -> None:
-        """Queue every sample of ``ros_topic`` with its receive time (or hand it to ``callback``);
-        ``trigger``: set :attr:`arrived` on each sample."""
+        """Queue every sample of ``ros_topic`` with its receive time (or hand it to ``callback``).
+
+        Args:
+            ros_topic: the ROS topic (``rt/`` is prepended on the wire).
+            msgtype: its message type, ``pkg/msg/Name``.
+            qos: reader QoS (default: sensor data).
+            callback: receives each sample instead of the queue.
+            trigger: set :attr:`arrived` on each sample.
+            types: where ``msgtype``'s definition comes from (default: the node's). Subscribing to
+                one topic with two definitions reads from writers of either; the topic's samples
+                then come from the first reader that delivers (a writer without type information,
+                matched by type name by both, is not read twice).
+        """
         from cyclonedds.core import Listener
         from cyclonedds.sub import DataReader, InvalidSample
 
+        source = (msgtype, id(types or self.types))
+
         def on_data(reader: Any) -> None:
             now = time.time_ns()
-            for sample in reader.take(N=64):
+            try:
+                samples = reader.take(N=64)
+            except Exception:  # bytes of another definition that do not decode: not this reader's
+                return
+            owner = self._source.setdefault(ros_topic, source)
+            if owner != source:
+                return
+            for sample in samples:
                 if isinstance(sample, InvalidSample):
                     continue  # a writer went away (dispose/unregister), not data
                 item = (ros_topic, sample, now)
@@ -252,7 +373,7 @@ class DdsNode:
 
         reader = DataReader(
             self.participant,
-            self._topic(ros_topic, msgtype),
+            self._topic(ros_topic, msgtype, types),
             qos=qos or sensor_qos(),
             listener=Listener(on_data_available=on_data),
         )

@@ -52,6 +52,11 @@ class Go2Link:
 
     name = "go2"
 
+    @property
+    def address(self) -> str:
+        """The DDS domain and interface, as errors name them."""
+        return f"DDS domain {self.domain_id} on {self.interface or 'the default interface'}"
+
     def __init__(
         self,
         controller: ModelController,
@@ -61,6 +66,9 @@ class Go2Link:
         rpc_timeout_s: float = 0.5,
     ) -> None:
         require("unitree_sdk2py", "go2")
+        from panos.runtime.dds import check_interface
+
+        check_interface(interface)  # the SDK only says "channel factory init error"
         preset: Any = getattr(controller.sensors, "preset", None)
         streams = preset.streams if preset is not None else {}
         self.lowstate_topic = streams["joints"].topic if "joints" in streams else LOWSTATE_TOPIC
@@ -99,7 +107,13 @@ class Go2Link:
         from unitree_sdk2py.go2.video.video_client import VideoClient
         from unitree_sdk2py.idl.unitree_go.msg.dds_ import LowState_, SportModeState_
 
-        ChannelFactoryInitialize(self.domain_id, self.interface)
+        try:
+            ChannelFactoryInitialize(self.domain_id, self.interface)
+        except Exception as exc:  # the SDK raises a bare Exception ("channel factory init error")
+            raise ConnectionError(
+                f"the Unitree SDK could not join DDS domain {self.domain_id} on interface "
+                f"{self.interface or '(default)'}: {exc}; check --interface and --domain-id"
+            ) from None
         for name, idl, topic in (
             ("rt/lowstate", LowState_, self.lowstate_topic),
             ("rt/sportmodestate", SportModeState_, self.sport_topic),

@@ -11,7 +11,12 @@ commands. :func:`run_robot` then
 2. runs the model controller at the control rate: poll → controller (regulator + safety guard: clamp,
    slew, NaN and staleness fallback) → send, and hands every decision to the live view / recorder;
 3. on the end of ``duration_s``, SIGINT or SIGTERM sends the link's stop command, logs it and returns
-   the run's summary (interventions included) so the command exits 0.
+   the run's summary (interventions included) so the command exits 0;
+4. when the link is lost (no proprioceptive message, or every command failing, for
+   ``link_timeout_s``: the robot powered off, the network gone) it stops commanding, tries the stop
+   command once, closes the link (Spot: returns the lease if the robot still answers) and raises
+   :class:`LinkLostError` naming the link, with the summary attached, so the command exits non-zero.
+   Shorter outages are the safety guard's: the staleness fallback holds the robot slow meanwhile.
 """
 
 from __future__ import annotations
@@ -32,6 +37,18 @@ _NS = 1_000_000_000
 #: Sample-locked ticks (links with ``wait_for_sample``): window around the scheduled tick and the
 #: least spacing of two ticks, in periods.
 _EARLY, _LATE, _MIN_SPACING = 0.5, 0.5, 0.9
+
+
+class LinkLostError(ConnectionError):
+    """The robot link went silent (or refused every command) for longer than the link timeout.
+
+    Attributes:
+        summary: the run's summary up to the loss (``stop_reason`` ``"link_lost"``).
+    """
+
+    def __init__(self, message: str, summary: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.summary: dict[str, Any] = summary or {}
 
 
 class RobotLink(Protocol):
@@ -61,7 +78,14 @@ class RobotLink(Protocol):
 
 
 # A link may also offer ``wait_for_sample(timeout_s) -> bool``: wait until a joints sample arrived
-# since the last poll (DDS links). The loop then ticks on sample arrival (see run_robot).
+# since the last poll (DDS links). The loop then ticks on sample arrival (see run_robot). Optional
+# attributes ``address`` (where the robot is, for error lines) and ``close_note`` (what ``close`` did,
+# e.g. with a lease) make a lost link's error line precise.
+
+
+def _describe(link: RobotLink) -> str:
+    address = getattr(link, "address", None)
+    return f"{link.name} link ({address})" if address else f"{link.name} link"
 
 
 class Viewer(Protocol):
@@ -130,6 +154,7 @@ def run_robot(
     view: Viewer | None = None,
     stop: StopFlag | None = None,
     install_signals: bool = True,
+    link_timeout_s: float = 3.0,
 ) -> dict[str, Any]:
     """Drive ``link`` with ``controller`` until ``duration_s``, SIGINT or SIGTERM.
 
@@ -142,6 +167,8 @@ def run_robot(
         view: live view / flight recorder.
         stop: a stop flag (one is made, and bound to SIGINT/SIGTERM with ``install_signals``).
         install_signals: bind SIGINT/SIGTERM to the stop flag (main thread only).
+        link_timeout_s: no proprioceptive message (any topic but the camera's), or no command
+            accepted, for this long ends the run with :class:`LinkLostError`.
 
     Returns:
         The controller's summary plus ``steps``, ``duration_s``, ``rate_hz``, ``stop_reason``,
@@ -149,6 +176,7 @@ def run_robot(
 
     Raises:
         SensorMismatchError: the live topics do not match the run's preset (nothing was sent).
+        LinkLostError: the link went silent for ``link_timeout_s`` (the summary is attached).
     """
     flag = stop or StopFlag()
     previous: dict[signal.Signals, Any] = {}
@@ -163,6 +191,8 @@ def run_robot(
     stop_reason = "duration"
     stop_sent = False
     opened = False
+    lost: str | None = None
+    camera = _camera_topic(controller)
     try:
         link.open()
         opened = True
@@ -173,11 +203,22 @@ def run_robot(
         end = math.inf if duration_s is None else t0 + duration_s
         next_tick = t0
         waiter: Callable[[float], bool] | None = getattr(link, "wait_for_sample", None)
+        heard = t0  # last proprioceptive message from the robot
+        accepted = t0  # last command the link took
+        last_send_error = ""
         while not flag.event.is_set():
             now = time.monotonic()
             if now >= end:
                 break
             msgs = link.poll()
+            if any(topic != camera for topic, _, _ in msgs):
+                heard = now
+            elif now - heard > link_timeout_s:
+                lost = f"no robot state for {now - heard:.1f} s"
+                break
+            if now - accepted > link_timeout_s:
+                lost = f"every command refused for {now - accepted:.1f} s ({last_send_error})"
+                break
             try:
                 v = controller.command(LiveObservation(now - t0, time.time_ns(), msgs))
             except Exception as exc:  # a malformed message must not stop the loop: guard fallback
@@ -187,8 +228,12 @@ def run_robot(
                 v = controller.regulator.step(now - t0, None, None, None, None)
             try:
                 link.send(v)
+                accepted = time.monotonic()
             except Exception as exc:  # a lost command: the robot's own timeout stops it
                 send_errors += 1
+                kind = type(exc).__name__
+                text = " ".join(str(exc).split()).removeprefix(f"{kind}: ")[:200]
+                last_send_error = f"{kind}: {text}"
                 if send_errors == 1 or send_errors % 50 == 0:
                     log.warning("%s: command failed (%d so far): %s", link.name, send_errors, exc)
             steps += 1
@@ -217,6 +262,9 @@ def run_robot(
                 next_tick = time.monotonic()  # fell far behind: do not burst to catch up
         if flag.signal:
             stop_reason = flag.signal
+        if lost is not None:
+            stop_reason = "link_lost"
+            log.error("%s lost: %s; no more commands", _describe(link), lost)
         elapsed = time.monotonic() - t0
     except SensorMismatchError:
         elapsed = 0.0
@@ -225,9 +273,15 @@ def run_robot(
     finally:
         try:
             if opened and stop_reason != "refused":
-                link.stop()
-                stop_sent = True
-                log.info("%s: stop command sent (%s)", link.name, stop_reason)
+                try:
+                    link.stop()
+                    stop_sent = True
+                    log.info("%s: stop command sent (%s)", link.name, stop_reason)
+                except Exception as exc:
+                    if lost is None:
+                        raise
+                    # a lost link refuses this too: the robot's own command timeout stops it
+                    log.warning("%s: stop command not delivered: %s", link.name, exc)
         finally:
             link.close()
             controller.close()
@@ -236,6 +290,8 @@ def run_robot(
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
     summary = controller.summary()
+    if lost is not None:
+        summary["link_error"] = lost
     summary.update(
         {
             "link": link.name,
@@ -248,4 +304,19 @@ def run_robot(
             "step_errors": step_errors,
         }
     )
+    if lost is not None:
+        note = getattr(link, "close_note", "")
+        raise LinkLostError(
+            f"{_describe(link)} lost: {lost}; stopped commanding"
+            + (", stop command sent" if stop_sent else ", stop command not delivered")
+            + (f", {note}" if note else ""),
+            summary,
+        )
     return summary
+
+
+def _camera_topic(controller: ModelController) -> str | None:
+    """The preset's camera topic: frames alone do not show that the robot's state still arrives."""
+    preset = getattr(controller.sensors, "preset", None)
+    streams = getattr(preset, "streams", {})
+    return streams["camera"].topic if "camera" in streams else None

@@ -53,6 +53,11 @@ class DdsLink:
 
     name = "ros2-dds"
 
+    @property
+    def address(self) -> str:
+        """The DDS domain and interface, as errors name them."""
+        return f"DDS domain {self.domain_id} on {self.interface or 'the default interface'}"
+
     def __init__(
         self,
         topics: dict[str, str],
@@ -61,8 +66,9 @@ class DdsLink:
         interface: str | None = None,
         trigger_topic: str | None = None,
     ) -> None:
-        from panos.runtime.dds import DdsNode
+        from panos.runtime.dds import DdsNode, check_interface
 
+        check_interface(interface)  # before any live view starts
         self.topics = dict(topics)
         #: The joints topic (the proprioceptive stream every preset has) paces the ticks.
         self.trigger_topic = trigger_topic or next(
@@ -78,11 +84,25 @@ class DdsLink:
 
     def open(self) -> None:
         """Join the domain, subscribe to the inputs, create the ``cmd_vel`` writer."""
-        from panos.runtime.dds import command_qos, sensor_qos
+        from panos.runtime.dds import (
+            WIRE_VARIANTS,
+            DdsTypes,
+            _normalise,
+            command_qos,
+            sensor_qos,
+            unitree_sdk_typestore,
+        )
 
         self.node = self._node_cls(self.domain_id, self.interface)
+        variants = None
         for topic, msgtype in self.topics.items():
             self.node.subscribe(topic, msgtype, sensor_qos(), trigger=topic == self.trigger_topic)
+            if _normalise(msgtype) in WIRE_VARIANTS:
+                # the Go2 and its SDK publish these with their own IDL, unitree_ros2 nodes with ours
+                variants = variants or DdsTypes(unitree_sdk_typestore())
+                self.node.subscribe(
+                    topic, msgtype, sensor_qos(), trigger=topic == self.trigger_topic, types=variants
+                )
             if msgtype.endswith("/Image"):
                 alt = topic.rstrip("/") + "/compressed"
                 self._alias[alt] = topic

@@ -163,6 +163,7 @@ class SpotLink:
         command_horizon_s: end time of each velocity command (≤ 0.5 s).
         rpc_timeout_s: timeout of the state and command calls.
         keepalive_s: lease retain interval.
+        connect_timeout_s: timeout of each connection step (login, time sync, status, lease).
     """
 
     name = "spot"
@@ -180,6 +181,7 @@ class SpotLink:
         command_horizon_s: float = 0.3,
         rpc_timeout_s: float = 0.1,
         keepalive_s: float = 1.0,
+        connect_timeout_s: float = 5.0,
     ) -> None:
         self._sdk = _require_bosdyn()
         preset: Any = getattr(controller.sensors, "preset", None)
@@ -204,8 +206,13 @@ class SpotLink:
         self.command_horizon_s = command_horizon_s
         self.rpc_timeout_s = rpc_timeout_s
         self.keepalive_s = keepalive_s
+        self.connect_timeout_s = connect_timeout_s
         self.robot: Any = None
         self.keepalive: Any = None
+        self.lease_client: Any = None
+        self.lease_returned = False
+        self.close_note = ""
+        """What :meth:`close` did with the lease, for the last line of a failed run."""
         self.state_client: Any = None
         self.command_client: Any = None
         self.image_client: Any = None
@@ -217,13 +224,42 @@ class SpotLink:
         self._thread: threading.Thread | None = None
         self._rot: tuple[float, float, float, float] | None = None
 
+    @property
+    def address(self) -> str:
+        """``host:port`` of the robot, as errors name it."""
+        return f"{self.hostname}:{self.port}"
+
+    def check_cert(self) -> None:
+        """Refuse a ``--cert`` that is missing or is not a PEM certificate, before any connection.
+
+        Raises:
+            ConnectionError: naming the file and what is wrong with it.
+        """
+        if self.cert is None:
+            return
+        import ssl
+
+        path = Path(self.cert)
+        if not path.is_file():
+            raise ConnectionError(f"--cert {path}: no such file (give the robot's root CA, a PEM file)")
+        try:
+            # OpenSSL parses it exactly as the gRPC channel will: garbage fails here, not mid-handshake
+            ssl.create_default_context(cadata=path.read_text(encoding="ascii"))
+        except (ssl.SSLError, ValueError, UnicodeDecodeError, OSError) as exc:
+            raise ConnectionError(
+                f"--cert {path}: not a PEM certificate ({exc}); give the robot's root CA "
+                "(-----BEGIN CERTIFICATE----- …)"
+            ) from None
+
     def open(self) -> None:
         """Authenticate, time-sync, check E-stop and power, take the lease, start the camera thread.
 
         Raises:
-            ConnectionError: no credentials, or the robot is E-stopped / powered off.
+            ConnectionError: no credentials, a bad ``--cert``, the robot unreachable or refusing the
+                login (naming its address), or E-stopped / powered off.
         """
         from bosdyn.client import create_standard_sdk
+        from bosdyn.client.exceptions import Error as BosdynError
         from bosdyn.client.image import ImageClient
         from bosdyn.client.lease import LeaseClient, LeaseKeepAlive
 
@@ -231,35 +267,68 @@ class SpotLink:
             raise ConnectionError(
                 "set BOSDYN_CLIENT_USERNAME and BOSDYN_CLIENT_PASSWORD to the robot's credentials"
             )
+        self.check_cert()
         sdk = create_standard_sdk("panos")
         if self.cert is not None:
             sdk.load_robot_cert(str(self.cert))
         robot = sdk.create_robot(self.hostname)
         robot.update_secure_channel_port(self.port)
         self.robot = robot
-        robot.authenticate(self.username, self.password)
-        robot.time_sync.wait_for_sync(timeout_sec=5.0)
-        if robot.is_estopped():
+        step = "authenticate"
+        try:
+            robot.authenticate(self.username, self.password, timeout=self.connect_timeout_s)
+            step = "time sync"
+            robot.time_sync.wait_for_sync(timeout_sec=self.connect_timeout_s)
+            step = "E-stop status"
+            estopped = robot.is_estopped(timeout=self.connect_timeout_s)
+            step = "power status"
+            powered = robot.is_powered_on(timeout=self.connect_timeout_s)
+        except BosdynError as exc:
+            raise ConnectionError(self._connect_error(step, exc)) from None
+        if estopped:
             raise ConnectionError(
-                f"Spot at {self.hostname} is E-stopped: release the E-stop (the operator's) first"
+                f"Spot at {self.address} is E-stopped: release the E-stop (the operator's) first"
             )
-        if not robot.is_powered_on():
+        if not powered:
             raise ConnectionError(
-                f"Spot at {self.hostname}: motors are off; power on and stand the robot first"
+                f"Spot at {self.address}: motors are off; power on and stand the robot first"
             )
-        lease_client = robot.ensure_client(LeaseClient.default_service_name)
-        lease_client.take()
-        self.keepalive = LeaseKeepAlive(
-            lease_client, must_acquire=False, return_at_exit=True, rpc_interval_seconds=self.keepalive_s
-        )
-        self.state_client = robot.ensure_client(self._sdk.RobotStateClient.default_service_name)
-        self.command_client = robot.ensure_client(self._sdk.RobotCommandClient.default_service_name)
-        self.image_client = (
-            robot.ensure_client(ImageClient.default_service_name) if self.image_source else None
-        )
+        try:
+            step = "take the body lease"
+            self.lease_client = robot.ensure_client(LeaseClient.default_service_name)
+            self.lease_client.take(timeout=self.connect_timeout_s)
+            self.keepalive = LeaseKeepAlive(
+                self.lease_client,
+                must_acquire=False,
+                return_at_exit=False,  # returned in close(), which reports whether the robot took it
+                rpc_interval_seconds=self.keepalive_s,
+            )
+            step = "connect the state, command and image clients"
+            self.state_client = robot.ensure_client(self._sdk.RobotStateClient.default_service_name)
+            self.command_client = robot.ensure_client(self._sdk.RobotCommandClient.default_service_name)
+            self.image_client = (
+                robot.ensure_client(ImageClient.default_service_name) if self.image_source else None
+            )
+        except BosdynError as exc:
+            raise ConnectionError(self._connect_error(step, exc)) from None
         if self.image_client is not None:
             self._thread = threading.Thread(target=self._camera_loop, name="panos-spot-camera", daemon=True)
             self._thread.start()
+
+    def _connect_error(self, step: str, exc: Exception) -> str:
+        """One line for a failed connection step, naming the address (and the certificate)."""
+        kind = type(exc).__name__
+        detail = " ".join(str(exc).split()).removeprefix(f"{kind}: ") or kind
+        if kind == "InvalidLoginError":
+            return (
+                f"Spot at {self.address} refused the login of {self.username!r} "
+                "(check BOSDYN_CLIENT_USERNAME and BOSDYN_CLIENT_PASSWORD)"
+            )
+        cert = f"the certificate {self.cert}" if self.cert is not None else "the SDK's robot certificate"
+        return (
+            f"cannot reach Spot at {self.address} ({step}: {kind}: {detail}); check --hostname and "
+            f"--port, the network, and that {cert} is the robot's root CA"
+        )
 
     def _camera_loop(self) -> None:
         while not self._stop.is_set():
@@ -301,15 +370,27 @@ class SpotLink:
         self.command_client.robot_command(self._sdk.RobotCommandBuilder.stop_command(), timeout=1.0)
 
     def close(self) -> None:
-        """Stop the camera thread, return the lease, stop time sync."""
+        """Stop the camera thread, return the lease (:attr:`close_note` says whether it was), stop
+        time sync. Never raises: it runs after errors, and must not hide them."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
         if self.keepalive is not None:
-            self.keepalive.shutdown()  # returns the lease (return_at_exit)
+            self.keepalive.shutdown()  # no more retains
+            try:
+                lease = self.keepalive.lease_wallet.get_lease("body")
+                self.lease_client.return_lease(lease, timeout=2.0)
+                self.lease_returned = True
+                self.close_note = "lease returned"
+            except Exception as exc:  # the robot away: its lease lapses without retains
+                self.close_note = (
+                    f"lease not returned ({type(exc).__name__}); it lapses on the robot without keep-alives"
+                )
             self.keepalive = None
-        if self.robot is not None:
-            self.robot.stop_time_sync()
+        # the SDK's stop_time_sync fails when time sync never started (an unreachable robot)
+        if self.robot is not None and getattr(self.robot, "_time_sync_thread", None) is not None:
+            with contextlib.suppress(Exception):
+                self.robot.stop_time_sync()
 
 
 class SpotSpeedRegulator:
