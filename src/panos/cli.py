@@ -140,6 +140,10 @@ def _command_modules() -> tuple[ModuleType, ...]:
 def _register_all() -> None:
     for module in _command_modules():
         module.register(app)
+    # A later module's command of the same name replaces the earlier one (`export`: the runtime's
+    # --bundle/--onnx command supersedes the training package's --onnx one).
+    last = {info.name: info for info in app.registered_commands}
+    app.registered_commands[:] = [info for info in app.registered_commands if last[info.name] is info]
     guard(app)
 
 

@@ -1,4 +1,8 @@
-"""`panos run RUN_DIR --robot {spot,ros2,go2}` and `panos replay BAG --dds`."""
+"""`panos run BUNDLE_DIR --robot {spot,ros2,go2}`, `panos replay BAG --dds` and `panos export`.
+
+``run`` and ``replay`` with a bundle import neither torch nor the training stack (only what the
+robot's install has: numpy, onnxruntime, pydantic, typer and the robot's SDK).
+"""
 
 from __future__ import annotations
 
@@ -27,7 +31,9 @@ def _fail(message: str) -> None:
 
 
 def run_cmd(
-    run_dir: Path = typer.Argument(..., help="Trained run directory (config.json + model.safetensors)."),
+    run_dir: Path = typer.Argument(
+        ..., help="Bundle from `panos export --bundle` (or a trained run directory, with the train extra)."
+    ),
     robot: RobotKind = typer.Option(
         ..., "--robot", help="spot (bosdyn-client), ros2 (DDS), go2 (Unitree SDK)."
     ),
@@ -74,13 +80,25 @@ def run_cmd(
             _fail(f"{flag} {path}: the directory {path.parent} does not exist (create it first)")
         if path is not None and not os.access(path.parent.resolve(), os.W_OK):
             _fail(f"{flag} {path}: the directory {path.parent} is not writable")
+    from panos.runtime.bundle import is_bundle, make_bundle_controller
+
     try:
         # The guard's slew limit and the filters count control periods: give them this rate's.
-        controller = make_model_controller(
-            run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
-        )
+        if is_bundle(run_dir):  # the robot's install: onnxruntime and numpy, no torch
+            controller = make_bundle_controller(
+                run_dir, caution=caution, async_encode=True, control_period_s=1.0 / rate
+            )
+        else:
+            controller = make_model_controller(
+                run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
+            )
     except (FileNotFoundError, ValueError) as exc:
         _fail(f"{run_dir}: {exc}")
+    except ImportError as exc:  # a run directory on an install without the train extra
+        _fail(
+            f"{run_dir}: a run directory needs the training stack ({exc.name or exc}); export a bundle "
+            "(`panos export RUN --bundle DIR`) and run that, or pip install 'panos[train]'"
+        )
     link: Any
     try:
         if robot is RobotKind.ros2 and use_rclpy:
@@ -138,6 +156,50 @@ def run_cmd(
     typer.echo(json.dumps(brief, indent=2))
 
 
+def export_cmd(
+    run_dir: Path = typer.Argument(..., help="Trained run directory."),
+    bundle: Path | None = typer.Option(
+        None, "--bundle", help="Write the deployable bundle (ONNX graphs, config, manifest, parity) to DIR."
+    ),
+    onnx: Path | None = typer.Option(None, "--onnx", help="Write only the head as one .onnx file."),
+    tolerance: float = typer.Option(1e-4, "--tolerance", help="Max allowed |Δ speed| (m/s) torch vs ONNX."),
+    parity_bag: Path | None = typer.Option(
+        None, "--parity-bag", help="--bundle: check parity on this recorded bag (default: synthetic frames)."
+    ),
+    frames: int = typer.Option(32, "--frames", min=1, help="--bundle: camera frames of the parity check."),
+    caution: float | None = typer.Option(
+        None, "--caution", min=0.0, max=1.0, help="--bundle: the bundle's default caution."
+    ),
+) -> None:
+    """Export a run: the whole model path as a bundle (--bundle DIR) or the head alone (--onnx FILE)."""
+    from panos.errors import UsageError
+
+    if (bundle is None) == (onnx is None):
+        raise UsageError("give --bundle DIR or --onnx FILE", "panos export", "one of the two")
+    if onnx is not None:
+        from panos.train.cli import export_command
+
+        export_command(run_dir, onnx, tolerance)
+        return
+    assert bundle is not None
+    from panos.train.cli import check_run_dir
+
+    check_run_dir(run_dir)
+    if parity_bag is not None and not parity_bag.exists():
+        _fail(f"--parity-bag {parity_bag}: no such file or directory")
+    from panos.runtime.bundle import PARITY_FILE, export_bundle
+
+    report = export_bundle(run_dir, bundle, caution=caution, frames=frames, bag=parity_bag)
+    typer.echo(
+        f"{bundle}: max |Δ speed| {report['max_abs_speed_mps']:.3g} m/s, max |Δ payload| "
+        f"{report['max_abs_payload_kg']:.3g} kg over {report['frames']} frames ({report['inputs']}); "
+        f"report in {bundle / PARITY_FILE}"
+    )
+    if not report["max_abs_speed_mps"] <= tolerance or not report["max_abs_payload_kg"] <= 1e-3:
+        typer.echo(f"parity check failed (> {tolerance:g} m/s or > 0.001 kg)", err=True)
+        raise typer.Exit(1)
+
+
 def replay_cmd(
     bag: Path = typer.Argument(..., help="ROS 1 .bag, ROS 2 bag directory, .mcap or .db3."),
     dds: bool = typer.Option(False, "--dds", help="Publish as ROS 2 DDS samples (rt/<topic>)."),
@@ -177,6 +239,7 @@ def replay_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``run`` and ``replay`` to the main app."""
+    """Add ``run``, ``replay`` and ``export`` (which replaces the training package's) to the main app."""
     app.command("run")(run_cmd)
     app.command("replay")(replay_cmd)
+    app.command("export")(export_cmd)

@@ -362,6 +362,7 @@ class ModelController:
             self.frames_encoded += 1
             size = int(getattr(self.sensors, "image_size", 224))
             self._worker.submit(raw[0], _Decode(raw[1], size))
+            self._update_payload(raw[0])
             return
         image, age = self.sensors.image(now_ns)
         if image is None or not math.isfinite(age):
@@ -372,17 +373,22 @@ class ModelController:
         self._last_frame_ns = frame_ns
         self.frames_encoded += 1
         self.last_image = image
-        if self.payload_tracker is not None:
-            # the proprio vector ingest stores for this frame: the one at the frame's stamp
-            at_frame, _ = self.sensors.proprio(frame_ns)
-            if at_frame is not None:
-                x = np.asarray(at_frame, dtype=np.float64)[self._index]
-                if np.isfinite(x).all():
-                    self.payload_estimate_kg = self.payload_tracker.update(frame_ns, x)
+        self._update_payload(frame_ns)
         if self._worker is not None:
             self._worker.submit(frame_ns, image)
         else:
             self._tokens = (frame_ns, self.encoder.encode_images(image)[0])
+
+    def _update_payload(self, frame_ns: int) -> None:
+        """One step of the 1-s payload window, with the proprio vector at the frame's stamp (the
+        one ingest stores for that frame), once per camera frame."""
+        if self.payload_tracker is None:
+            return
+        at_frame, _ = self.sensors.proprio(frame_ns)
+        if at_frame is not None:
+            x = np.asarray(at_frame, dtype=np.float64)[self._index]
+            if np.isfinite(x).all():
+                self.payload_estimate_kg = self.payload_tracker.update(frame_ns, x)
 
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
