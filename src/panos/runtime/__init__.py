@@ -1,29 +1,39 @@
 """Online speed regulation: the safety guard, the caution-shaped regulator and the model controller.
 
 ``make_model_controller(run_dir, caution=...)`` builds what ``sim run --controller model:RUN_DIR``
-drives; the ROS 2 (:mod:`panos.runtime.ros2`) and Spot (:mod:`panos.runtime.spot`) adapters wrap the
-same controller for a robot. Importing this package loads neither torch nor the robot SDKs.
+drives; ``make_bundle_controller(bundle_dir)`` (:mod:`panos.runtime.bundle`) the same controller from
+an exported bundle, without torch. The ROS 2 (:mod:`panos.runtime.ros2`), Go2
+(:mod:`panos.runtime.go2`) and Spot (:mod:`panos.runtime.spot`) adapters wrap it for a robot.
+Importing this package loads nothing: the names below are imported on first use, so ``panos --help``
+(which imports :mod:`panos.runtime.cli`) starts without numpy or pydantic.
 """
 
 from __future__ import annotations
 
-from panos.runtime.controller import (
-    ModelController,
-    SensorMismatchError,
-    make_model_controller,
-    regulator_config,
-)
-from panos.runtime.regulator import Regulator, RegulatorConfig
-from panos.runtime.safety import Intervention, SafetyGuard, SafetyLimits
+import importlib
+from typing import Any
 
-__all__ = [
-    "Intervention",
-    "ModelController",
-    "Regulator",
-    "RegulatorConfig",
-    "SafetyGuard",
-    "SafetyLimits",
-    "SensorMismatchError",
-    "make_model_controller",
-    "regulator_config",
-]
+#: Public name → the module that defines it.
+_EXPORTS = {
+    "Intervention": "panos.runtime.safety",
+    "SafetyGuard": "panos.runtime.safety",
+    "SafetyLimits": "panos.runtime.safety",
+    "Regulator": "panos.runtime.regulator",
+    "RegulatorConfig": "panos.runtime.regulator",
+    "ModelController": "panos.runtime.controller",
+    "SensorMismatchError": "panos.runtime.controller",
+    "make_model_controller": "panos.runtime.controller",
+    "regulator_config": "panos.runtime.controller",
+    "make_bundle_controller": "panos.runtime.bundle",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'panos.runtime' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
