@@ -127,10 +127,17 @@ def test_tiny_dinov2_bundle_matches_the_torch_path(tmp_path: Path) -> None:
 
 def test_a_damaged_bundle_is_refused_by_name(tmp_path: Path) -> None:
     run = _run(tmp_path, "sim", BackboneConfig(name="patchstats", image_size=32, grid=4), 16, PATCHSTATS_DIM)
+    from tests.data.bagfactory import write_bag
+
+    bag = tmp_path / "bag"
+    write_bag(bag, "sim", 2.0)
     bundle_dir = tmp_path / "bundle"
-    result = CliRunner().invoke(app, ["export", str(run), "--bundle", str(bundle_dir), "--frames", "4"])
+    args = ["export", str(run), "--bundle", str(bundle_dir), "--frames", "4", "--parity-bag", str(bag)]
+    result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "max |Δ speed|" in result.output
+    parity = json.loads((bundle_dir / PARITY_FILE).read_text())
+    assert parity["inputs"] == f"bag {bag}" and parity["frames"] == 4 and parity["passed"]
     head = bundle_dir / HEAD_FILE
     blob = bytearray(head.read_bytes())
     blob[len(blob) // 2] ^= 0xFF
