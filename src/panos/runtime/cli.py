@@ -1,4 +1,8 @@
-"""`panos run RUN_DIR --robot {spot,ros2,go2}` and `panos replay BAG --dds`."""
+"""`panos run BUNDLE_DIR --robot {spot,ros2,go2}`, `panos replay BAG --dds` and `panos export`.
+
+``run`` and ``replay`` with a bundle import neither torch nor the training stack (only what the
+robot's install has: numpy, onnxruntime, pydantic, typer and the robot's SDK).
+"""
 
 from __future__ import annotations
 
@@ -27,7 +31,9 @@ def _fail(message: str) -> None:
 
 
 def run_cmd(
-    run_dir: Path = typer.Argument(..., help="Trained run directory (config.json + model.safetensors)."),
+    run_dir: Path = typer.Argument(
+        ..., help="Bundle from `panos export --bundle` (or a trained run directory, with the train extra)."
+    ),
     robot: RobotKind = typer.Option(
         ..., "--robot", help="spot (bosdyn-client), ros2 (DDS), go2 (Unitree SDK)."
     ),
@@ -50,13 +56,16 @@ def run_cmd(
     wait: float = typer.Option(10.0, "--wait", min=0.0, help="Seconds to wait for the preset's topics."),
     log_file: Path | None = typer.Option(None, "--log", help="Summary + interventions JSON."),
     head: str = typer.Option("auto", "--head", help="auto (ONNX when exported), onnx or torch."),
+    link_timeout: float = typer.Option(
+        3.0, "--link-timeout", min=0.5, max=15.0, help="End the run when the robot is silent this long (s)."
+    ),
 ) -> None:
     """Drive a robot with a trained run (same regulator and safety guard as the simulator)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     from panos.config import atomic_write_json
     from panos.runtime.controller import SensorMismatchError, make_model_controller
     from panos.runtime.extras import MissingExtraError
-    from panos.runtime.loop import run_robot
+    from panos.runtime.loop import LinkLostError, run_robot
     from panos.runtime.ros2 import preset_topics
 
     if robot is RobotKind.spot and not hostname:
@@ -65,13 +74,31 @@ def run_cmd(
         _fail(f"--record {record}: the flight recorder writes MCAP (FILE.mcap)")
     if log_file is not None and log_file.is_dir():
         _fail(f"--log {log_file}: is a directory, give a file name")
+    for flag, path in (("--record", record), ("--log", log_file)):
+        # checked before the robot link and the live view start, not when the first write fails
+        if path is not None and not path.parent.resolve().is_dir():
+            _fail(f"{flag} {path}: the directory {path.parent} does not exist (create it first)")
+        if path is not None and not os.access(path.parent.resolve(), os.W_OK):
+            _fail(f"{flag} {path}: the directory {path.parent} is not writable")
+    from panos.runtime.bundle import is_bundle, make_bundle_controller
+
     try:
         # The guard's slew limit and the filters count control periods: give them this rate's.
-        controller = make_model_controller(
-            run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
-        )
+        if is_bundle(run_dir):  # the robot's install: onnxruntime and numpy, no torch
+            controller = make_bundle_controller(
+                run_dir, caution=caution, async_encode=True, control_period_s=1.0 / rate
+            )
+        else:
+            controller = make_model_controller(
+                run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
+            )
     except (FileNotFoundError, ValueError) as exc:
         _fail(f"{run_dir}: {exc}")
+    except ImportError as exc:  # a run directory on an install without the train extra
+        _fail(
+            f"{run_dir}: a run directory needs the training stack ({exc.name or exc}); export a bundle "
+            "(`panos export RUN --bundle DIR`) and run that, or pip install 'panos[train]'"
+        )
     link: Any
     try:
         if robot is RobotKind.ros2 and use_rclpy:
@@ -104,19 +131,73 @@ def run_cmd(
             if dview is not None and dview.port is not None:
                 typer.echo(f"live view: ws://127.0.0.1:{dview.port} (open it in Foxglove)", err=True)
         summary = run_robot(
-            link, controller, duration_s=duration, control_hz=rate, startup_timeout_s=wait, view=dview
+            link,
+            controller,
+            duration_s=duration,
+            control_hz=rate,
+            startup_timeout_s=wait,
+            view=dview,
+            link_timeout_s=link_timeout,
         )
+    except LinkLostError as exc:
+        if log_file is not None and exc.summary:
+            atomic_write_json(log_file, exc.summary)
+        _fail(f"{robot.value}: {exc}")
     except SensorMismatchError as exc:
         _fail(str(exc))
     except MissingExtraError as exc:
         _fail(str(exc))
-    except (ConnectionError, RuntimeError, OSError) as exc:
+    except (ConnectionError, RuntimeError, OSError, ValueError) as exc:
         _fail(f"{robot.value}: {exc}")
     if log_file is not None:
         atomic_write_json(log_file, summary)
     brief = {k: summary[k] for k in ("link", "steps", "rate_hz", "stop_reason", "stop_sent", "interventions")}
     brief["by_reason"] = {k: v for k, v in summary["by_reason"].items() if v}
     typer.echo(json.dumps(brief, indent=2))
+
+
+def export_cmd(
+    run_dir: Path = typer.Argument(..., help="Trained run directory."),
+    bundle: Path | None = typer.Option(
+        None, "--bundle", help="Write the deployable bundle (ONNX graphs, config, manifest, parity) to DIR."
+    ),
+    onnx: Path | None = typer.Option(None, "--onnx", help="Write only the head as one .onnx file."),
+    tolerance: float = typer.Option(1e-4, "--tolerance", help="Max allowed |Δ speed| (m/s) torch vs ONNX."),
+    parity_bag: Path | None = typer.Option(
+        None, "--parity-bag", help="--bundle: check parity on this recorded bag (default: synthetic frames)."
+    ),
+    frames: int = typer.Option(32, "--frames", min=1, help="--bundle: camera frames of the parity check."),
+    caution: float | None = typer.Option(
+        None, "--caution", min=0.0, max=1.0, help="--bundle: the bundle's default caution."
+    ),
+) -> None:
+    """Export a run: the whole model path as a bundle (--bundle DIR) or the head alone (--onnx FILE)."""
+    from panos.errors import UsageError
+
+    if (bundle is None) == (onnx is None):
+        raise UsageError("give --bundle DIR or --onnx FILE", "panos export", "one of the two")
+    if onnx is not None:
+        from panos.train.cli import export_command
+
+        export_command(run_dir, onnx, tolerance)
+        return
+    assert bundle is not None
+    from panos.train.cli import check_run_dir
+
+    check_run_dir(run_dir)
+    if parity_bag is not None and not parity_bag.exists():
+        _fail(f"--parity-bag {parity_bag}: no such file or directory")
+    from panos.runtime.bundle import PARITY_FILE, export_bundle
+
+    report = export_bundle(run_dir, bundle, caution=caution, frames=frames, bag=parity_bag)
+    typer.echo(
+        f"{bundle}: max |Δ speed| {report['max_abs_speed_mps']:.3g} m/s, max |Δ payload| "
+        f"{report['max_abs_payload_kg']:.3g} kg over {report['frames']} frames ({report['inputs']}); "
+        f"report in {bundle / PARITY_FILE}"
+    )
+    if not report["max_abs_speed_mps"] <= tolerance or not report["max_abs_payload_kg"] <= 1e-3:
+        typer.echo(f"parity check failed (> {tolerance:g} m/s or > 0.001 kg)", err=True)
+        raise typer.Exit(1)
 
 
 def replay_cmd(
@@ -158,6 +239,7 @@ def replay_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``run`` and ``replay`` to the main app."""
+    """Add ``run``, ``replay`` and ``export`` (which replaces the training package's) to the main app."""
     app.command("run")(run_cmd)
     app.command("replay")(replay_cmd)
+    app.command("export")(export_cmd)
