@@ -2,9 +2,9 @@
 
 Caution (``c ∈ [0, 1]``, saved with every run) trades speed for smoothness in a principled way.
 The model gives, per control step, a speed ``v̂`` and a confidence ``κ = 1 − normalised slip``
-(`docs/model.md`, "The method as the paper states it"). The regulator keeps exponentially weighted estimates of the mean ``m`` and the standard
-deviation ``σ`` of ``v̂`` over the last second (how much the prediction jitters with image noise and
-gait phase) and of ``κ``, and requests
+(``docs/model.md``, "The method as the paper states it"). The regulator keeps exponentially
+weighted estimates of the mean ``m`` and the standard deviation ``σ`` of ``v̂`` over the last second
+(how much the prediction jitters with image noise and gait phase) and of ``κ``, and requests
 
     v_req = m · (1 − c · (1 − κ̄)) − c · z · σ,        z = 1.645,
 
