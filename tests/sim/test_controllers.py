@@ -53,7 +53,8 @@ def test_model_spec_missing_run_dir(tmp_path) -> None:
 
 def test_fall_rules() -> None:
     det = FallDetector(FallConfig(), control_dt=0.02)
-    assert det.check(0.0, 0.10, False, 1.0) == "trunk_low"
+    # low for a moment is a near miss; low for low_hold_s (1 s = 50 ticks) is down
+    assert [det.check(0.0, 0.10, False, 1.0) for _ in range(50)][-2:] == [None, "trunk_low"]
     assert det.check(0.0, 0.30, True, 1.0) == "trunk_contact"
     det.reset()
     reason = None
