@@ -401,9 +401,12 @@ def bundle_main(args: argparse.Namespace) -> None:
                 for backbone in ("patchstats", "vit"):
                     domain += 1
                     key = f"{robot}/{backbone}/{'busy_neighbour' if busy else 'idle'}"
-                    results[key] = _bundle_latency(
-                        robot, bundles[(preset, backbone)], work, args.seconds, domain
-                    )
+                    try:
+                        results[key] = _bundle_latency(
+                            robot, bundles[(preset, backbone)], work, args.seconds, domain
+                        )
+                    except Exception as exc:  # one link failing must not lose the others' figures
+                        results[key] = {"error": f"{type(exc).__name__}: {exc}"}
                     print(key, results[key], flush=True)
         finally:
             if neighbour is not None:
