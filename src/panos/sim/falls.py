@@ -21,7 +21,8 @@ class FallConfig:
 
     Attributes:
         min_height_m: trunk height above the local ground below which the robot is down.
-        low_hold_s: ... for this long without a break (a shorter dip is a near miss, not a fall).
+        low_hold_s: the trunk must stay under ``min_height_m`` this long to be down (a shorter dip is
+            a near miss, not a fall).
         stall_window_s: window over which progress is checked.
         stall_fraction: stalled if progress < this fraction of the commanded distance in the window.
         stall_min_command_mps: below this mean command the commanded-progress rule is off.
