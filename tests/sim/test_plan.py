@@ -117,22 +117,6 @@ def test_run_plan_resumes_and_reports(tmp_path: Path) -> None:
     assert all(c["crossings"] >= 0 and c["missing"] == max(0, 1 - c["crossings"]) for c in report["coverage"])
 
 
-def test_imu_fast_serializer_matches_the_generic_one() -> None:
-    import numpy as np
-
-    from panos.sim.collect import ImuSerializer
-    from panos.sim.messages import MessageFactory
-
-    factory = MessageFactory()
-    fast = ImuSerializer(factory.typestore)
-    rng = np.random.default_rng(0)
-    for k in range(20):
-        t = np.array([1.0 + 0.005 * k, 1.0025 + 0.005 * k + rng.uniform(0, 1e3)])
-        for topic, msg, _ in factory.imu_block(t, rng.normal(0, 20, (2, 5, 3))):
-            assert fast.serialize(topic, msg) == bytes(factory.typestore.serialize_cdr(msg, msg.__msgtype__))
-    assert len(fast._templates) == 5
-
-
 def test_cli_collect_plan_and_report_only(tmp_path: Path) -> None:
     from typer.testing import CliRunner
 

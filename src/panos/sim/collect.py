@@ -28,11 +28,10 @@ from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
-from rosbags.rosbag2 import StoragePlugin, Writer
 
 from panos.progress import Progress
+from panos.sim.bag import BagSink
 from panos.sim.courses import get_course
-from panos.sim.messages import TOPIC_CAMERA, TOPIC_TYPES, Message
 from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
 from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
 from panos.sim.world import WorldConfig
@@ -147,91 +146,6 @@ class CollectConfig:
     world: WorldConfig = field(default_factory=WorldConfig)
 
 
-_IMU_TYPE = "sensor_msgs/msg/Imu"
-#: Bytes of an Imu message after its linear acceleration: the 3 × 3 covariance (float64).
-_IMU_TAIL = 9 * 8
-
-
-class ImuSerializer:
-    """CDR bytes of the simulator's ``sensor_msgs/Imu`` messages without the generic serializer.
-
-    Why: 1,000 accelerometer messages per simulated second went through rosbags' generic CDR
-    serializer, a third of a collection's CPU time. Only the stamp and the linear acceleration
-    change between the messages of one topic: the first message of each topic is serialized the
-    generic way and kept as a template; later ones are the template with those fields packed in,
-    as long as every other field is the very object the template had (the factory shares them),
-    else they fall back to the generic serializer. The bytes are identical (tested).
-    """
-
-    def __init__(self, typestore: Any) -> None:
-        self.typestore = typestore
-        self._templates: dict[str, tuple[bytes, tuple[Any, ...], int]] = {}
-
-    @staticmethod
-    def _fixed(msg: Any) -> tuple[Any, ...]:
-        return (
-            msg.header.frame_id,
-            msg.orientation,
-            msg.orientation_covariance,
-            msg.angular_velocity,
-            msg.angular_velocity_covariance,
-            msg.linear_acceleration_covariance,
-        )
-
-    def serialize(self, topic: str, msg: Any) -> bytes:
-        """CDR bytes of ``msg`` (an Imu) published on ``topic``."""
-        import struct
-
-        fixed = self._fixed(msg)
-        entry = self._templates.get(topic)
-        if entry is not None:
-            template, ref, offset = entry
-            if fixed[0] == ref[0] and all(a is b for a, b in zip(fixed[1:], ref[1:], strict=True)):
-                buf = bytearray(template)
-                struct.pack_into("<iI", buf, 4, msg.header.stamp.sec, msg.header.stamp.nanosec)
-                acc = msg.linear_acceleration
-                struct.pack_into("<3d", buf, offset, acc.x, acc.y, acc.z)
-                return bytes(buf)
-        data = bytes(self.typestore.serialize_cdr(msg, _IMU_TYPE))
-        if entry is None:
-            self._templates[topic] = (data, fixed, len(data) - _IMU_TAIL - 3 * 8)
-        return data
-
-
-class _BagSink:
-    """Serialises messages into an MCAP bag, one connection per topic."""
-
-    def __init__(self, path: Path, session: SimSession) -> None:
-        self.writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.typestore = session.factory.typestore
-        self._imu = ImuSerializer(self.typestore)
-        self.connections: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
-
-    def open(self, custom: dict[str, str], camera: bool) -> None:
-        for key, value in custom.items():
-            self.writer.set_custom_data(key, value)
-        self.writer.open()
-        for topic, msgtype in TOPIC_TYPES.items():
-            if topic == TOPIC_CAMERA and not camera:
-                continue
-            self.connections[topic] = self.writer.add_connection(topic, msgtype, typestore=self.typestore)
-            self.counts[topic] = 0
-
-    def write(self, messages: list[Message]) -> None:
-        for topic, msg, ns in messages:
-            data: bytes | memoryview
-            if msg.__msgtype__ == _IMU_TYPE:
-                data = self._imu.serialize(topic, msg)
-            else:
-                data = self.typestore.serialize_cdr(msg, msg.__msgtype__)
-            self.writer.write(self.connections[topic], ns, data)
-            self.counts[topic] += 1
-
-    def close(self) -> None:
-        self.writer.close()
-
-
 def collect(
     course: str,
     payload_kg: float,
@@ -326,7 +240,7 @@ def collect(
     }
     if per_patch is not None:
         meta["operator_options"] = per_patch.model_dump()
-    sink = _BagSink(out, session)
+    sink = BagSink(out, session.factory)
     sink.open({"panos_sim_metadata": json.dumps(meta, sort_keys=True)}, camera=camera)
     n_ticks = round(duration_s / session.control_dt)
     falls = laps = 0
@@ -368,7 +282,7 @@ def collect(
                 target = min(plan_speed(here), plan_speed(ahead))
             cmd += float(np.clip(target - cmd, -CMD_SLEW_MPS_PER_TICK, CMD_SLEW_MPS_PER_TICK))
             tick = session.tick(cmd, 0.0, session.steering())
-            sink.write(tick.messages)
+            sink.write_tick(tick)
             x = float(tick.position[0])
             events: list[dict[str, Any]] = []
             if on_patch is not None and x >= crs.patches[on_patch].x_end:

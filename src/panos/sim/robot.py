@@ -71,6 +71,25 @@ class Go2:
         self._imu_acc = np.zeros((n, len(world.imu_adr), 3))
         self._imu_x = np.zeros(n)
         self._imu_idx = (world.imu_adr[:, None] + np.arange(3)[None, :]).reshape(-1)
+        # The PD loop runs in the model's joint order, where joints, dofs and actuators are
+        # contiguous: slices are views (no gather per substep), and elementwise arithmetic gives
+        # the same bits in any order. ``applied`` stays in the policy's order for the messages.
+        order = np.argsort(world.qpos_adr, kind="stable")
+        self._to_model = order
+        self._qpos = _span(world.qpos_adr[order])
+        self._qvel = _span(world.dof_adr[order])
+        self._ctrl = _span(world.actuators[order])
+        self._lim_m = world.torque_limit[order].copy()
+        self._neg_lim_m = -self._lim_m
+        self._applied_m = np.zeros(12)
+        self._err = np.zeros(12)
+        self._damp = np.zeros(12)
+        sensors_off = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        # Sensors (the accelerometers) are only read every ``imu_every`` steps; their stage
+        # changes no state, so it is skipped in between: same physics, same samples.
+        self._flags_read = int(self.model.opt.disableflags)
+        self._flags_skip = self._flags_read | sensors_off
+        self._only_imu_sensors = self.model.nsensor == len(world.imu_adr)
 
     @property
     def control_dt(self) -> float:
@@ -105,6 +124,7 @@ class Go2:
         mujoco.mj_forward(self.model, d)
         self.last_action[:] = 0.0
         self.applied[:] = 0.0
+        self._applied_m[:] = 0.0
 
     # --- state in the policy's joint order -------------------------------------------------
     def joint_pos(self) -> np.ndarray:
@@ -137,7 +157,7 @@ class Go2:
 
     def step(self, vx: float, vy: float, wz: float) -> ImuBlock:
         """Run one control tick at command (vx, vy, wz) and return its accelerometer samples."""
-        m, d, w, cfg = self.model, self.data, self.world, self.act_cfg
+        m, d, cfg = self.model, self.data, self.act_cfg
         obs = self.policy.observation(
             self.ang_vel_body(),
             self.base_quat(),
@@ -147,19 +167,50 @@ class Go2:
             self.last_action,
         )
         self.last_action = self.policy.act(obs)
-        target = self.policy.targets(self.last_action)
-        qadr, dadr, acts, lim = w.qpos_adr, w.dof_adr, w.actuators, w.torque_limit
+        target = self.policy.targets(self.last_action)[self._to_model]
+        # views into the state (a model whose joints are not contiguous would need a gather here)
+        qpos, qvel, ctrl = d.qpos[self._qpos], d.qvel[self._qvel], d.ctrl[self._ctrl]
+        lim, neg_lim, applied, err, damp = (
+            self._lim_m,
+            self._neg_lim_m,
+            self._applied_m,
+            self._err,
+            self._damp,
+        )
+        kp, kd, alpha, every = cfg.kp, cfg.kd, self._alpha, cfg.imu_every
+        skip = self._only_imu_sensors and every > 1
+        opt, step = m.opt, mujoco.mj_step
         k = 0
         for s in range(cfg.substeps):
-            torque = np.minimum(
-                np.maximum(cfg.kp * (target - d.qpos[qadr]) - cfg.kd * d.qvel[dadr], -lim), lim
-            )
-            self.applied += self._alpha * (torque - self.applied)
-            d.ctrl[acts] = self.applied
-            mujoco.mj_step(m, d)
-            if (s + 1) % cfg.imu_every == 0:
+            # torque = clip(kp (target - q) - kd qd, ±lim); applied += alpha (torque - applied)
+            np.subtract(target, qpos, out=err)
+            np.multiply(kp, err, out=err)
+            np.multiply(kd, qvel, out=damp)
+            np.subtract(err, damp, out=err)
+            np.maximum(err, neg_lim, out=err)
+            np.minimum(err, lim, out=err)
+            np.subtract(err, applied, out=err)
+            np.multiply(alpha, err, out=err)
+            np.add(applied, err, out=applied)
+            ctrl[:] = applied
+            read = (s + 1) % every == 0
+            if skip:
+                opt.disableflags = self._flags_read if read else self._flags_skip
+            step(m, d)
+            if read:
                 self._imu_t[k] = d.time
                 self._imu_acc[k] = d.sensordata[self._imu_idx].reshape(-1, 3)
                 self._imu_x[k] = d.qpos[0]
                 k += 1
+        if skip:
+            opt.disableflags = self._flags_read
+        self.applied[self._to_model] = applied
         return ImuBlock(t_s=self._imu_t.copy(), acc=self._imu_acc.copy(), x_m=self._imu_x.copy())
+
+
+def _span(index: np.ndarray) -> slice:
+    """``index`` as a slice (a view, not a gather); the Go2's joints are contiguous in the model."""
+    lo = int(index[0])
+    if not np.array_equal(index, np.arange(lo, lo + len(index))):
+        raise ValueError(f"joint addresses are not contiguous in the model: {index.tolist()}")
+    return slice(lo, lo + len(index))

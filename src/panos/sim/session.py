@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -53,9 +55,63 @@ class SessionConfig:
     recovery: StallRecoveryConfig = field(default_factory=StallRecoveryConfig)
 
 
+class TickEmitter(Protocol):
+    """What turns a tick into messages: :class:`MessageFactory` (objects) or a byte packer."""
+
+    def command(self, vx: float, vy: float, wz: float, ns: int) -> Any: ...
+    def string(self, topic: str, payload: dict[str, Any], ns: int) -> Any: ...
+    def imu_block(self, t_s: np.ndarray, acc: np.ndarray) -> list[Any]: ...
+    def joints(self, s: StateSnapshot) -> Any: ...
+    def feet(
+        self,
+        t_s: float,
+        contact: np.ndarray,
+        pos_body: np.ndarray,
+        slip_velocity: np.ndarray,
+        slip_distance: np.ndarray,
+        ground_mu: np.ndarray,
+    ) -> Any: ...
+    def odometry(self, s: StateSnapshot) -> Any: ...
+    def image(self, jpeg: bytes, t_s: float) -> Any: ...
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """Everything one tick publishes, before it becomes messages (objects or bytes).
+
+    :meth:`emit` is the one place that says which messages a tick publishes and in what order.
+    """
+
+    t_cmd_s: float
+    command: tuple[float, float, float]
+    events: tuple[tuple[dict[str, Any], int], ...]  # (payload, stamp_ns), in time order
+    imu: ImuBlock
+    snapshot: StateSnapshot
+    feet: FeetReading
+    ground_mu: np.ndarray  # (4,) as published: a foot in the air reports its patch's friction
+    jpeg: bytes | None
+
+    def emit(self, to: TickEmitter) -> list[Any]:
+        """The tick's messages from ``to``, in publishing order."""
+        out: list[Any] = [to.command(*self.command, stamp_ns(self.t_cmd_s))]
+        out.extend(to.string(TOPIC_EVENTS, payload, ns) for payload, ns in self.events)
+        out.extend(to.imu_block(self.imu.t_s, self.imu.acc))
+        s, f = self.snapshot, self.feet
+        out.append(to.joints(s))
+        out.append(to.feet(s.t_s, f.contact, f.pos_body, f.slip_velocity, f.slip_distance, self.ground_mu))
+        out.append(to.odometry(s))
+        if self.jpeg is not None:
+            out.append(to.image(self.jpeg, s.t_s))
+        return out
+
+
 @dataclass(frozen=True)
 class TickOutput:
-    """What one control tick produced."""
+    """What one control tick produced.
+
+    ``messages`` (rosbags objects) are built on first use only: a bag writer packs ``record``
+    into bytes directly, and metrics-only runs never look at them.
+    """
 
     t_s: float  # simulation time at the end of the tick
     position: np.ndarray  # (3,) trunk, world frame
@@ -67,8 +123,16 @@ class TickOutput:
     feet: FeetReading
     joint_pos: np.ndarray  # (12,)
     fall: str | None
-    messages: list[Message]
     image: np.ndarray | None
+    record: TickRecord | None = None  # None when the session builds no messages
+    factory: MessageFactory | None = None
+
+    @cached_property
+    def messages(self) -> list[Message]:
+        """The tick's ROS messages as rosbags objects (empty when the session builds none)."""
+        if self.record is None or self.factory is None:
+            return []
+        return self.record.emit(self.factory)
 
 
 def course_keeping_yaw_rate(y: float, yaw: float) -> float:
@@ -169,28 +233,21 @@ class SimSession:
         image = None
         if self.camera is not None and self._tick % self._camera_every == 0:
             image = self.camera.render(robot.data)
-        messages: list[Message] = []
+        record = None
         if self.config.messages:
-            f = self.factory
-            messages.append(f.command(vx, vy, wz, stamp_ns(t_cmd)))
+            events: list[tuple[dict[str, Any], int]] = []
             if self.recovery.total > started:
                 ev = self.recovery.events[-1]
-                messages.append(
-                    f.string(
-                        TOPIC_EVENTS,
-                        {"event": "stall_recovery", "x_m": ev.x_m, "attempt": ev.attempt},
-                        stamp_ns(t_cmd),
-                    )
+                events.append(
+                    ({"event": "stall_recovery", "x_m": ev.x_m, "attempt": ev.attempt}, stamp_ns(t_cmd))
                 )
             if near_miss:  # ground truth for reports only; ingest reads fall/reset/start events
-                messages.append(
-                    f.string(
-                        TOPIC_EVENTS,
+                events.append(
+                    (
                         {"event": "near_miss", "kind": "trunk_dip", "x_m": float(pos[0]), "height_m": height},
                         stamp_ns(self.t_s),
                     )
                 )
-            messages.extend(f.imu_block(imu.t_s, imu.acc))
             snap = StateSnapshot(
                 t_s=self.t_s,
                 position=pos,
@@ -201,19 +258,23 @@ class SimSession:
                 joint_vel=robot.joint_vel().copy(),
                 joint_effort=robot.applied.copy(),
             )
-            messages.append(f.joints(snap))
             mu = feet.ground_mu.copy()
             air = ~feet.contact
             if air.any():  # a foot in the air reports the friction of the patch below it
                 foot_x = pos[0] + (robot.base_rotation() @ feet.pos_body.T).T[:, 0]
                 for i in np.nonzero(air)[0]:
                     mu[i] = self.course.patch_at(float(foot_x[i])).spec.friction
-            messages.append(
-                f.feet(self.t_s, feet.contact, feet.pos_body, feet.slip_velocity, feet.slip_distance, mu)
+            jpeg = self.camera.encode(image) if image is not None and self.camera is not None else None
+            record = TickRecord(
+                t_cmd_s=t_cmd,
+                command=(vx, vy, wz),
+                events=tuple(events),
+                imu=imu,
+                snapshot=snap,
+                feet=feet,
+                ground_mu=mu,
+                jpeg=jpeg,
             )
-            messages.append(f.odometry(snap))
-            if image is not None and self.camera is not None:
-                messages.append(f.image(self.camera.encode(image), self.t_s))
         return TickOutput(
             t_s=self.t_s,
             position=pos,
@@ -225,8 +286,9 @@ class SimSession:
             feet=feet,
             joint_pos=joint_pos,
             fall=fall,
-            messages=messages,
             image=image,
+            record=record,
+            factory=self.factory,
         )
 
     def close(self) -> None:
