@@ -14,6 +14,7 @@ The bag writer's messages are therefore byte for byte those of the generic path 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -35,6 +36,10 @@ from panos.sim.messages import (
 RawMessage = tuple[str, bytes, int]
 
 _CDR_HEADER = 4  # encapsulation header; CDR alignment counts from after it
+
+
+def _same(msg: Any) -> Any:
+    return msg
 
 
 class LayoutError(RuntimeError):
@@ -191,15 +196,16 @@ class TickPacker:
             "geometry_msgs/msg/Twist": serializer("geometry_msgs/msg/Twist"),
         }
         f = factory
+
+        def imu_probe(index: int) -> Callable[[np.ndarray, np.ndarray, np.ndarray], Any]:
+            def build(v: np.ndarray, _f32: np.ndarray, _u8: np.ndarray) -> Any:
+                return f.imu_block(np.zeros(1), v.reshape(1, 1, 3).repeat(len(IMU_TOPICS), 1))[index][1]
+
+            return build
+
         self._imu = {
-            topic: FixedLayout(
-                self._serialize["sensor_msgs/msg/Imu"],
-                lambda v, _f, _b, name=name: f.imu_block(
-                    np.zeros(1), v.reshape(1, 1, 3).repeat(len(IMU_TOPICS), 1)
-                )[list(IMU_TOPICS).index(name)][1],
-                3,
-            )
-            for name, topic in IMU_TOPICS.items()
+            topic: FixedLayout(self._serialize["sensor_msgs/msg/Imu"], imu_probe(i), 3)
+            for i, topic in enumerate(IMU_TOPICS.values())
         }
         self._joints = FixedLayout(
             self._serialize["sensor_msgs/msg/JointState"],
@@ -264,8 +270,8 @@ class TickPacker:
         topic0 = IMU_TOPICS[names[0]]
         if topic0 not in self._checked and out:
             ref = self.factory.imu_block(t_s[:1], acc[:1])
-            for (topic, data, _), (_, msg, _) in zip(out, ref, strict=False):
-                self._check(topic, data, lambda msg=msg: msg)
+            for (topic, data, _), (_, ref_msg, _) in zip(out, ref, strict=False):
+                self._check(topic, data, functools.partial(_same, ref_msg))
         return out
 
     def joints(self, s: StateSnapshot) -> RawMessage:

@@ -42,6 +42,16 @@ def _finite(value: float, option: str, low: float | None = None) -> None:
         raise UsageError(f"{option} must be finite{bound}, got {value}", option, "give a number")
 
 
+def _payload_schedule(specs: list[str] | None) -> tuple[tuple[float, float], ...]:
+    """``--payload-change X_M:KG`` options as a schedule (a usage error names the bad one)."""
+    from panos.sim.payload import parse_payload_change, schedule_of
+
+    try:
+        return schedule_of([parse_payload_change(spec) for spec in specs or ()])
+    except ValueError as exc:
+        raise UsageError(str(exc), "--payload-change", "give X_M:KG, e.g. 9:3") from None
+
+
 def _check_speeds(spec: str, course: Course) -> None:
     """Refuse non-finite, negative or too-high speeds and a schedule that does not fit the course."""
     kind, _, arg = spec.partition(":")
@@ -165,6 +175,12 @@ def collect_cmd(
         help="The robot's own stall recovery (off: bags as recorded before it existed). With --plan, "
         "the plan's stall_recovery field decides.",
     ),
+    payload_change: list[str] | None = typer.Option(
+        None,
+        "--payload-change",
+        help="X_M:KG: the load becomes KG once the trunk passes x = X_M (repeatable: 9:3 picks up 3 kg "
+        "at 9 m, 9:0 drops it; ramped over 0.5 s).",
+    ),
 ) -> None:
     """Teleop-style driving (random held speeds, or one speed per patch), written as ROS 2 MCAP bags."""
     if plan is not None:
@@ -175,6 +191,7 @@ def collect_cmd(
     if out is None or cache:
         raise UsageError("--out DIR is required (--cache is for --plan)", "--out", "give --out DIR")
     check_out_dir(out, must_not_exist=True)  # bags are never overwritten
+    schedule = _payload_schedule(payload_change)
     _course(course)
     _finite(payload_kg, "--payload-kg", 0.0)
     _finite(duration, "--duration", 0.0)
@@ -205,6 +222,7 @@ def collect_cmd(
             operator=operator,
             speed_grid=grid,
             stall_recovery=stall_recovery,
+            payload_schedule=schedule,
         )
     except ValueError as exc:
         raise typer.BadParameter(str(exc)) from exc
@@ -285,9 +303,16 @@ def run_cmd(
         "--stall-recovery/--no-stall-recovery",
         help="The robot's own stall recovery, counted in metrics.json (off: runs as before it existed).",
     ),
+    payload_change: list[str] | None = typer.Option(
+        None,
+        "--payload-change",
+        help="X_M:KG: the load becomes KG once the trunk passes x = X_M (repeatable: 9:3 picks up 3 kg "
+        "at 9 m, 9:0 drops it; ramped over 0.5 s).",
+    ),
 ) -> None:
     """Walk a course under a speed controller and score it."""
     check_out_dir(out)  # before the simulation: its results must have somewhere to go
+    schedule = _payload_schedule(payload_change)
     crs = _course(course)
     _finite(payload_kg, "--payload-kg", 0.0)
     _check_speeds(controller, crs)
@@ -327,7 +352,14 @@ def run_cmd(
 
             ctrl = RecordedController(ctrl, DecisionView(record, live=view))  # type: ignore[assignment]
         metrics = run_course(
-            course, payload_kg, ctrl, seed, out_dir=out, camera=camera, stall_recovery=stall_recovery
+            course,
+            payload_kg,
+            ctrl,
+            seed,
+            out_dir=out,
+            camera=camera,
+            stall_recovery=stall_recovery,
+            payload_schedule=schedule,
         )
     except (SensorMismatchError, MissingExtraError) as exc:
         typer.echo(f"error: {exc}", err=True)
@@ -346,7 +378,11 @@ def run_cmd(
         "stall_recoveries",
         "real_time_factor",
     )
-    typer.echo(json.dumps({k: metrics[k] for k in keys}, indent=2))
+    shown = {k: metrics[k] for k in keys}
+    for key in ("payload_schedule", "payload_follow_s", "payload_estimate_kg"):
+        if key in metrics:
+            shown[key] = metrics[key]
+    typer.echo(json.dumps(shown, indent=2))
 
 
 def register(app: typer.Typer) -> None:

@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from panos.progress import Progress
 from panos.sim.bag import BagSink
 from panos.sim.courses import get_course
+from panos.sim.payload import schedule_of
 from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
 from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
 from panos.sim.world import WorldConfig
@@ -161,6 +162,7 @@ def collect(
     speed_grid: Sequence[float] | Mapping[str, Sequence[float]] | None = None,
     operator_options: Mapping[str, Any] | None = None,
     stall_recovery: bool = True,
+    payload_schedule: Sequence[Sequence[float]] = (),
 ) -> dict[str, Any]:
     """Drive the course teleop-style for ``duration_s`` simulated seconds and write a bag at ``out``.
 
@@ -180,6 +182,8 @@ def collect(
             ``random``: ``hold_s`` and ``reset_back_m`` of :class:`TeleopConfig`.
         stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`; off: the bags
             recorded before it existed).
+        payload_schedule: changes of the load, ``[(x_m, kg), …]`` (:mod:`panos.sim.payload`): each
+            is a ``payload_change`` event on ``/sim/events``; a lap restarts at ``payload_kg``.
 
     Returns:
         A summary: metadata, message counts per topic, number of falls and laps, and the crossings
@@ -216,7 +220,14 @@ def collect(
         )
     elif operator_options and "reset_back_m" in operator_options:
         raise ValueError("reset_back_m is an option of operator 'random'; per-patch restarts 3 m back")
-    wcfg = replace(world or WorldConfig(), course=course, payload_kg=float(payload_kg), seed=int(seed))
+    schedule = schedule_of(payload_schedule)
+    wcfg = replace(
+        world or WorldConfig(),
+        course=course,
+        payload_kg=float(payload_kg),
+        seed=int(seed),
+        payload_schedule=schedule or (world.payload_schedule if world else ()),
+    )
     recovery = StallRecoveryConfig(enabled=stall_recovery)
     session = SimSession(SessionConfig(world=wcfg, camera=camera, messages=True, recovery=recovery))
     crs = get_course(course)
@@ -238,6 +249,8 @@ def collect(
         "operator": operator,
         "stall_recovery": RECOVERY_VERSION if stall_recovery else None,
     }
+    if wcfg.payload_schedule:  # only then: the metadata of constant-load bags stays as it was
+        meta["payload_schedule"] = [[x, kg] for x, kg in wcfg.payload_schedule]
     if per_patch is not None:
         meta["operator_options"] = per_patch.model_dump()
     sink = BagSink(out, session.factory)

@@ -45,18 +45,65 @@ class FallConfig:
     near_miss_rearm_m: float = 0.24
 
 
+class ProgressWindow:
+    """Progress along the course against the commanded distance, over the last ticks.
+
+    One ring of (x, cumulative forward command) per tick: any window's sums in O(1). The fall
+    detector's stall rule and the stall recovery both judge progress with it.
+
+    Args:
+        control_dt: control period (s).
+        longest: the longest window (ticks) that will be asked for.
+    """
+
+    def __init__(self, control_dt: float, longest: int) -> None:
+        self.dt = control_dt
+        self._hist: deque[tuple[float, float]] = deque(maxlen=longest + 1)
+        self._cum = 0.0
+
+    def clear(self) -> None:
+        """Forget the history (a new walk, or a fresh judgement from this tick)."""
+        self._hist.clear()
+        self._cum = 0.0
+
+    def push(self, x_m: float, command_mps: float) -> None:
+        """Record this tick's trunk x and forward command."""
+        self._cum += command_mps
+        self._hist.append((x_m, self._cum))
+
+    def over(self, ticks: int) -> tuple[float, float, float] | None:
+        """(progress m, mean command m/s, commanded distance m) over the last ``ticks`` ticks;
+        None until that much history exists."""
+        hist = self._hist
+        n = len(hist)
+        if n <= ticks:
+            return None
+        x_now, cum_now = hist[-1]
+        x_then, cum_then = hist[n - 1 - ticks]
+        mean_cmd = (cum_now - cum_then) / ticks
+        return x_now - x_then, mean_cmd, mean_cmd * (ticks * self.dt)
+
+    def stalled(self, ticks: int, fraction: float, min_command_mps: float) -> bool:
+        """Over the last ``ticks`` ticks the mean command was at least ``min_command_mps`` and the
+        progress below ``fraction`` of the commanded distance."""
+        got = self.over(ticks)
+        if got is None:
+            return False
+        progress, mean_cmd, expected = got
+        return mean_cmd >= min_command_mps and progress < fraction * expected
+
+
 class FallDetector:
     """Applies :class:`FallConfig` tick by tick."""
 
     def __init__(self, config: FallConfig, control_dt: float) -> None:
         self.cfg = config
         self.dt = control_dt
-        self._hist: deque[tuple[float, float]] = deque()  # (x, cumulative command) per tick
-        self._cum = 0.0
         self._n_stall = max(1, round(config.stall_window_s / control_dt))
         self._n_idle = max(self._n_stall, round(config.idle_window_s / control_dt))
         self._n_low = max(1, round(config.low_hold_s / control_dt))
         self._low_ticks = 0
+        self._window = ProgressWindow(control_dt, self._n_idle)
 
     def reset(self) -> None:
         """Start a new walk (after a reset of the robot)."""
@@ -65,8 +112,7 @@ class FallDetector:
 
     def restart_progress_window(self) -> None:
         """Judge progress afresh from this tick (the stall recovery's try gets the whole window)."""
-        self._hist.clear()
-        self._cum = 0.0
+        self._window.clear()
 
     def check(
         self, x: float, height_above_ground: float, trunk_on_ground: bool, command: float
@@ -77,19 +123,12 @@ class FallDetector:
             return "trunk_low"
         if trunk_on_ground:
             return "trunk_contact"
-        # ring of (x, cumulative command) per tick: window sums in O(1)
-        self._cum += command
-        hist = self._hist
-        hist.append((x, self._cum))
-        if len(hist) > self._n_idle + 1:
-            hist.popleft()
-        n = len(hist)
-        if n > self._n_stall:
-            x_then, cum_then = hist[n - 1 - self._n_stall]
-            mean_cmd = (self._cum - cum_then) / self._n_stall
-            expected = mean_cmd * self.cfg.stall_window_s
-            if mean_cmd >= self.cfg.stall_min_command_mps and x - x_then < self.cfg.stall_fraction * expected:
-                return "stalled"
-        if n > self._n_idle and x - hist[0][0] < self.cfg.idle_min_progress_m:
+        window = self._window
+        window.push(x, command)
+        cfg = self.cfg
+        if window.stalled(self._n_stall, cfg.stall_fraction, cfg.stall_min_command_mps):
+            return "stalled"
+        idle = window.over(self._n_idle)
+        if idle is not None and idle[0] < cfg.idle_min_progress_m:
             return "stalled"
         return None

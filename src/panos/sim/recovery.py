@@ -17,8 +17,9 @@ that survives the last try still trips the stall rule, as it would without the r
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
+
+from panos.sim.falls import ProgressWindow
 
 #: Names this recovery's behaviour in run caches: a change that alters what it does gets a new one.
 #: ``s1``: as now, but the fall detector's stall window ran on through a manoeuvre, so a robot freed
@@ -99,17 +100,13 @@ class StallRecovery:
         self._n_window = max(1, round(config.window_s / control_dt))
         self._n_hold = max(1, round(config.boost_s / control_dt))
         self._n_cooldown = round(config.cooldown_s / control_dt)
-        self._hist: deque[tuple[float, float]] = deque(maxlen=self._n_window + 1)
-        self._cum = 0.0
-        self.total = 0
-        """Manoeuvres started since the session began (all walks)."""
+        self._window = ProgressWindow(control_dt, self._n_window)
         self.events: list[RecoveryEvent] = []
         """Manoeuvres started since the session began, in order."""
         self._reset_walk()
 
     def _reset_walk(self) -> None:
-        self._hist.clear()
-        self._cum = 0.0
+        self._window.clear()
         self.tries = 0
         self._gait = 0.0  # last gait command while a manoeuvre runs
         self._holding = 0  # ticks left at the boost
@@ -119,6 +116,11 @@ class StallRecovery:
     def reset(self) -> None:
         """A new walk (after a reset of the robot): the tries count starts again."""
         self._reset_walk()
+
+    @property
+    def total(self) -> int:
+        """Manoeuvres started since the session began (all walks)."""
+        return len(self.events)
 
     @property
     def active(self) -> bool:
@@ -131,23 +133,15 @@ class StallRecovery:
             return sent_vx
         if self._active:
             return self._step_manoeuvre(sent_vx)
-        self._cum += sent_vx
-        self._hist.append((x_m, self._cum))
+        self._window.push(x_m, sent_vx)
         if self._blocked > 0:
             self._blocked -= 1
             return sent_vx
-        if len(self._hist) <= self._n_window or self.tries >= self.cfg.max_tries:
-            return sent_vx
-        x_then, cum_then = self._hist[0]
-        mean_cmd = (self._cum - cum_then) / self._n_window
-        expected = mean_cmd * self._n_window * self.dt
-        if (
-            mean_cmd >= self.cfg.min_command_mps
-            and sent_vx < self.cfg.boost_mps  # at or above the boost there is nothing to add
-            and x_m - x_then < self.cfg.progress_fraction * expected
-        ):
+        if self.tries >= self.cfg.max_tries or sent_vx >= self.cfg.boost_mps:
+            return sent_vx  # no tries left; at or above the boost there is nothing to add
+        cfg = self.cfg
+        if self._window.stalled(self._n_window, cfg.progress_fraction, cfg.min_command_mps):
             self.tries += 1
-            self.total += 1
             self.events.append(RecoveryEvent(t_s=t_s, x_m=x_m, attempt=self.tries))
             self._active = True
             self._holding = self._n_hold
@@ -164,8 +158,7 @@ class StallRecovery:
         elif self._holding == 0 and abs(self._gait - sent_vx) <= 1e-9:
             # back on the sent command: judge progress afresh from here
             self._active = False
-            self._hist.clear()
-            self._cum = 0.0
+            self._window.clear()
             self._blocked = self._n_cooldown
             return sent_vx
         return self._gait

@@ -37,6 +37,8 @@ class RunTrace:
     speed: list[float] = field(default_factory=list)
     slip: list[float] = field(default_factory=list)
     jerk: list[float] = field(default_factory=list)
+    payload: list[float] = field(default_factory=list)  # the true load (kg)
+    payload_estimate: list[float] = field(default_factory=list)  # the controller's (NaN: none)
     joint_pos: list[np.ndarray] = field(default_factory=list)
     imu_t: list[np.ndarray] = field(default_factory=list)
     imu_acc: list[np.ndarray] = field(default_factory=list)
@@ -47,9 +49,13 @@ class RunTrace:
         """A new, empty trace."""
         return cls()
 
-    def add(self, out: TickOutput, target: float) -> None:
-        """Record one tick."""
+    def add(self, out: TickOutput, target: float, payload_estimate_kg: float | None = None) -> None:
+        """Record one tick (and the controller's payload estimate at it, if it has one)."""
         self.t.append(out.t_s)
+        self.payload.append(out.payload_kg)
+        self.payload_estimate.append(
+            float("nan") if payload_estimate_kg is None else float(payload_estimate_kg)
+        )
         self.x.append(float(out.position[0]))
         self.y.append(float(out.position[1]))
         self.cmd.append(float(out.command[0]))
@@ -80,6 +86,8 @@ class RunTrace:
             "speed": np.asarray(self.speed),
             "slip": np.asarray(self.slip),
             "jerk": np.asarray(self.jerk),
+            "payload": np.asarray(self.payload),
+            "payload_estimate": np.asarray(self.payload_estimate),
         }
 
 
@@ -189,20 +197,33 @@ def compute_metrics(trace: RunTrace, course: Course, fall: str | None, wall_time
     }
 
 
-TIMESERIES_COLUMNS = ("t_s", "x_m", "y_m", "target_mps", "cmd_mps", "speed_mps", "slip_mps", "jerk_mps3")
+TIMESERIES_COLUMNS = (
+    "t_s",
+    "x_m",
+    "y_m",
+    "target_mps",
+    "cmd_mps",
+    "speed_mps",
+    "slip_mps",
+    "jerk_mps3",
+    "payload_kg",
+    "payload_estimate_kg",
+)
 
 
 def write_timeseries(trace: RunTrace, path: str | Path) -> None:
-    """Per-tick series as CSV (t, x, y, speed target and slewed command, measured speed, slip, jerk)."""
+    """Per-tick series as CSV (t, x, y, speed target and slewed command, measured speed, slip, jerk,
+    the true load and the controller's estimate of it, empty where it has none)."""
     import io
 
     arr = trace.arrays()
     buf = io.StringIO()
     writer = csv.writer(buf)
     writer.writerow(TIMESERIES_COLUMNS)
-    cols = [arr[k] for k in ("t", "x", "y", "target", "cmd", "speed", "slip", "jerk")]
+    keys = ("t", "x", "y", "target", "cmd", "speed", "slip", "jerk", "payload", "payload_estimate")
+    cols = [arr[k] for k in keys]
     for row in zip(*cols, strict=True):
-        writer.writerow([f"{v:.6g}" for v in row])
+        writer.writerow(["" if np.isnan(v) else f"{v:.6g}" for v in row])
     atomic_write_text(path, buf.getvalue())
 
 
@@ -255,3 +276,26 @@ def write_plot(trace: RunTrace, course: Course, metrics: dict[str, Any], path: s
     fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
+
+
+#: An estimate within this many kg of the true load has followed it.
+FOLLOW_TOLERANCE_KG = 0.5
+
+
+def payload_follow_s(
+    trace: RunTrace, change_t_s: float, new_kg: float, until_t_s: float | None = None
+) -> float | None:
+    """Seconds after a load change at ``change_t_s`` until the controller's estimate stays within
+    :data:`FOLLOW_TOLERANCE_KG` of ``new_kg`` up to ``until_t_s`` (the next change; None: the end
+    of the run). None when it never does, or the run has no estimate."""
+    arr = trace.arrays()
+    t, est = arr["t"], arr["payload_estimate"]
+    after = (t >= change_t_s) & (t < (np.inf if until_t_s is None else until_t_s))
+    if not after.any() or np.isnan(est[after]).all():
+        return None
+    ok = np.abs(est[after] - new_kg) <= FOLLOW_TOLERANCE_KG  # NaN compares False: not followed
+    if not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    first = 0 if len(bad) == 0 else int(bad[-1]) + 1
+    return float(t[after][first] - change_t_s)

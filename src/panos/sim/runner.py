@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -17,8 +18,9 @@ from panos.sim.controllers import ControlObservation, SpeedController, parse_con
 from panos.sim.courses import get_course
 from panos.sim.falls import FALL_RULES_VERSION
 from panos.sim.messages import Message, stamp_ns
+from panos.sim.payload import schedule_of
 from panos.sim.recovery import StallRecoveryConfig
-from panos.sim.report import RunTrace, compute_metrics, write_plot, write_timeseries
+from panos.sim.report import RunTrace, compute_metrics, payload_follow_s, write_plot, write_timeseries
 from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
 from panos.sim.world import WorldConfig
 
@@ -38,6 +40,7 @@ def run_course(
     world: WorldConfig | None = None,
     plot: bool = True,
     stall_recovery: bool | StallRecoveryConfig = True,
+    payload_schedule: Sequence[Sequence[float]] = (),
 ) -> dict[str, Any]:
     """Walk ``course`` from its run-up to its end under ``controller``; return the metrics.
 
@@ -55,6 +58,8 @@ def run_course(
         plot: write ``run.png`` (when ``out_dir`` is given).
         stall_recovery: the robot's own stall recovery (:mod:`panos.sim.recovery`): on (default),
             off (``False``: the runs made before it existed, bit for bit) or explicit settings.
+        payload_schedule: changes of the load along the walk, ``[(x_m, kg), …]`` (a pick-up or a
+            drop; :mod:`panos.sim.payload`); ``payload_kg`` is the load at the start.
 
     Returns:
         The metrics dict (keys documented in :func:`panos.sim.report.compute_metrics`).
@@ -62,7 +67,14 @@ def run_course(
     spec = controller if isinstance(controller, str) else repr(controller)
     ctrl = parse_controller(controller) if isinstance(controller, str) else controller
     use_camera = bool(ctrl.needs_camera) if camera is None else bool(camera)
-    wcfg = replace(world or WorldConfig(), course=course, payload_kg=float(payload_kg), seed=int(seed))
+    schedule = schedule_of(payload_schedule)
+    wcfg = replace(
+        world or WorldConfig(),
+        course=course,
+        payload_kg=float(payload_kg),
+        seed=int(seed),
+        payload_schedule=schedule or (world.payload_schedule if world else ()),
+    )
     # Built-in controllers read no messages; skipping them is what makes metrics-only runs fast. A
     # camera run builds them anyway, so its cost is that of a run that uses the camera.
     needs_messages = bool(getattr(ctrl, "needs_messages", True)) or use_camera
@@ -103,7 +115,7 @@ def run_course(
             cmd += float(np.clip(target - cmd, -CMD_SLEW_MPS_PER_TICK, CMD_SLEW_MPS_PER_TICK))
             out = session.tick(cmd, 0.0, session.steering())
             pending = out.messages
-            trace.add(out, target)
+            trace.add(out, target, getattr(ctrl, "payload_estimate_kg", None))
             if out.fall is not None:
                 fall = out.fall
                 break
@@ -132,6 +144,8 @@ def run_course(
             "near_misses": session.near_misses,
         }
     )
+    if wcfg.payload_schedule:
+        metrics.update(_payload_figures(trace, wcfg.payload_schedule, session.payload.applied))
     if hasattr(ctrl, "payload_estimate_run_mean_kg"):
         # A model controller's payload estimate, mean over the run (None: the head has no estimator).
         metrics["payload_estimate_kg"] = ctrl.payload_estimate_run_mean_kg
@@ -146,3 +160,19 @@ def run_course(
         if plot:
             write_plot(trace, crs, metrics, run_dir / "run.png")
     return metrics
+
+
+def _payload_figures(
+    trace: RunTrace, schedule: Sequence[tuple[float, float]], applied: list[dict[str, float]]
+) -> dict[str, Any]:
+    """``payload_schedule``, each change as it happened, and the time the estimate took to follow."""
+    changes = []
+    for i, ch in enumerate(applied):
+        until = applied[i + 1]["t_s"] if i + 1 < len(applied) else None
+        changes.append({**ch, "follow_s": payload_follow_s(trace, ch["t_s"], ch["to_kg"], until)})
+    return {
+        "payload_schedule": [[x, kg] for x, kg in schedule],
+        "payload_changes": changes,
+        # the first change's (a pick-up or drop scenario has one); None: never followed or not reached
+        "payload_follow_s": changes[0]["follow_s"] if changes else None,
+    }

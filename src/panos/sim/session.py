@@ -24,6 +24,7 @@ from panos.sim.messages import (
     StateSnapshot,
     stamp_ns,
 )
+from panos.sim.payload import PayloadSchedule
 from panos.sim.recovery import StallRecovery, StallRecoveryConfig
 from panos.sim.robot import ActuatorConfig, Go2, ImuBlock, yaw_of
 from panos.sim.sensors import FeetReading, FeetSensor
@@ -124,6 +125,7 @@ class TickOutput:
     joint_pos: np.ndarray  # (12,)
     fall: str | None
     image: np.ndarray | None
+    payload_kg: float = 0.0  # the true load during the tick
     record: TickRecord | None = None  # None when the session builds no messages
     factory: MessageFactory | None = None
 
@@ -159,6 +161,7 @@ class SimSession:
         self.feet = FeetSensor(self.world)
         self.falls = FallDetector(config.falls, self.robot.control_dt)
         self.recovery = StallRecovery(config.recovery, self.robot.control_dt)
+        self.payload = PayloadSchedule(self.world, self.robot.control_dt)
         self.factory = MessageFactory()
         self.camera = FrontCamera(self.world) if config.camera else None
         rate = wcfg.camera.rate_hz
@@ -190,6 +193,7 @@ class SimSession:
         self.feet.reset()
         self.falls.reset()
         self.recovery.reset()
+        self.payload.reset_at(x)
         self._dip_armed = True
         self.walk_start_t = self.t_s
 
@@ -211,7 +215,9 @@ class SimSession:
         robot, world = self.robot, self.world
         t_cmd = self.t_s
         started = self.recovery.total
-        gait_vx = self.recovery.command(t_cmd, float(robot.base_pos()[0]), vx)
+        x_cmd = float(robot.base_pos()[0])
+        load_event = self.payload.update(x_cmd, t_cmd) if self.payload.changes else None
+        gait_vx = self.recovery.command(t_cmd, x_cmd, vx)
         if self.recovery.total > started:
             # a try gets the whole stall window to work: judged afresh from here
             self.falls.restart_progress_window()
@@ -236,6 +242,8 @@ class SimSession:
         record = None
         if self.config.messages:
             events: list[tuple[dict[str, Any], int]] = []
+            if load_event is not None:
+                events.append((load_event, stamp_ns(t_cmd)))
             if self.recovery.total > started:
                 ev = self.recovery.events[-1]
                 events.append(
@@ -287,6 +295,7 @@ class SimSession:
             joint_pos=joint_pos,
             fall=fall,
             image=image,
+            payload_kg=self.payload.mass_kg,
             record=record,
             factory=self.factory,
         )

@@ -14,6 +14,7 @@ import numpy as np
 
 from panos.sim.assets import go2_assets
 from panos.sim.courses import Course, get_course
+from panos.sim.payload import PAYLOAD_BODY, add_payload
 from panos.sim.terrain import (
     FOOT_ROLLING_FRICTION,
     FOOT_SOLIMP,
@@ -41,7 +42,6 @@ IMU_SITES: dict[str, tuple[float, float, float]] = {
     "HL": (-0.18, 0.045, 0.057),
     "HC": (0.19, 0.0, 0.057),
 }
-TRUNK_TOP_Z = 0.057
 
 
 @dataclass(frozen=True)
@@ -78,6 +78,8 @@ class WorldConfig:
         payload_kg: mass of the box fixed on the trunk's top plate (0 = none), 0 to 5 kg.
         payload_xy_m: payload centre on the top plate, trunk frame (x forward, y left).
         payload_half_size_m: half extents of the payload box.
+        payload_schedule: changes of the load along the walk, ``((x_m, kg), …)``: from x on the
+            load is kg (ramped; :mod:`panos.sim.payload`). Empty: ``payload_kg`` throughout.
         seed: draws the stones (same seed, same world).
         visual: keep the visual meshes and add textures and the camera (needed to render).
         camera: the camera's settings.
@@ -89,6 +91,7 @@ class WorldConfig:
     payload_kg: float = 0.0
     payload_xy_m: tuple[float, float] = (0.0, 0.0)
     payload_half_size_m: tuple[float, float, float] = (0.08, 0.06, 0.025)
+    payload_schedule: tuple[tuple[float, float], ...] = ()
     seed: int = 0
     visual: bool = False
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -187,30 +190,6 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
             objtype=mujoco.mjtObj.mjOBJ_SITE,
             objname=f"imu_{name}",
         )
-
-
-def _add_payload(spec: mujoco.MjSpec, cfg: WorldConfig) -> None:
-    if not 0.0 <= cfg.payload_kg <= 5.0:
-        raise ValueError(f"payload_kg must be within [0, 5], got {cfg.payload_kg}")
-    if cfg.payload_kg <= 0.0:
-        return
-    hx, hy, hz = cfg.payload_half_size_m
-    m = cfg.payload_kg
-    body = spec.body("base").add_body(
-        name="payload", pos=[cfg.payload_xy_m[0], cfg.payload_xy_m[1], TRUNK_TOP_Z + hz]
-    )
-    body.explicitinertial = True
-    body.mass = m
-    body.inertia = [m / 3 * (hy * hy + hz * hz), m / 3 * (hx * hx + hz * hz), m / 3 * (hx * hx + hy * hy)]
-    body.add_geom(
-        name="payload_geom",
-        type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[hx, hy, hz],
-        mass=0.0,
-        rgba=[0.85, 0.25, 0.15, 1.0],
-        contype=1,
-        conaffinity=0,
-    )
 
 
 def _add_camera(spec: mujoco.MjSpec, cam: CameraConfig) -> None:
@@ -451,7 +430,7 @@ def build_world(cfg: WorldConfig) -> World:
     _apply_dynamics(spec, cfg.dynamics)
     _no_self_collision(spec)
     _add_sensors(spec)
-    _add_payload(spec, cfg)
+    add_payload(spec, cfg)
     if cfg.visual:
         _add_camera(spec, cfg.camera)
         spec.visual.quality.offsamples = 0  # no multisampling: ~35 ms per frame on llvmpipe
@@ -496,10 +475,10 @@ def _index(
             geom_patch[gid] = int(name.split("_")[1])
             stone_ids.append(gid)
     trunk = model.body("base").id
-    fall_bodies = {trunk}
-    if cfg.payload_kg > 0:
-        fall_bodies.add(model.body("payload").id)
-    fall_geoms = np.isin(model.geom_bodyid, list(fall_bodies)) & (model.geom_contype > 0)
+    fall_geoms = (model.geom_bodyid == trunk) & (model.geom_contype > 0)
+    if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY) >= 0:
+        # the box, also while a schedule has it massless (and not colliding) for now
+        fall_geoms |= model.geom_bodyid == model.body(PAYLOAD_BODY).id
     jids = [model.joint(n).id for n in JOINT_NAMES]
     act_of = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
     actuators = np.array([act_of[j] for j in jids])
