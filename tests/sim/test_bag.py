@@ -18,7 +18,8 @@ from panos.sim.world import WorldConfig
 @pytest.fixture(scope="module")
 def ticks() -> list:
     """40 ticks of a loaded robot walking onto rough ground (contacts change, feet lift off)."""
-    session = SimSession(SessionConfig(world=WorldConfig(course="test", payload_kg=3.0, seed=2), messages=True))
+    world = WorldConfig(course="test", payload_kg=3.0, seed=2)
+    session = SimSession(SessionConfig(world=world, messages=True))
     session.reset(-0.5, 0.02, 0.01, np.random.default_rng(2))
     out = [session.tick(0.3 + 0.01 * k, 0.0, session.steering()) for k in range(40)]
     session.close()
@@ -84,7 +85,10 @@ def test_layout_finds_each_number_or_refuses() -> None:
     def serialize(msg):  # type: ignore[no-untyped-def]
         return bytes(store.serialize_cdr(msg, msg.__msgtype__))
 
-    layout = FixedLayout(serialize, lambda v, _f, _b: factory.command(v[0], v[1], v[2], 0)[1], 3, stamped=False)
+    def twist(v, _f, _b):  # type: ignore[no-untyped-def]
+        return factory.command(v[0], v[1], v[2], 0)[1]
+
+    layout = FixedLayout(serialize, twist, 3, stamped=False)
     values = np.array([0.25, -1.5, 3.0])
     assert layout.pack(values) == serialize(factory.command(*values, 0)[1])
     with pytest.raises(LayoutError):  # the builder drops a number: its marker is nowhere
