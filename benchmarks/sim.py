@@ -12,6 +12,13 @@ Run: ``MUJOCO_GL=egl .venv/bin/python -m benchmarks.sim [--seconds 20]``. Writes
   camera render, JPEG encode, CDR serialisation.
 
 Targets: RTF ≥ 10 without camera, ≥ 2 with the camera at 10 Hz.
+
+With ``--baseline REV`` (a git revision, e.g. ``HEAD~3``) it also measures whole commands, start-up
+included, with the baseline's ``src/`` and the working tree's in alternation on the same machine in
+one run, and reports simulated seconds per CPU-second (this process's children, all threads) side
+by side with the ratio: per-patch teleop with and without the camera (``sim collect``) and, with
+``--model RUN``, a model run with the camera (``sim run --controller model:RUN``). Each figure is
+the best of ``--repeats`` alternations (the load is recorded beside it).
 """
 
 from __future__ import annotations
@@ -150,6 +157,66 @@ def _frame_cost(frames: int = 40) -> dict[str, float]:
     return {"render": 1000 * (c1 - c0) / frames, "jpeg": 1000 * (c2 - c1) / frames}
 
 
+def _command_cpu(src: Path, argv: list[str], sim_seconds: float | None, work: Path) -> tuple[float, float]:
+    """(simulated s per CPU-s, CPU s) of ``python -m panos.cli ARGV`` with ``src`` first on the path."""
+    import resource
+    import subprocess
+    import sys
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    env = {**os.environ, "PYTHONPATH": str(src), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    subprocess.run([sys.executable, "-m", "panos.cli", *argv], env=env, check=True, capture_output=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    if sim_seconds is None:  # a run: its own simulated time
+        import json
+
+        sim_seconds = float(json.loads((work / "metrics.json").read_text())["sim_time_s"])
+    return sim_seconds / cpu, cpu
+
+
+def _end_to_end(baseline: str, model: str | None, repeats: int) -> dict[str, Any]:
+    """Old and new code, whole commands, alternated; the best of ``repeats`` per figure."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    repo = Path(__file__).resolve().parent.parent
+    tmp = Path(tempfile.mkdtemp(prefix="panos-simbench-"))
+    archive = subprocess.run(
+        ["git", "-C", str(repo), "archive", baseline, "src"], check=True, capture_output=True
+    )
+    (tmp / "old").mkdir()
+    subprocess.run(["tar", "-x", "-C", str(tmp / "old")], input=archive.stdout, check=True)
+    trees = {"old": tmp / "old" / "src", "new": repo / "src"}
+    collect = ["sim", "collect", "--course", "teleop", "--payload-kg", "2", "--duration", "60", "--seed", "3"]
+    collect += ["--operator", "per-patch"]
+    cases: dict[str, tuple[list[str], float | None]] = {
+        "per-patch teleop, camera (sim collect, 60 s)": (collect, 60.0),
+        "per-patch teleop, no camera (sim collect --no-camera, 60 s)": ([*collect, "--no-camera"], 60.0),
+    }
+    if model:
+        run = ["sim", "run", "--course", "mixed", "--payload-kg", "3", "--seed", "0", "--camera"]
+        cases["model run, camera (sim run --controller model:RUN, mixed 3 kg)"] = (
+            [*run, "--controller", f"model:{model}"],
+            None,
+        )
+    out: dict[str, Any] = {}
+    for label, (argv, sim_s) in cases.items():
+        best: dict[str, float] = {}
+        loads = []
+        for _ in range(repeats):
+            for name, src in trees.items():
+                work = tmp / f"{name}-out"
+                shutil.rmtree(work, ignore_errors=True)
+                loads.append(os.getloadavg()[0])
+                rate, _cpu = _command_cpu(src, [*argv, "--out", str(work)], sim_s, work)
+                best[name] = max(best.get(name, 0.0), rate)
+        out[label] = {**best, "ratio": best["new"] / best["old"], "load": [min(loads), max(loads)]}
+    shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
 def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -157,8 +224,19 @@ def main() -> None:
     ap.add_argument(
         "--tag", default="", help="write sim_TAG.{json,md} (e.g. 'before', run with another source tree)"
     )
+    ap.add_argument(
+        "--baseline", default=None, help="git revision of the old code for the side-by-side figures"
+    )
+    ap.add_argument("--model", default=None, help="a trained run directory for the model-run figure")
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument(
+        "--only-end-to-end", action="store_true", help="with --baseline: skip the component figures"
+    )
     args = ap.parse_args()
     sec = args.seconds
+    if args.baseline and args.only_end_to_end:
+        _write_end_to_end(_end_to_end(args.baseline, args.model, args.repeats), args.baseline)
+        return
     load = os.getloadavg()[0]
     rtf: dict[str, tuple[float, float]] = {}
     configs = (
@@ -203,6 +281,8 @@ def main() -> None:
     ]
     lines += ["", "| component | ms per simulated second | share of 1 s budget |", "|---|---:|---:|"]
     lines += [f"| {k} | {v:.1f} | {v / 10:.1f}% |" for k, v in costs.items()]
+    if args.baseline:
+        lines += ["", *_end_to_end_lines(_end_to_end(args.baseline, args.model, args.repeats), args.baseline)]
     text = "\n".join(lines) + "\n"
     from panos.config import atomic_write_json, atomic_write_text
 
@@ -210,6 +290,40 @@ def main() -> None:
     stem = f"sim_{args.tag}" if args.tag else "sim"
     atomic_write_json(RESULTS / f"{stem}.json", result)
     atomic_write_text(RESULTS / f"{stem}.md", text)
+    print(text)
+
+
+def _end_to_end_lines(figures: dict[str, Any], baseline: str) -> list[str]:
+    import platform
+    import subprocess
+
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
+    ).stdout.strip()
+    lines = [
+        f"## Whole commands, start-up included: `{baseline}` against the working tree at `{head}`",
+        "",
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores; simulated s per CPU-s "
+        "(all threads), best of the alternations",
+        "",
+        "| command | old | new | new / old | load (1 min) |",
+        "|---|---:|---:|---:|---|",
+    ]
+    for label, f in figures.items():
+        load = f"{f['load'][0]:.1f}–{f['load'][1]:.1f}"
+        lines.append(f"| {label} | {f['old']:.2f} | {f['new']:.2f} | {f['ratio']:.2f}× | {load} |")
+    return lines
+
+
+def _write_end_to_end(figures: dict[str, Any], baseline: str) -> None:
+    from panos.config import atomic_write_json, atomic_write_text
+
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    text = (
+        "# Simulator speed, old code against new\n\n" + "\n".join(_end_to_end_lines(figures, baseline)) + "\n"
+    )
+    atomic_write_json(RESULTS / "sim_end_to_end.json", {"baseline": baseline, "figures": figures})
+    atomic_write_text(RESULTS / "sim_end_to_end.md", text)
     print(text)
 
 

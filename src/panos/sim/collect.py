@@ -229,7 +229,9 @@ def collect(
         payload_schedule=schedule or (world.payload_schedule if world else ()),
     )
     recovery = StallRecoveryConfig(enabled=stall_recovery)
-    session = SimSession(SessionConfig(world=wcfg, camera=camera, messages=True, recovery=recovery))
+    session = SimSession(
+        SessionConfig(world=wcfg, camera=camera, messages=True, recovery=recovery, reuse_world=False)
+    )
     crs = get_course(course)
     rng = np.random.default_rng(seed)
     meta: dict[str, Any] = {

@@ -29,6 +29,7 @@ from panos.sim.recovery import StallRecovery, StallRecoveryConfig
 from panos.sim.robot import ActuatorConfig, Go2, ImuBlock, yaw_of
 from panos.sim.sensors import FeetReading, FeetSensor
 from panos.sim.world import World, WorldConfig, build_world
+from panos.sim.worldcache import world_for
 
 #: Forward-command slew limit per 50 Hz tick (like the Go2 driver), for whoever drives a session.
 CMD_SLEW_MPS_PER_TICK = 0.05
@@ -46,6 +47,8 @@ class SessionConfig:
         actuator: PD/actuator model.
         recovery: the robot's own stall recovery (below every controller; off reproduces the runs
             made before it existed).
+        reuse_world: take the compiled world from the world cache (:mod:`panos.sim.worldcache`)
+            and keep it there; off for single-use worlds (a teaching bag's seed is never walked again).
     """
 
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -54,6 +57,7 @@ class SessionConfig:
     falls: FallConfig = field(default_factory=FallConfig)
     actuator: ActuatorConfig = field(default_factory=ActuatorConfig)
     recovery: StallRecoveryConfig = field(default_factory=StallRecoveryConfig)
+    reuse_world: bool = True
 
 
 class TickEmitter(Protocol):
@@ -156,7 +160,7 @@ class SimSession:
         if config.camera and not wcfg.visual:
             wcfg = replace(wcfg, visual=True)
         self.config = config
-        self.world: World = build_world(wcfg)
+        self.world: World = world_for(wcfg) if config.reuse_world else build_world(wcfg)
         self.robot = Go2(self.world, config.actuator)
         self.feet = FeetSensor(self.world)
         self.falls = FallDetector(config.falls, self.robot.control_dt)
