@@ -4,8 +4,9 @@ Contract (docs/ARCHITECTURE.md): a :class:`SpeedController` has ``needs_camera``
 and ``command(obs) -> float`` (forward speed, m/s) called at 50 Hz with a
 :class:`ControlObservation` holding the messages produced since its previous call.
 
-Optional extension: a controller with ``needs_messages = False`` (the built-in ones) lets the
-runner skip building ROS messages; any controller without the attribute gets them.
+Optional extensions: a controller with ``needs_messages = False`` (the built-in ones) lets the
+runner skip building ROS messages; any controller without the attribute gets them. A controller
+with ``topics`` (a collection of topic names) gets only the messages on those topics.
 """
 
 from __future__ import annotations

@@ -102,6 +102,9 @@ def run_course(
             )
         )
         pending.append(session.event({"event": "start", "x_m": float(crs.start_x_m)}))
+    # A controller that names the topics it reads gets only those (``SpeedController.topics``).
+    wanted = getattr(ctrl, "topics", None)
+    topics = None if wanted is None else frozenset(wanted)
     cmd = 0.0
     fall: str | None = None
     try:
@@ -114,7 +117,7 @@ def run_course(
             target = float(np.clip(target, 0.0, CMD_MAX_MPS))
             cmd += float(np.clip(target - cmd, -CMD_SLEW_MPS_PER_TICK, CMD_SLEW_MPS_PER_TICK))
             out = session.tick(cmd, 0.0, session.steering())
-            pending = out.messages
+            pending = out.messages if topics is None else out.messages_on(topics)
             trace.add(out, target, getattr(ctrl, "payload_estimate_kg", None))
             if out.fall is not None:
                 fall = out.fall

@@ -7,6 +7,7 @@ emits comes from :meth:`SimSession.tick` (one message-producing path).
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any, Protocol
@@ -17,8 +18,14 @@ from panos.sim.camera import FrontCamera
 from panos.sim.courses import Course
 from panos.sim.falls import FallConfig, FallDetector
 from panos.sim.messages import (
+    IMU_TOPICS,
+    TOPIC_CAMERA,
+    TOPIC_CMD,
     TOPIC_EVENTS,
+    TOPIC_FEET,
+    TOPIC_JOINTS,
     TOPIC_METADATA,
+    TOPIC_ODOM,
     Message,
     MessageFactory,
     StateSnapshot,
@@ -96,16 +103,29 @@ class TickRecord:
     ground_mu: np.ndarray  # (4,) as published: a foot in the air reports its patch's friction
     jpeg: bytes | None
 
-    def emit(self, to: TickEmitter) -> list[Any]:
-        """The tick's messages from ``to``, in publishing order."""
-        out: list[Any] = [to.command(*self.command, stamp_ns(self.t_cmd_s))]
-        out.extend(to.string(TOPIC_EVENTS, payload, ns) for payload, ns in self.events)
-        out.extend(to.imu_block(self.imu.t_s, self.imu.acc))
+    def emit(self, to: TickEmitter, topics: Collection[str] | None = None) -> list[Any]:
+        """The tick's messages from ``to``, in publishing order (only ``topics``' when given)."""
+
+        def on(topic: str) -> bool:
+            return topics is None or topic in topics
+
+        out: list[Any] = []
+        if on(TOPIC_CMD):
+            out.append(to.command(*self.command, stamp_ns(self.t_cmd_s)))
+        if on(TOPIC_EVENTS):
+            out.extend(to.string(TOPIC_EVENTS, payload, ns) for payload, ns in self.events)
+        if topics is None or any(t in topics for t in IMU_TOPICS.values()):
+            out.extend(m for m in to.imu_block(self.imu.t_s, self.imu.acc) if on(m[0]))
         s, f = self.snapshot, self.feet
-        out.append(to.joints(s))
-        out.append(to.feet(s.t_s, f.contact, f.pos_body, f.slip_velocity, f.slip_distance, self.ground_mu))
-        out.append(to.odometry(s))
-        if self.jpeg is not None:
+        if on(TOPIC_JOINTS):
+            out.append(to.joints(s))
+        if on(TOPIC_FEET):
+            out.append(
+                to.feet(s.t_s, f.contact, f.pos_body, f.slip_velocity, f.slip_distance, self.ground_mu)
+            )
+        if on(TOPIC_ODOM):
+            out.append(to.odometry(s))
+        if self.jpeg is not None and on(TOPIC_CAMERA):
             out.append(to.image(self.jpeg, s.t_s))
         return out
 
@@ -136,9 +156,14 @@ class TickOutput:
     @cached_property
     def messages(self) -> list[Message]:
         """The tick's ROS messages as rosbags objects (empty when the session builds none)."""
+        return self.messages_on(None)
+
+    def messages_on(self, topics: Collection[str] | None) -> list[Message]:
+        """The tick's messages on ``topics`` only (None: all), built now: a controller that reads a
+        few topics does not pay for the 1,000 accelerometer messages per second it ignores."""
         if self.record is None or self.factory is None:
             return []
-        return self.record.emit(self.factory)
+        return self.record.emit(self.factory, topics)
 
 
 def course_keeping_yaw_rate(y: float, yaw: float) -> float:
