@@ -20,6 +20,7 @@ from typing import Any
 
 from panos.config import atomic_write_json, json_safe
 from panos.eval.methods import TRAINING_HAZARD, TRAININGS
+from panos.sim.controllers import single_thread
 
 
 @dataclass(frozen=True)
@@ -202,18 +203,6 @@ def _build_controller(job: RunJob) -> Any:
     from panos.sim.controllers import parse_controller
 
     return parse_controller(job.controller)
-
-
-def single_thread() -> None:
-    """One compute thread per worker process (torch and BLAS would otherwise oversubscribe)."""
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # torch is a dependency; tolerate its absence for constant-only runs
-        pass
 
 
 def execute_run(job: RunJob) -> dict[str, Any]:

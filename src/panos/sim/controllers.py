@@ -113,6 +113,22 @@ class ScheduleController:
         return "schedule:" + ",".join(f"{v:g}" for v in self.speeds_mps)
 
 
+def single_thread() -> None:
+    """One compute thread in this simulation process: torch's default of one thread per core
+    made a model run ~5× slower beside a second run or any other load (measured: 122 against
+    23 CPU-s for one 70-s run with a neighbour), and the walking policy runs on one already."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # torch is a dependency; tolerate its absence for constant-only runs
+        pass
+
+
 def _model_controller(run_dir: str) -> SpeedController:
     try:
         from panos.runtime import make_model_controller
@@ -123,6 +139,7 @@ def _model_controller(run_dir: str) -> SpeedController:
         ) from exc
     if not Path(run_dir).exists():
         raise FileNotFoundError(f"model run directory not found: {run_dir}")
+    single_thread()
     # The runtime's controller reads only a structural subset of ControlObservation.
     controller: SpeedController = make_model_controller(run_dir)  # type: ignore[assignment]
     return controller
