@@ -248,15 +248,15 @@ def _fmt(v: float | None, spec: str = ".1f") -> str:
 
 
 def _ci(falls: int, n: int) -> str:
-    from panos.sim.hazard import wilson_interval
+    from panos.hazard.intervals import wilson
 
-    lo, hi = wilson_interval(falls, n)
+    lo, hi = wilson(falls, n)
     return f"{100 * lo:.1f}–{100 * hi:.1f} %"
 
 
 def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """Per course × speed × payload: falls (with interval), where, completion time and jerk."""
-    from panos.sim.hazard import wilson_interval
+    from panos.hazard.intervals import wilson
 
     cells = []
     keys = sorted({(r["course"], r["speed"], r["payload_kg"]) for r in rows})
@@ -273,7 +273,7 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "runs": len(rs),
                 "falls": falls,
                 "fall_rate": falls / len(rs),
-                "ci95": list(wilson_interval(falls, len(rs))),
+                "ci95": list(wilson(falls, len(rs))),
                 "fall_patches": dict(where),
                 "fall_reasons": dict(Counter(r["fall_reason"] for r in rs if r["fell"])),
                 "completion_time_s": sum(r["completion_time_s"] for r in done) / len(done) if done else None,
@@ -485,9 +485,9 @@ def plot(table: Any, path: Path) -> None:
             )
             if not cs:
                 continue
-            from panos.sim.hazard import wilson_interval
+            from panos.hazard.intervals import wilson
 
-            ci = [wilson_interval(c.falls, c.crossings) for c in cs]
+            ci = [wilson(c.falls, c.crossings) for c in cs]
             rate = [c.falls / c.crossings for c in cs]
             ax.errorbar(
                 [c.speed for c in cs],

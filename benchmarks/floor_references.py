@@ -23,7 +23,7 @@ from typing import Any
 
 from panos.eval.records import RunRecord, record_from_row
 from panos.eval.references import derive_references
-from panos.eval.statistics import hazard_table
+from panos.hazard.crossings import hazard_table
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GRID = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2)

@@ -26,13 +26,13 @@ def main() -> None:
     args = ap.parse_args()
 
     from panos.features.backbones import backbone_from_config
-    from panos.model.hazard import fall_shares, row_exposure
+    from panos.hazard.fit import command_speed, fit_payload_hazard, row_groups
+    from panos.hazard.model import fall_shares, row_exposure
     from panos.model.payload import group_runs
     from panos.model.signals import _effort_residual, steady_command, tracking_error
     from panos.sim.plan import bag_crossings
     from panos.train.config import TrainConfig
     from panos.train.data import load_sequences, split_rows
-    from panos.train.hazard_fit import _command_speed, _groups, fit_payload_hazard
 
     run = args.report / "train" / "models" / args.run
     dataset = args.report / "train" / "dataset"
@@ -49,8 +49,8 @@ def main() -> None:
         for crossing in bag_crossings(record["path"])["crossings"]:
             t0, t1 = crossing["start_ns"], crossing["end_ns"]
             terrain[rows[(a["stamp_ns"][rows] >= t0) & (a["stamp_ns"][rows] < t1)]] = crossing["terrain"]
-    group = _groups(data)
-    speed = _command_speed(a)
+    group = row_groups(data)
+    speed = command_speed(a)
     metres = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, cfg.hazard.fall_window_s)
     valid = np.flatnonzero(data.valid)

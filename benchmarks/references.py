@@ -31,8 +31,10 @@ from pathlib import Path
 from typing import Any
 
 from panos.eval.records import RunRecord, record_from_row
-from panos.eval.references import HazardModel, derive_references, fit_hazard
-from panos.eval.statistics import HazardCell, HazardKey, hazard_table, wilson
+from panos.eval.references import derive_references
+from panos.hazard.crossings import HazardCell, HazardKey, hazard_table
+from panos.hazard.evidence import CrossingHazard, fit_crossing_hazard
+from panos.hazard.intervals import wilson
 
 RESULTS = Path(__file__).resolve().parent / "results"
 GRID = (0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2)
@@ -83,7 +85,7 @@ def layout(course: str = "mixed") -> list[tuple[str, str, float]]:
 
 
 def course_fall(
-    model: HazardModel, lay: Sequence[tuple[str, str, float]], speed: float, payload: float
+    model: CrossingHazard, lay: Sequence[tuple[str, str, float]], speed: float, payload: float
 ) -> float:
     """The model's course fall probability at a constant speed."""
     i, j = model.speeds.index(speed), model.payloads.index(payload)
@@ -105,7 +107,7 @@ def calibration_check(
         cell[1] += 1
     out = []
     for label, rule, q in RULES:
-        model = fit_hazard(table, rule, q)
+        model = fit_crossing_hazard(table, rule, q)
         cells, log_score, under, over, expected, seen = [], 0.0, 0, 0, 0.0, 0
         for (v, p), (k, n) in sorted(realised.items()):
             if v not in model.speeds or p not in model.payloads:

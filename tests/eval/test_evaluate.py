@@ -13,6 +13,9 @@ import pytest
 import panos.sim.runner
 from panos.eval import evaluate as ev
 from panos.eval import training
+from panos.eval.config import EvaluateConfig, load_evaluate_config, shipped_config_path
+from panos.eval.jobs import run_dir_for, train_config_for
+from panos.eval.methods import Method
 from panos.metrics.stability import IMU_NAMES
 from panos.sim.controllers import ControlObservation, parse_controller
 from panos.sim.courses import COURSES, get_course
@@ -69,7 +72,7 @@ def fake_sim(monkeypatch: pytest.MonkeyPatch) -> FakeSim:
     return sim
 
 
-def _config(**kw: Any) -> ev.EvaluateConfig:
+def _config(**kw: Any) -> EvaluateConfig:
     base: dict[str, Any] = {
         "name": "unit",
         "courses": ["test"],
@@ -78,12 +81,12 @@ def _config(**kw: Any) -> ev.EvaluateConfig:
         "sweep_speeds_mps": [0.3, 0.6, 1.0],
         "methods": ["oracle", "oracle-terrain"],
     }
-    return ev.EvaluateConfig.model_validate({**base, **kw})
+    return EvaluateConfig.model_validate({**base, **kw})
 
 
 def test_parse_methods() -> None:
     cfg = _config(caution=0.3, careful_caution=0.9)
-    assert ev.parse_method("constant:1", cfg) == ev.Method("constant:1.0", "constant", speed_mps=1.0)
+    assert ev.parse_method("constant:1", cfg) == Method("constant:1.0", "constant", speed_mps=1.0)
     assert ev.parse_method("panos", cfg).caution == 0.3
     careful = ev.parse_method("panos-careful", cfg)
     assert careful.training == "panos" and careful.caution == 0.9
@@ -105,7 +108,7 @@ def test_config_validation_and_shipped_configs() -> None:
     cfg = _config(sweep_speeds_mps=[0.3, 0.6])
     assert 1.0 in cfg.sweep_speeds_mps  # the nominal speed is always swept
     assert _config(collect={"payloads_kg": [0.0]}).unseen_payloads_kg == [3.0]
-    demo = ev.load_evaluate_config(demo=True)
+    demo = load_evaluate_config(demo=True)
     assert demo.calibration_seeds and demo.targets
     names = {m.name for m in ev.resolve_methods(demo)}
     assert {
@@ -120,7 +123,7 @@ def test_config_validation_and_shipped_configs() -> None:
 
 
 def test_run_dir_layout(tmp_path: Path) -> None:
-    p = ev.run_dir_for(tmp_path, "constant:0.45", "mixed", 3.0, 2)
+    p = run_dir_for(tmp_path, "constant:0.45", "mixed", 3.0, 2)
     assert p == tmp_path / "runs" / "constant_0.45" / "mixed" / "3kg" / "seed2"
 
 
@@ -162,11 +165,11 @@ def test_run_evaluation_with_fake_sim_is_resumable(tmp_path: Path, fake_sim: Fak
     assert all({"method", "course", "payload_kg", "seed", "per_patch", "jerk"} <= set(r) for r in runs)
     header = (tmp_path / "results.csv").read_text().splitlines()[0].split(",")
     assert "jerk_FR" in header
-    saved = ev.load_evaluate_config(tmp_path / "config.json")
+    saved = load_evaluate_config(tmp_path / "config.json")
     assert saved == cfg
     env = json.loads((tmp_path / "config.json").read_text())["environment"]
     assert env["cpu"] and env["python"] and "numpy" in env["packages"]
-    run = ev.run_dir_for(tmp_path, "constant:0.6", "test", 3.0, 1)
+    run = run_dir_for(tmp_path, "constant:0.6", "test", 3.0, 1)
     assert (run / "metrics.json").is_file() and (run / "profile.json").is_file()
     assert seen and seen[-1][1] == seen[-1][2]
     # Second call: nothing is run again.
@@ -194,16 +197,16 @@ def test_model_jobs_are_planned_with_caution(tmp_path: Path) -> None:
         ("panos@0.5", 0.5),
     }
     assert len(model_jobs) == 3 * 2 * 2
-    assert ev.train_config_for("panos-paper", cfg.train)["loss"] == {"loss": "paper"}
-    assert ev.train_config_for("extero-only", cfg.train)["variant"] == {"variant": "extero-only"}
+    assert train_config_for("panos-paper", cfg.train)["loss"] == {"loss": "paper"}
+    assert train_config_for("extero-only", cfg.train)["variant"] == {"variant": "extero-only"}
     # The benchmark's one budget is the hazard's (one name from the config to the fit).
-    shared = ev.train_config_for("panos", cfg.train, 0.015)
+    shared = train_config_for("panos", cfg.train, 0.015)
     assert shared["hazard"]["fall_budget"] == 0.015
     from panos.train.config import TrainConfig
 
     assert TrainConfig.model_validate(shared).hazard.fall_budget == 0.015
     # panos-nearmiss: panos with the falls withheld from its hazard, the same budget
-    near = TrainConfig.model_validate(ev.train_config_for("panos-nearmiss", cfg.train, 0.015))
+    near = TrainConfig.model_validate(train_config_for("panos-nearmiss", cfg.train, 0.015))
     assert near.hazard.labels == "near-miss" and near.hazard.fall_budget == 0.015
     assert near.variant.variant == "panos" and near.loss.loss == "default"
     assert TrainConfig.model_validate(shared).hazard.labels == "falls+near-miss"
@@ -238,9 +241,9 @@ def test_cost_estimate_of_the_shipped_configs(monkeypatch: pytest.MonkeyPatch) -
     is ~2 h); every shipped config validates (with a stand-in for the second course if absent)."""
     if "mixed-b" not in COURSES:
         monkeypatch.setitem(COURSES, "mixed-b", replace(COURSES["mixed"], name="mixed-b"))
-    demo = ev.load_evaluate_config(demo=True)
+    demo = load_evaluate_config(demo=True)
     assert ev.estimate_cost(demo, cores=2)["wall_min"] <= 20
-    full = ev.load_evaluate_config()
+    full = load_evaluate_config()
     estimate = ev.estimate_cost(full, cores=2)
     n_eval = sum(
         len(full.seeds_for(m.name, c)) * len(full.payloads_kg)
@@ -258,7 +261,7 @@ def test_cost_estimate_of_the_shipped_configs(monkeypatch: pytest.MonkeyPatch) -
         assert len(full.seeds_for(m, "mixed")) * len(full.payloads_kg) >= 96
     assert full.collect.operator == "per-patch" and full.unseen_payloads_kg == [4.5]
     assert "mixed-b" in full.courses and "mixed-b" not in full.collect.courses
-    powered = ev.load_evaluate_config(ev.shipped_config_path("full-powered"))
+    powered = load_evaluate_config(shipped_config_path("full-powered"))
     assert len(powered.seeds_for("panos", "mixed-b")) >= len(full.seeds_for("panos", "mixed"))
     runs = len(powered.calibration_seeds) + len(powered.seeds_for("constant:0.3", "mixed"))
     assert runs * len(powered.payloads_kg) >= 192  # enough to show a 0.5 % safe floor per course

@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from panos.eval import evaluate as ev
+from panos.eval.config import EvaluateConfig
 from panos.eval.records import WALL_CLOCK_KEYS
 
 DATA = Path(__file__).parent / "data" / "rerun"
@@ -25,7 +26,7 @@ def _strip(obj: Any) -> Any:
 
 def test_ray_and_local_executors_give_identical_results(tmp_path: Path) -> None:
     pytest.importorskip("ray")
-    cfg = ev.EvaluateConfig.model_validate(
+    cfg = EvaluateConfig.model_validate(
         {
             "name": "tiny",
             "courses": ["test"],

@@ -7,13 +7,15 @@ import numpy as np
 import pytest
 
 from panos.eval import references as rf
-from panos.eval.statistics import HazardCell, beta_cdf, beta_quantile
+from panos.hazard.crossings import HazardCell
+from panos.hazard.evidence import fit_crossing_hazard, monotone_surface, pava
+from panos.hazard.intervals import beta_cdf, beta_quantile
 
 
 def test_pava_pools_violators_and_skips_unknowns() -> None:
-    assert rf.pava([0.0, 0.3, 0.1, 0.5], [1, 1, 1, 1]) == pytest.approx([0.0, 0.2, 0.2, 0.5])
-    assert rf.pava([0.2, 0.0], [3, 1]) == pytest.approx([0.15, 0.15])
-    out = rf.pava([0.1, 9.0, 0.0], [1, 0, 1])
+    assert pava([0.0, 0.3, 0.1, 0.5], [1, 1, 1, 1]) == pytest.approx([0.0, 0.2, 0.2, 0.5])
+    assert pava([0.2, 0.0], [3, 1]) == pytest.approx([0.15, 0.15])
+    out = pava([0.1, 9.0, 0.0], [1, 0, 1])
     assert out[0] == pytest.approx(0.05) and np.isnan(out[1]) and out[2] == pytest.approx(0.05)
 
 
@@ -21,7 +23,7 @@ def test_monotone_surface_is_monotone_in_both_axes() -> None:
     rng = np.random.default_rng(0)
     rates = rng.uniform(0, 1, (6, 4))
     weights = rng.integers(1, 30, (6, 4)).astype(float)
-    fit = rf.monotone_surface(rates, weights)
+    fit = monotone_surface(rates, weights)
     assert np.all(np.diff(fit, axis=0) >= -1e-12) and np.all(np.diff(fit, axis=1) >= -1e-12)
 
 
@@ -65,7 +67,7 @@ def test_old_rule_references_keep_the_budget_and_the_blind_one_is_slower() -> No
 
 
 def test_longer_patches_are_riskier() -> None:
-    model = rf.fit_hazard(_table(), rule="isotonic-mle")
+    model = fit_crossing_hazard(_table(), rule="isotonic-mle")
     i, j = model.speeds.index(0.6), model.payloads.index(4.0)
     p6, _ = model.patch("pebble", 6.0, i, j)
     p12, _ = model.patch("pebble", 12.0, i, j)
@@ -97,24 +99,24 @@ def test_beta_cdf_and_quantile() -> None:
 
 
 def test_zero_fall_cells_are_not_safe() -> None:
-    model = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}))
+    model = fit_crossing_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}))
     h = model.hazard["pebble"]
     # The faster cell stands on its own 0/8 (Jeffreys mean 0.5/9); the slower one may pool the
     # faster, at-least-as-hazardous cell: 0/16 → 0.5/17. Neither is zero.
     assert h[1, 0] == pytest.approx(0.5 / 9) and h[0, 0] == pytest.approx(0.5 / 17)
-    old = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), rule="isotonic-mle")
+    old = fit_crossing_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), rule="isotonic-mle")
     assert np.all(old.hazard["pebble"] == 0.0)
-    upper = rf.fit_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), quantile=0.9)
+    upper = fit_crossing_hazard(_grid({(0.3, 0.0): (0, 8), (0.6, 0.0): (0, 8)}), quantile=0.9)
     assert np.all(upper.hazard["pebble"] > h)  # an upper credible level is more cautious
     with pytest.raises(ValueError, match="unknown hazard rule"):
-        rf.fit_hazard(_table(), rule="nope")
+        fit_crossing_hazard(_table(), rule="nope")
 
 
 def test_pooling_only_upwards_never_flatters_the_fastest_safe_looking_cell() -> None:
     # Ten slow cells without a fall and one fast cell 0/8 below a dangerous one: an isotonic
     # block would pool the fast 0/8 with the slow zeros; upward pooling keeps its own evidence.
     cells = {(0.1 * i, 0.0): (0, 40) for i in range(1, 11)} | {(1.1, 0.0): (0, 8), (1.2, 0.0): (6, 8)}
-    h = rf.fit_hazard(_grid(cells)).hazard["pebble"]
+    h = fit_crossing_hazard(_grid(cells)).hazard["pebble"]
     assert h[10, 0] == pytest.approx(0.5 / 9)
     assert h[0, 0] == pytest.approx(0.5 / (400 + 8 + 1))  # slow cells pool everything above them
 
@@ -128,21 +130,21 @@ def test_estimates_are_monotone_in_speed_and_payload() -> None:
             n = int(rng.integers(3, 20))
             cells[(v, p)] = (int(rng.binomial(n, min(0.9, 0.02 * (i + 1) * (j + 1)))), n)
     for q in (None, 0.75):
-        h = rf.fit_hazard(_grid(cells), quantile=q).hazard["pebble"]
+        h = fit_crossing_hazard(_grid(cells), quantile=q).hazard["pebble"]
         assert np.all(np.diff(h, axis=0) >= -1e-12) and np.all(np.diff(h, axis=1) >= -1e-12)
         assert np.all(h > 0)
 
 
 def test_more_evidence_gives_tighter_estimates() -> None:
     def est(n: int, q: float | None) -> float:
-        return float(rf.fit_hazard(_grid({(0.3, 0.0): (0, n)}), quantile=q).hazard["pebble"][0, 0])
+        return float(fit_crossing_hazard(_grid({(0.3, 0.0): (0, n)}), quantile=q).hazard["pebble"][0, 0])
 
     for q in (None, 0.5, 0.9):
         values = [est(n, q) for n in (8, 32, 128, 512)]
         assert values == sorted(values, reverse=True) and values[-1] < 0.01
     # The same rate on four times the crossings: a tighter upper level, a closer mean.
-    a = rf.fit_hazard(_grid({(0.3, 0.0): (1, 20)}), quantile=0.9).hazard["pebble"][0, 0]
-    b = rf.fit_hazard(_grid({(0.3, 0.0): (4, 80)}), quantile=0.9).hazard["pebble"][0, 0]
+    a = fit_crossing_hazard(_grid({(0.3, 0.0): (1, 20)}), quantile=0.9).hazard["pebble"][0, 0]
+    b = fit_crossing_hazard(_grid({(0.3, 0.0): (4, 80)}), quantile=0.9).hazard["pebble"][0, 0]
     assert b < a
 
 
@@ -220,7 +222,7 @@ def test_a_schedule_reports_the_price_at_which_the_rule_keeps_its_budget() -> No
     reported price the rule alone, patch by patch, keeps the budget, and a lower price breaks it."""
     from panos.hazard.rule import cheapest
 
-    model = rf.fit_hazard(_table(), rule="isotonic-mle")
+    model = fit_crossing_hazard(_table(), rule="isotonic-mle")
     for budget in (0.02, 0.2):
         plan = rf.schedule_plan(model, LAYOUT, [model.payloads.index(4.0)], budget)
         assert plan.fall_cost_s is not None and plan.price_status == "met"

@@ -7,18 +7,20 @@ import pytest
 
 from panos.eval import statistics as st
 from panos.eval.records import record_from_row
+from panos.hazard.crossings import hazard_json, hazard_table
+from panos.hazard.intervals import wilson
 
 
 def test_wilson_known_values() -> None:
-    lo, hi = st.wilson(0, 10)
+    lo, hi = wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.27753, abs=1e-4)
-    lo, hi = st.wilson(5, 10)
+    lo, hi = wilson(5, 10)
     assert (lo, hi) == pytest.approx((0.23659, 0.76341), abs=1e-4)
-    lo, hi = st.wilson(10, 10)
+    lo, hi = wilson(10, 10)
     assert hi == 1.0 and lo == pytest.approx(0.72247, abs=1e-4)
-    assert st.wilson(0, 0) == (0.0, 1.0)  # no evidence: every rate possible (one interval, panos.hazard)
+    assert wilson(0, 0) == (0.0, 1.0)  # no evidence: every rate possible (one interval, panos.hazard)
     with pytest.raises(ValueError):
-        st.wilson(3, 2)
+        wilson(3, 2)
 
 
 def test_mcnemar_exact_known_values() -> None:
@@ -69,7 +71,7 @@ def test_hazard_table_and_paired_comparison() -> None:
     rows = [_row("constant:0.8", s, 1 if s < 2 else None, 12.0) for s in range(5)]
     rows += [_row("constant:0.4", s, None, 20.0) for s in range(5)]
     records = [record_from_row(r) for r in rows]
-    table = st.hazard_table(records, [0.4, 0.8])
+    table = hazard_table(records, [0.4, 0.8])
     assert table[("pebble", 0.8, 3.0)].crossings == 5 and table[("pebble", 0.8, 3.0)].falls == 2
     assert table[("gravel", 0.8, 3.0)].crossings == 3  # the two that fell never reached it
     assert table[("concrete", 0.4, 3.0)].falls == 0
@@ -78,7 +80,7 @@ def test_hazard_table_and_paired_comparison() -> None:
     c = st.compare("fast", fast, "slow", slow)
     assert (c.n_pairs, c.only_a, c.only_b, c.n_time_pairs) == (5, 2, 0, 3)
     assert c.time_diff_s == pytest.approx(-8.0) and c.p_mcnemar == pytest.approx(0.5)
-    assert st.hazard_json(table)[0]["ci_hi"] > 0
+    assert hazard_json(table)[0]["ci_hi"] > 0
 
 
 def test_stall_recoveries_are_counted_per_method_and_old_rows_count_none() -> None:

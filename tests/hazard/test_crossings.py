@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import pytest
 
-from panos.hazard.crossings import HazardTable, band_of, crossings_from_runs, wilson_interval
+from panos.hazard.crossings import HazardTable, band_of, crossings_from_runs
+from panos.hazard.intervals import wilson
 
 
-def test_wilson_interval_known_values() -> None:
-    lo, hi = wilson_interval(0, 10)
+def test_wilson_known_values() -> None:
+    lo, hi = wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
-    lo, hi = wilson_interval(5, 10)
+    lo, hi = wilson(5, 10)
     assert lo == pytest.approx(1 - hi) and lo == pytest.approx(0.2366, abs=1e-4)
-    assert wilson_interval(0, 0) == (0.0, 1.0)
+    assert wilson(0, 0) == (0.0, 1.0)
     # 2 % and 8 % of 100 crossings: the intervals barely touch (the plan's sizing rule)
-    assert wilson_interval(2, 100)[1] < 0.075 and wilson_interval(8, 100)[0] > 0.04
+    assert wilson(2, 100)[1] < 0.075 and wilson(8, 100)[0] > 0.04
     with pytest.raises(ValueError):
-        wilson_interval(3, 2)
+        wilson(3, 2)
 
 
 def test_band_of_uses_lower_edges() -> None:

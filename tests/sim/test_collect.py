@@ -10,7 +10,8 @@ import pytest
 from rosbags.highlevel import AnyReader
 
 from panos.data.msgs import make_typestore
-from panos.sim.messages import IMU_TOPICS, SIM_EPOCH_NS, TOPIC_TYPES
+from panos.sim import SIM_EPOCH_NS
+from panos.sim.messages import IMU_TOPICS, TOPIC_TYPES
 
 pytestmark = pytest.mark.xdist_group("sim_bag")
 

@@ -20,8 +20,9 @@ import numpy as np
 
 from panos.eval.methods import NOMINAL, PANOS, REFERENCES, parse_method
 from panos.eval.records import RunRecord
-from panos.eval.statistics import Comparison, bootstrap_mean_ci, compare, group_by, wilson
+from panos.eval.statistics import Comparison, bootstrap_mean_ci, compare, group_by
 from panos.eval.targets import TargetSpec
+from panos.hazard.intervals import wilson
 from panos.metrics.stability import mean_of
 
 

@@ -50,8 +50,8 @@ def evaluate_command(
     """
     from rich.console import Console
 
-    from panos.eval.config import ConfigError
-    from panos.eval.evaluate import check_out_dir, estimate_cost, load_evaluate_config
+    from panos.eval.config import ConfigError, load_evaluate_config
+    from panos.eval.evaluate import check_out_dir, estimate_cost
 
     console = Console(stderr=True)
 

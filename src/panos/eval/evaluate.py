@@ -25,43 +25,27 @@ from typing import Any
 
 from panos.config import atomic_write_json, json_safe
 from panos.eval import report as rp
-from panos.eval.config import (
-    CollectSettings,
-    ConfigError,
-    EvaluateConfig,
-    TrainSettings,
-    load_evaluate_config,
-    shipped_config_path,
-)
+from panos.eval.config import EvaluateConfig
 from panos.eval.environment import environment
 from panos.eval.executors import Executor, Progress, make_executor
-from panos.eval.jobs import RunJob, execute_run, finished_row, run_dir_for, train_config_for
-from panos.eval.methods import REFERENCES, TRAININGS, Method, constant_method, schedule_spec
+from panos.eval.jobs import RunJob, execute_run, finished_row, run_dir_for
+from panos.eval.methods import REFERENCES, Method, constant_method, schedule_spec
 from panos.eval.methods import parse_method as _parse
 from panos.eval.records import RunRecord, record_from_row, sort_records
 from panos.eval.references import References, derive_references
-from panos.eval.statistics import group_by, hazard_table
+from panos.eval.statistics import group_by
 from panos.eval.training import ensure_models, trained_payloads
+from panos.hazard.crossings import hazard_table
 from panos.metrics.stability import mean_of
 
 __all__ = [
-    "TRAININGS",
-    "CollectSettings",
-    "ConfigError",
-    "EvaluateConfig",
+    "CostModel",
     "EvaluateResult",
-    "Method",
-    "RunJob",
-    "TrainSettings",
     "estimate_cost",
-    "load_evaluate_config",
     "parse_method",
     "plan_runs",
     "resolve_methods",
-    "run_dir_for",
     "run_evaluation",
-    "shipped_config_path",
-    "train_config_for",
 ]
 
 

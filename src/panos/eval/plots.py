@@ -12,7 +12,7 @@ import numpy as np
 
 from panos.config import atomic_write_bytes
 from panos.eval.methods import NOMINAL, constant_speed
-from panos.eval.statistics import wilson
+from panos.hazard.intervals import wilson
 
 if TYPE_CHECKING:
     from panos.eval.report import ReportData

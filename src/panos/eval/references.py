@@ -28,21 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from panos.hazard.crossings import HazardCell, HazardKey
-from panos.hazard.evidence import (  # noqa: F401  (re-exported: tests and benchmarks import them here)
-    RULES,
-    CrossingHazard,
-    fit_crossing_hazard,
-    monotone_surface,
-    pava,
-    posterior_hazard,
-    upward_pooled_surface,
-)
+from panos.hazard.evidence import CrossingHazard, fit_crossing_hazard
 from panos.hazard.rule import Price, implied_fall_cost
-
-#: The per-crossing hazard model under its earlier name here.
-HazardModel = CrossingHazard
-#: Its fit under its earlier name here.
-fit_hazard = fit_crossing_hazard
 
 #: (patch name, terrain, length m) per patch of a course.
 Layout = Sequence[tuple[str, str, float]]
@@ -70,7 +57,9 @@ class Plan:
     price_status: str | None = None
 
 
-def _evaluate(model: HazardModel, layout: Layout, choice: Sequence[int], i_pay: int) -> tuple[float, float]:
+def _evaluate(
+    model: CrossingHazard, layout: Layout, choice: Sequence[int], i_pay: int
+) -> tuple[float, float]:
     survive, time_s = 1.0, 0.0
     for (_, terrain, length), i in zip(layout, choice, strict=True):
         p, t = model.patch(terrain, length, i, i_pay)
@@ -81,7 +70,7 @@ def _evaluate(model: HazardModel, layout: Layout, choice: Sequence[int], i_pay: 
     return 1.0 - survive, time_s
 
 
-def constant_plan(model: HazardModel, layout: Layout, i_pay: int, budget: float) -> Plan:
+def constant_plan(model: CrossingHazard, layout: Layout, i_pay: int, budget: float) -> Plan:
     """The fastest constant speed within the budget (the slowest speed when none is)."""
     best: Plan | None = None
     for i in range(len(model.speeds)):
@@ -118,7 +107,7 @@ def _least_time_within(options: Sequence[Sequence[tuple[float, float]]], cap: fl
 
 
 def patch_option(
-    model: HazardModel, terrain: str, length_m: float, i_speed: int, payload_indices: Sequence[int]
+    model: CrossingHazard, terrain: str, length_m: float, i_speed: int, payload_indices: Sequence[int]
 ) -> tuple[float, float]:
     """One patch at one grid speed as an option of the decision rule: ``(expected falls, seconds)``.
 
@@ -134,7 +123,9 @@ def patch_option(
     return falls, float(np.mean([t for _, t in pts]))
 
 
-def schedule_plan(model: HazardModel, layout: Layout, payload_indices: Sequence[int], budget: float) -> Plan:
+def schedule_plan(
+    model: CrossingHazard, layout: Layout, payload_indices: Sequence[int], budget: float
+) -> Plan:
     """Per-patch speeds of least predicted time keeping the budget at every payload of
     ``payload_indices`` (one payload: the payload-aware schedule; all of them: the blind one).
 
@@ -178,7 +169,7 @@ class References:
         budget: the course-level fall budget they keep.
         model: the monotone hazard model they come from.
         calibrated: the hazard came from calibration seeds disjoint from the scored ones.
-        rule: the hazard estimator (:data:`RULES`).
+        rule: the hazard estimator (:data:`panos.hazard.evidence.RULES`).
         quantile: the posterior quantile of rule ``jeffreys`` (None: the posterior mean).
     """
 
@@ -186,7 +177,7 @@ class References:
     terrain: dict[tuple[str, float], Plan] = field(default_factory=dict)
     blind: dict[tuple[str, float], Plan] = field(default_factory=dict)
     budget: float = 0.02
-    model: HazardModel | None = None
+    model: CrossingHazard | None = None
     calibrated: bool = True
     rule: str = "jeffreys"
     quantile: float | None = None
@@ -204,9 +195,9 @@ def derive_references(
     """``oracle``, ``oracle-terrain`` and ``oracle-terrain-blind`` for each course and payload.
 
     Payloads without calibration evidence are left out; ``rule`` and ``quantile`` go to
-    :func:`fit_hazard`.
+    :func:`~panos.hazard.evidence.fit_crossing_hazard`.
     """
-    model = fit_hazard(table, rule, quantile)
+    model = fit_crossing_hazard(table, rule, quantile)
     refs = References(budget=budget, model=model, calibrated=calibrated, rule=rule, quantile=model.quantile)
     idx = [model.payloads.index(p) for p in payloads if p in model.payloads]
     if not model.speeds or not idx:

@@ -40,17 +40,9 @@ from panos.eval.methods import (
 )
 from panos.eval.records import RunRecord
 from panos.eval.references import References
-from panos.eval.statistics import (
-    Comparison,
-    HazardCell,
-    HazardKey,
-    Stats,
-    aggregate,
-    group_by,
-    hazard_json,
-    hazard_table,
-)
+from panos.eval.statistics import Comparison, Stats, aggregate, group_by
 from panos.eval.targets import TargetResult, evaluate_targets
+from panos.hazard.crossings import HazardCell, HazardKey, hazard_json, hazard_table
 
 
 def method_order(methods: Sequence[str]) -> list[str]:

@@ -6,7 +6,8 @@
   exact McNemar test on the discordant pairs, completion times with a percentile bootstrap interval
   of the mean paired difference (fixed RNG seed: the same runs give the same interval).
 - The hazard table (per terrain × commanded speed × payload, the patch crossings attempted and the
-  falls) and the Wilson interval live in :mod:`panos.hazard`; they are re-exported here.
+  falls) and the Wilson interval live in :mod:`panos.hazard` (:mod:`~panos.hazard.crossings`,
+  :mod:`~panos.hazard.intervals`).
 """
 
 from __future__ import annotations
@@ -21,15 +22,7 @@ import numpy as np
 
 from panos.eval.records import RunRecord
 from panos.eval.records import num as as_number
-from panos.hazard.crossings import (  # noqa: F401  (the tables live in panos.hazard; re-exported)
-    HazardCell,
-    HazardKey,
-    crossings,
-    hazard_json,
-    hazard_table,
-    snap,
-)
-from panos.hazard.intervals import Z95, beta_cdf, beta_quantile, wilson  # noqa: F401
+from panos.hazard.intervals import wilson
 from panos.metrics.stability import IMU_NAMES, mean_of
 
 

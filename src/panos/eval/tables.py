@@ -7,7 +7,8 @@ from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING
 
 from panos.eval.methods import NOMINAL, ORACLE, ORACLE_BLIND, ORACLE_TERRAIN, PANOS, PANOS_CAREFUL
-from panos.eval.statistics import fmt_rate, wilson
+from panos.eval.statistics import fmt_rate
+from panos.hazard.intervals import wilson
 from panos.metrics.stability import IMU_NAMES, improvement
 
 if TYPE_CHECKING:

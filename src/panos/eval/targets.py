@@ -46,7 +46,8 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from panos.eval.records import RunRecord
-from panos.eval.statistics import bootstrap_mean_ci, bootstrap_ratio_ci, compare, fmt_rate, paired, wilson
+from panos.eval.statistics import bootstrap_mean_ci, bootstrap_ratio_ci, compare, fmt_rate, paired
+from panos.hazard.intervals import wilson
 
 TargetKind = Literal[
     "fall_rate_max",

@@ -18,10 +18,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from panos.hazard.intervals import Z95, wilson, wilson_interval
+from panos.hazard.intervals import wilson
 
 __all__ = [
-    "Z95",
     "HazardCell",
     "HazardKey",
     "HazardTable",
@@ -31,8 +30,6 @@ __all__ = [
     "hazard_json",
     "hazard_table",
     "snap",
-    "wilson",
-    "wilson_interval",
 ]
 
 #: (terrain, commanded speed or band, payload kg).

@@ -108,12 +108,12 @@ class PayloadHazard:
         return self.targets.get(self.mode)
 
 
-def _groups(data: SequenceData) -> np.ndarray:
+def row_groups(data: SequenceData) -> np.ndarray:
     a = data.arrays
     return np.asarray([f"{b}#{s}" for b, s in zip(a["bag"], a["segment"], strict=True)])
 
 
-def _command_speed(arrays: dict[str, np.ndarray]) -> np.ndarray:
+def command_speed(arrays: dict[str, np.ndarray]) -> np.ndarray:
     applied = np.asarray(arrays["v_applied"], np.float64)
     command = arrays.get("v_command")
     if command is None:
@@ -129,7 +129,7 @@ def fit_payload_hazard(
     a = data.arrays
     n = len(a["v_applied"])
     valid = np.flatnonzero(data.valid)
-    group = _groups(data)
+    group = row_groups(data)
     tags = np.asarray(a["payload_kg"], np.float64)
     mean_p = np.zeros((n, a["proprio"].shape[1]))
     mean_abs = np.zeros_like(mean_p)
@@ -178,14 +178,14 @@ def fit_payload_hazard(
     runs = group_runs(group[valid], a["stamp_ns"][valid])
     steady = np.zeros(n, bool)
     if runs:
-        steady[valid] = steady_command(_command_speed(a)[valid], a["stamp_ns"][valid], runs)
+        steady[valid] = steady_command(command_speed(a)[valid], a["stamp_ns"][valid], runs)
     # thresholds from steady walking only: start-up transients are not the ground's doing
     steady_train = train_rows[steady[train_rows]] if steady[train_rows].any() else train_rows
     thresholds = fit_near_miss_thresholds(
         {k: v[steady_train] for k, v in a.items()}, bag_payload[steady_train], config.near_miss_quantile
     )
     out.thresholds = thresholds
-    speed = _command_speed(a)
+    speed = command_speed(a)
     exposure = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, config.fall_window_s)
     near = near_miss_events(a, bag_payload, thresholds, steady)
@@ -236,7 +236,7 @@ def hazard_report(
         return report
     ttf = np.asarray(a["time_to_fall_s"], np.float64)[val_rows]
     recorded = ~np.isnan(ttf)
-    speed = _command_speed(a)[val_rows]
+    speed = command_speed(a)[val_rows]
     distance = np.maximum(np.nan_to_num(np.asarray(a["v_applied"], np.float64)[val_rows]), 0.0) * horizon_s
     label = fell_within(ttf, horizon_s)
     bags = np.asarray([str(b) for b in a["bag"]])[val_rows]

@@ -43,10 +43,6 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     return lo, hi
 
 
-#: The name the crossing tables used (same function).
-wilson_interval = wilson
-
-
 def beta_cdf(x: float, a: float, b: float) -> float:
     """Regularised incomplete beta ``I_x(a, b)``: P(X ≤ x) for X ~ Beta(a, b) (no SciPy needed).
 

@@ -48,7 +48,7 @@ class DefaultLossConfig(BaseModel):
     loss: Literal["default"] = "default"
     targets: Literal["hazard", "risk-curve"] = "hazard"
     """Where the per-sequence safe speed comes from: the fall hazard per metre of the context,
-    speed and payload (:mod:`panos.model.hazard`, ``TrainConfig.hazard``), or the earlier per-2-s
+    speed and payload (:mod:`panos.hazard.model`, ``TrainConfig.hazard``), or the earlier per-2-s
     risk curves of the 512-neighbour contexts (:mod:`panos.model.targets`)."""
     label: Literal["command", "odometry"] = "command"
     """Speed space of the safe-speed targets: the operator's command where the bag records it

@@ -48,7 +48,6 @@ CAMERA_TOPIC = "/camera/color/image_raw"
 
 def _require_bosdyn() -> Any:
     try:
-        import bosdyn.client  # noqa: F401
         from bosdyn.client.robot_command import RobotCommandBuilder, RobotCommandClient
         from bosdyn.client.robot_state import RobotStateClient
     except ImportError as exc:

@@ -24,8 +24,9 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from panos.config import atomic_write_json, atomic_write_text, json_safe
+from panos.hazard.crossings import HazardTable, band_of
+from panos.hazard.intervals import wilson
 from panos.sim.falls import FallConfig
-from panos.sim.hazard import HazardTable, band_of, wilson_interval
 
 
 class CollectPlan(BaseModel):
@@ -412,7 +413,7 @@ def plan_report(plan: CollectPlan, out_dir: str | Path) -> dict[str, Any]:
                         "band_mps": band,
                         "crossings": n,
                         "falls": k,
-                        "ci95": list(wilson_interval(k, n)),
+                        "ci95": list(wilson(k, n)),
                         "near_misses": nm,
                         "stall_recoveries": sr,
                         "reached": n >= plan.target_crossings,

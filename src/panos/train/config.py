@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import ConfigDict, Field
 
-from panos.model.hazard import HazardConfig
+from panos.hazard.model import HazardConfig
 from panos.model.losses import DefaultLossConfig, LossConfig
 from panos.model.spec import ModelSpec
 

@@ -23,6 +23,13 @@ from torch.utils.data import Dataset, DistributedSampler
 
 from panos.config import atomic_write_json, save_config
 from panos.features.backbones import backbone_from_config
+from panos.hazard.fit import (
+    PayloadHazard,
+    fit_payload_hazard,
+    hazard_report,
+    payload_report,
+    write_reliability_plot,
+)
 from panos.model.base import SpeedModel, SpeedOutput
 from panos.model.losses import LossOutput, make_loss
 from panos.model.modeling_pca import PcaVisionModel
@@ -39,13 +46,6 @@ from panos.train.checkpoint import (
 )
 from panos.train.config import TrainConfig
 from panos.train.data import SequenceData, load_sequences, split_rows
-from panos.train.hazard_fit import (
-    PayloadHazard,
-    fit_payload_hazard,
-    hazard_report,
-    payload_report,
-    write_reliability_plot,
-)
 from panos.train.logging import CurveLog
 from panos.train.prepare import PreparedSplit, fit_norm_stats, prepare_splits
 

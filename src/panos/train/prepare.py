@@ -7,12 +7,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from panos.hazard.fit import PayloadHazard
 from panos.model.base import NormStats
 from panos.model.losses import DefaultLossConfig, PaperLossConfig
 from panos.model.signals import RiskScales, normalised_slip, stability_risk
 from panos.model.targets import context_embedding, safe_speed_targets
 from panos.train.data import SequenceData, TokenStore
-from panos.train.hazard_fit import PayloadHazard
 
 
 def fit_norm_stats(data: SequenceData, rows: np.ndarray, scales: RiskScales) -> NormStats:
@@ -90,7 +90,7 @@ def prepare_splits(
     """Risk, confidence targets and (``default`` loss) safe-speed targets for each split.
 
     With ``targets: hazard`` (default) the targets are ``payload_hazard``'s (fitted on the training
-    bags, see :mod:`panos.train.hazard_fit`). With ``risk-curve``, the context embedding is fitted on
+    bags, see :mod:`panos.hazard.fit`). With ``risk-curve``, the context embedding is fitted on
     all given rows together (it is unsupervised) and safe-speed neighbours are searched within each
     split, so validation targets never borrow training labels. ``payload_est`` (the 1-s payload
     estimate a payload-aware head reads) is a column whenever an estimator was fitted.
