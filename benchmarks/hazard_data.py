@@ -25,11 +25,11 @@ def main() -> None:
     ap.add_argument("--run", default="panos", help="trained run under REPORT/train/models")
     args = ap.parse_args()
 
+    from panos.data.signals import effort_residual, steady_command, tracking_error
     from panos.features.backbones import backbone_from_config
     from panos.hazard.fit import command_speed, fit_payload_hazard, row_groups
     from panos.hazard.model import fall_shares, row_exposure
     from panos.model.payload import group_runs
-    from panos.model.signals import _effort_residual, steady_command, tracking_error
     from panos.sim.plan import bag_crossings
     from panos.train.config import TrainConfig
     from panos.train.data import load_sequences, split_rows
@@ -64,7 +64,7 @@ def main() -> None:
         signals = {
             "slip": np.asarray(a["slip"], np.float64) > th.slip,
             "tracking": (tracking_error(a) > th.tracking) & steady,
-            "effort": (_effort_residual(a, fit.bag_payload, th.effort_coef) > th.effort) & steady,
+            "effort": (effort_residual(a, fit.bag_payload, th.effort_coef) > th.effort) & steady,
         }
     print(
         f"budget: {100 * cfg.hazard.budget_per_m:.3f} falls per 100 m ({cfg.hazard.fall_budget:.0%} per "

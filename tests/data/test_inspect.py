@@ -5,12 +5,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 from typer.testing import CliRunner
 
 from panos.cli import app
 from panos.data.ingest import ingest
-from panos.data.inspect import auc
 from panos.data.presets import get_preset
 
 from .bagfactory import EXPECTED_SLIP, BagTruth
@@ -47,9 +45,3 @@ def test_inspect_dataset_json(bags: dict[tuple[str, str], BagTruth], tmp_path: P
     assert falls["positives"] == 20
     human = runner.invoke(app, ["inspect", str(tmp_path / "ds")])
     assert human.exit_code == 0 and "v_applied" in human.output and "fallen" in human.output
-
-
-def test_auc() -> None:
-    assert auc(np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1])) == 1.0
-    assert auc(np.array([0.5, 0.5, 0.5]), np.array([0, 1, 1])) == 0.5
-    assert np.isnan(auc(np.array([0.1, 0.2]), np.array([1, 1])))

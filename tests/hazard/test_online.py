@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from tests.runtime.test_controller import CAMERA, JOINTS, NS, FakeModel, FakeSensors
 
-from panos.hazard.contexts import KMeans
+from panos.data.contexts import KMeans
 from panos.hazard.model import HazardModel
 from panos.hazard.online import FallOdometer, RunHazard
 from panos.runtime.controller import LiveObservation, ModelController

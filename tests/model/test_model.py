@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from panos.data.signals import fall_auc, fit_risk_scales, roc_auc, stability_risk
 from panos.model.base import InferenceHead, ModelDims, NormStats
 from panos.model.configuration import variant_config
 from panos.model.factory import make_model
 from panos.model.losses import DefaultLoss, DefaultLossConfig, PaperLoss, PaperLossConfig, select_confident
-from panos.model.signals import fall_auc, fit_risk_scales, roc_auc, stability_risk
 
 DIMS = ModelDims(n_tokens=6, token_dim=5, proprio_dim=4)
 

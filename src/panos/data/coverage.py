@@ -2,12 +2,12 @@
 
 Every sequence falls in a **cell** = terrain context × commanded-speed bin × payload:
 
-- **terrain context**: k-means clusters (``clusters``, k-means++ seeded, so reruns agree) of each
-  sequence's pooled visual tokens (mean and std over its tokens, standardised), read from the token
-  cache beside the dataset (:mod:`panos.features.cache`, the first complete one). Without a cache,
-  the clusters are of a cheap image statistic instead (per-channel mean and std and the mean
-  gradient magnitude of the frame decoded at 1/8 scale) and the report says so. Each cluster gets an
-  example frame: the sequence nearest its centre.
+- **terrain context**: k-means clusters (``clusters``, k-means++ seeded, so reruns agree; the one
+  k-means of :mod:`panos.data.contexts`) of each sequence's pooled visual tokens (mean and std over
+  its tokens, standardised), read from the token cache beside the dataset (:mod:`panos.features.cache`,
+  the first complete one). Without a cache, the clusters are of a cheap image statistic instead
+  (per-channel mean and std and the mean gradient magnitude of the frame decoded at 1/8 scale) and
+  the report says so. Each cluster gets an example frame: the sequence nearest its centre.
 - **speed bin**: the commanded speed (``v_command``; the applied speed where no command was
   recorded) in bins ``speed_bin`` wide (0.1 m/s, the safe-speed targets' default).
 - **payload**: the bag's payload tag rounded to 0.5 kg (``unknown`` when untagged).
@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from panos.data.contexts import kmeans, pool_tokens
 from panos.data.store import TOKEN_DIR, Dataset, DatasetError
 
 #: A near miss followed by a fall within this many seconds is the fall, not a miss.
@@ -67,37 +68,10 @@ class CoverageConfig:
     notes: list[str] = field(default_factory=list)
 
 
-def _kmeans(x: np.ndarray, k: int, seed: int, iters: int = 50) -> tuple[np.ndarray, np.ndarray]:
-    """k-means++ then Lloyd iterations; returns (labels, centres)."""
-    rng = np.random.default_rng(seed)
-    n = len(x)
-    k = max(1, min(k, n))
-    centres = [x[rng.integers(n)]]
-    d2 = ((x - centres[0]) ** 2).sum(axis=1)
-    for _ in range(1, k):
-        total = d2.sum()
-        if total <= 0:
-            break
-        centres.append(x[rng.choice(n, p=d2 / total)])
-        d2 = np.minimum(d2, ((x - centres[-1]) ** 2).sum(axis=1))
-    c = np.stack(centres)
-    labels = np.zeros(n, np.int64)
-    for _ in range(iters):
-        dist = ((x[:, None, :] - c[None, :, :]) ** 2).sum(axis=2) if n * len(c) < 4_000_000 else None
-        if dist is None:  # large datasets: by blocks, bounded memory
-            labels = np.concatenate(
-                [
-                    ((x[i : i + 65536, None, :] - c[None]) ** 2).sum(axis=2).argmin(axis=1)
-                    for i in range(0, n, 65536)
-                ]
-            )
-        else:
-            labels = dist.argmin(axis=1)
-        new = np.stack([x[labels == j].mean(axis=0) if (labels == j).any() else c[j] for j in range(len(c))])
-        if np.allclose(new, c):
-            break
-        c = new
-    # Order clusters by size (largest first) so that names are stable across reruns.
+def _contexts(x: np.ndarray, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`panos.data.contexts.kmeans` of the rows, clusters ordered by size (largest first) so
+    that names are stable across reruns; returns (labels, centres)."""
+    labels, c = kmeans(x, k, seed)
     order = np.argsort(-np.bincount(labels, minlength=len(c)), kind="stable")
     remap = np.empty_like(order)
     remap[order] = np.arange(len(order))
@@ -105,7 +79,7 @@ def _kmeans(x: np.ndarray, k: int, seed: int, iters: int = 50) -> tuple[np.ndarr
 
 
 def _token_features(root: Path, rows: int) -> tuple[np.ndarray, str] | None:
-    """Pooled tokens (mean and std over tokens) from the first complete cache, or None."""
+    """Pooled tokens (:func:`~panos.data.contexts.pool_tokens`) from the first complete cache, or None."""
     base = root / TOKEN_DIR
     if not base.is_dir():
         return None
@@ -119,8 +93,8 @@ def _token_features(root: Path, rows: int) -> tuple[np.ndarray, str] | None:
         tokens = np.load(meta_path.parent / "tokens.npy", mmap_mode="r")
         out = np.empty((rows, 2 * tokens.shape[2]), np.float32)
         for lo in range(0, rows, 4096):  # bounded memory for large caches
-            block = np.asarray(tokens[lo : lo + 4096], np.float32)
-            out[lo : lo + len(block)] = np.concatenate([block.mean(axis=1), block.std(axis=1)], axis=1)
+            block = pool_tokens(tokens[lo : lo + 4096])
+            out[lo : lo + len(block)] = block
         return out, f"visual tokens ({meta.get('key', meta_path.parent.name)})"
     return None
 
@@ -171,7 +145,7 @@ def coverage(root: str | Path, config: CoverageConfig | None = None) -> dict[str
         feats, source = got
     x = np.nan_to_num(np.asarray(feats, np.float64))
     x = (x - x.mean(axis=0)) / np.maximum(x.std(axis=0), 1e-6)
-    labels, centres = _kmeans(x, cfg.clusters, cfg.seed)
+    labels, centres = _contexts(x, cfg.clusters, cfg.seed)
     k = len(centres)
     examples = [
         int(np.argmin(np.where(labels == j, ((x - centres[j]) ** 2).sum(axis=1), np.inf))) for j in range(k)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import inspect as pyinspect
 import math
 from pathlib import Path
 from typing import Any
@@ -10,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from panos.data.bagio import BagSource, bag_files
+from panos.data.signals import fall_auc, stability_risk
 from panos.data.store import SCHEMA_FILE, Dataset, DatasetError
 
 #: "A fall follows within this many seconds" is the positive class of the reported AUCs.
@@ -28,37 +28,6 @@ def _stats(values: np.ndarray) -> dict[str, float | int | None]:
         "max": float(v.max()),
         "count": int(v.size),
     }
-
-
-def auc(score: np.ndarray, label: np.ndarray) -> float:
-    """ROC AUC by the Mann–Whitney statistic, ties sharing ranks; NaN without both classes."""
-    score = np.asarray(score, np.float64)
-    label = np.asarray(label, bool)
-    keep = np.isfinite(score)
-    score, label = score[keep], label[keep]
-    n_pos, n_neg = int(label.sum()), int((~label).sum())
-    if not n_pos or not n_neg:
-        return math.nan
-    order = np.argsort(score, kind="mergesort")
-    _, start, counts = np.unique(score[order], return_index=True, return_counts=True)
-    ranks = np.empty(len(score))
-    ranks[order] = np.repeat(start + (counts + 1) / 2.0, counts)
-    return float((ranks[label].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
-
-
-def _risk(arrays: dict[str, np.ndarray]) -> np.ndarray | None:
-    """``panos.model.signals.stability_risk`` without the fall labels, if that module exists."""
-    try:
-        from panos.model.signals import stability_risk
-    except ImportError:
-        return None
-    try:
-        params = pyinspect.signature(stability_risk).parameters
-        if "use_falls" in params:  # score only what is sensed: the falls are the AUC's labels
-            return np.asarray(stability_risk(arrays, use_falls=False), np.float64)
-        return np.asarray(stability_risk(arrays), np.float64)
-    except Exception:  # another package's signal; inspect must not fail because of it
-        return None
 
 
 def inspect_dataset(root: str | Path) -> dict[str, Any]:
@@ -102,16 +71,14 @@ def inspect_dataset(root: str | Path) -> dict[str, Any]:
     ttf = np.asarray(arrays["time_to_fall_s"], np.float64)
     with_falls = ~np.isnan(ttf)
     if with_falls.any() and np.isfinite(ttf[with_falls]).any():
-        label = ttf[with_falls] <= FALL_HORIZON_S
-        falls: dict[str, Any] = {
+        # score only what is sensed: the recorded falls are the AUCs' labels
+        risk = stability_risk(arrays, use_falls=False)
+        info["falls"] = {
             "horizon_s": FALL_HORIZON_S,
-            "positives": int(label.sum()),
-            "auc_slip": auc(arrays["slip"][with_falls], label),
+            "positives": int((ttf[with_falls] <= FALL_HORIZON_S).sum()),
+            "auc_slip": fall_auc(arrays["slip"], ttf, FALL_HORIZON_S),
+            "auc_stability_risk": fall_auc(risk, ttf, FALL_HORIZON_S),
         }
-        risk = _risk(arrays)
-        if risk is not None and len(risk) == len(ttf):
-            falls["auc_stability_risk"] = auc(risk[with_falls], label)
-        info["falls"] = falls
     return info
 
 

@@ -5,7 +5,8 @@
   :class:`~panos.hazard.crossings.HazardCell`, from run records, run metrics or bags.
 - :mod:`~panos.hazard.evidence`: the references' per-crossing hazard from such a table (Jeffreys
   posterior pooled upwards; the old isotonic rule for comparison).
-- :mod:`~panos.hazard.contexts`: the visual contexts (standardised PCA of pooled tokens, k-means).
+- the visual contexts it is keyed by (pooled tokens, their standardised PCA, k-means) are the
+  dataset's: :mod:`panos.data.contexts`.
 - :mod:`~panos.hazard.model`: the learned hazard per metre ``λ(context, v, payload)`` and its fit
   (``HazardConfig`` holds the one budget setting, ``fall_budget``, and the price ``fall_cost_s``).
 - :mod:`~panos.hazard.rule`: the decision rule, least ``time + C·falls``, and the price a budget

@@ -7,7 +7,7 @@ are scored with what training learned):
    and their bags' payload tags; its 1-s estimate of each row is what the payload-aware head reads,
    and the per-bag mean of it is the payload covariate of the hazard (the payload as the robot
    reads it, so that the hazard can be evaluated at payloads never tagged);
-2. the context clusters (k-means of the pooled visual tokens, :mod:`panos.hazard.contexts`), the
+2. the context clusters (k-means of the pooled visual tokens, :mod:`panos.data.contexts`), the
    near-miss thresholds and the hazard model (:mod:`panos.hazard.model`) in the configured mode,
    plus the other mode for the report (what withholding the falls costs);
 3. the price of a fall ``C`` (``fall_cost_s``: the setting, else derived per mode from the course
@@ -22,12 +22,20 @@ from __future__ import annotations
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from panos.config import atomic_write_bytes
-from panos.hazard.contexts import KMeans, fit_kmeans
+from panos.data.contexts import KMeans, fit_kmeans
+from panos.data.signals import (
+    NearMissThresholds,
+    fell_within,
+    fit_near_miss_thresholds,
+    near_miss_events,
+    roc_auc,
+    steady_command,
+)
 from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
@@ -48,15 +56,23 @@ from panos.model.payload import (
     mae_by_payload,
     window_features,
 )
-from panos.model.signals import (
-    NearMissThresholds,
-    fell_within,
-    fit_near_miss_thresholds,
-    near_miss_events,
-    roc_auc,
-    steady_command,
-)
-from panos.train.data import SequenceData
+
+
+class PooledTokens(Protocol):
+    def pooled(self, rows: np.ndarray) -> np.ndarray:
+        """(len(rows), D) pooled tokens of ``rows`` (:func:`panos.data.contexts.pool_tokens`)."""
+        ...
+
+
+class RunRows(Protocol):
+    """The rows a run is fitted on (:class:`panos.train.data.SequenceData` is one)."""
+
+    arrays: dict[str, np.ndarray]
+    valid: np.ndarray
+    proprio_features: list[str]
+
+    @property
+    def tokens(self) -> PooledTokens: ...
 
 
 @dataclass
@@ -108,7 +124,7 @@ class PayloadHazard:
         return self.targets.get(self.mode)
 
 
-def row_groups(data: SequenceData) -> np.ndarray:
+def row_groups(data: RunRows) -> np.ndarray:
     a = data.arrays
     return np.asarray([f"{b}#{s}" for b, s in zip(a["bag"], a["segment"], strict=True)])
 
@@ -123,7 +139,7 @@ def command_speed(arrays: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def fit_payload_hazard(
-    data: SequenceData, train_rows: np.ndarray, config: HazardConfig, ridge: float = 1e-3, seed: int = 0
+    data: RunRows, train_rows: np.ndarray, config: HazardConfig, ridge: float = 1e-3, seed: int = 0
 ) -> PayloadHazard:
     """Fit the payload estimator and the hazard on ``train_rows``; targets for all rows."""
     a = data.arrays
@@ -216,7 +232,7 @@ def fit_payload_hazard(
 
 
 def hazard_report(
-    fit: PayloadHazard, data: SequenceData, val_rows: np.ndarray, horizon_s: float
+    fit: PayloadHazard, data: RunRows, val_rows: np.ndarray, horizon_s: float
 ) -> dict[str, Any]:
     """Calibration of each fitted mode on the held-out rows, the safe speeds it gives, its parameters."""
     a = data.arrays
@@ -325,7 +341,7 @@ def _diff(a: float | None, b: float | None) -> float | None:
     return None if a is None or b is None else float(a - b)
 
 
-def payload_report(fit: PayloadHazard, data: SequenceData, val_rows: np.ndarray) -> dict[str, Any]:
+def payload_report(fit: PayloadHazard, data: RunRows, val_rows: np.ndarray) -> dict[str, Any]:
     """``payload_mae_kg`` per payload on the held-out rows (1-s estimates) and per-bag run means."""
     if fit.estimator is None:
         return {"payload_mae_kg": {}, "note": "fewer than two tagged payloads: no estimator"}

@@ -5,13 +5,13 @@ walked on the terrain the camera sees, at commanded speed ``v`` with payload ``m
 what a robot's logs hold — pooled image tokens, commands, odometry, proprioception, the recorded
 falls and the payload — never on a simulator's terrain names or patch boundaries:
 
-* **Context** = k-means cluster of the pooled visual tokens (:mod:`panos.hazard.contexts`, the
+* **Context** = k-means cluster of the pooled visual tokens (:mod:`panos.data.contexts`, the
   same standardised PCA embedding as :func:`panos.model.targets.context_embedding`, without the
   payload). Each cluster has its own
   intercept and slopes, shrunk towards the pooled ones by a Gaussian prior (``shrinkage``), so a
   cluster with little evidence borrows from the others.
 * **Near misses** carry the shape. A robot rarely falls, but it often nearly does: a row is a near
-  miss when one of the sensed signals of :mod:`panos.model.signals` — foot slip (slip bursts),
+  miss when one of the sensed signals of :mod:`panos.data.signals` — foot slip (slip bursts),
   positive tracking error (stumbles: the legs did not deliver the command) or joint-effort spread
   (with the part that the payload and speed explain regressed out, since a load raises it on easy
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a

@@ -4,7 +4,7 @@ probability of a run along the path and speeds it drove.
 ``hazard.json`` (written by training: the k-means contexts and the fitted hazard per mode) and the
 training report's price of a fall (``report.json: hazard.fall_cost_s``) are all it reads; nothing
 from the run directory is executed. Contexts come from the pooled tokens exactly as in training
-(:func:`panos.hazard.contexts.pool_tokens`), the payload is the robot's own estimate (the run mean
+(:func:`panos.data.contexts.pool_tokens`), the payload is the robot's own estimate (the run mean
 of the payload window, the covariate the hazard was fitted on: the bag's mean estimate).
 
 :meth:`RunHazard.best_speed` is the decision rule on the live curve at any price: what a regulator
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from panos.hazard.contexts import KMeans, pool_tokens
+from panos.data.contexts import KMeans, pool_tokens
 from panos.hazard.model import HazardModel
 from panos.hazard.rule import metre_choice, speed_grid
 

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from panos.data.signals import RiskScales
 from panos.features.backbones import BackboneConfig
 from panos.model.configuration import PanosConfig, VariantConfig
 from panos.model.payload import PayloadEstimator
-from panos.model.signals import RiskScales
 
 
 class SchemaMismatchError(ValueError):
@@ -37,7 +37,7 @@ class FittedData(BaseModel):
     trained_payloads_kg: list[float] = Field(default_factory=list)
     """Distinct payload tags of the training bags."""
     risk_scales: RiskScales = Field(default_factory=RiskScales)
-    """Normalisation of :func:`panos.model.signals.stability_risk`, fitted on the training split."""
+    """Normalisation of :func:`panos.data.signals.stability_risk`, fitted on the training split."""
     payload_estimator: PayloadEstimator | None = None
     """Linear payload estimator fitted on the training bags' tags (None: fewer than two payloads)."""
     datasets: list[str] = Field(default_factory=list)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from panos.hazard.contexts import fit_pca_embedding
+from panos.data.contexts import fit_pca_embedding
 from panos.model.losses import DefaultLossConfig
 
 
@@ -48,7 +48,7 @@ def context_embedding(pooled: np.ndarray, payload_kg: np.ndarray, config: Defaul
     Returns:
         (N, ≤ context_dims + 1) float32.
     """
-    # The hazard's context embedding (panos.hazard.contexts), fitted on these rows.
+    # The hazard's context embedding (panos.data.contexts), fitted on these rows.
     z = fit_pca_embedding(pooled, config.context_dims).embed(pooled)
     payload = np.asarray(payload_kg, np.float64)
     if np.isfinite(payload).any():

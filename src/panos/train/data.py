@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from panos.data.contexts import pool_tokens
 from panos.data.store import COLUMNS, Dataset
 from panos.features.backbones import Backbone
 from panos.features.cache import ProgressFn, ensure_tokens, load_tokens
@@ -72,12 +73,9 @@ class TokenStore:
         return ok
 
     def pooled(self, rows: np.ndarray, chunk: int = 2048) -> np.ndarray:
-        """(len(rows), 2·d_v): mean and std over tokens of each row (the visual context summary)."""
-        out = []
-        for lo in range(0, len(rows), chunk):
-            t = self.get(rows[lo : lo + chunk])
-            out.append(torch.cat([t.mean(dim=1), t.std(dim=1)], dim=1).numpy())
-        return np.concatenate(out) if out else np.zeros((0, 0), np.float32)
+        """(len(rows), 2·d_v) float64: :func:`panos.data.contexts.pool_tokens` of each row's tokens."""
+        out = [pool_tokens(self.get(rows[lo : lo + chunk]).numpy()) for lo in range(0, len(rows), chunk)]
+        return np.concatenate(out) if out else np.zeros((0, 0), np.float64)
 
 
 @dataclass

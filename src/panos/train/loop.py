@@ -22,6 +22,7 @@ from torch import nn
 from torch.utils.data import Dataset, DistributedSampler
 
 from panos.config import atomic_write_json, save_config
+from panos.data.signals import fall_auc, fit_risk_scales, normalised_slip, sensed_risk, tracking_error
 from panos.features.backbones import backbone_from_config
 from panos.hazard.fit import (
     PayloadHazard,
@@ -34,7 +35,6 @@ from panos.model.base import SpeedModel, SpeedOutput
 from panos.model.losses import LossOutput, make_loss
 from panos.model.modeling_pca import PcaVisionModel
 from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE, build_model
-from panos.model.signals import fall_auc, fit_risk_scales, normalised_slip, sensed_risk, tracking_error
 from panos.model.spec import FittedData
 from panos.progress import progress as progress_bar
 from panos.train.checkpoint import (

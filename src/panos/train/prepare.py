@@ -7,10 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from panos.data.signals import RiskScales, normalised_slip, stability_risk
 from panos.hazard.fit import PayloadHazard
 from panos.model.base import NormStats
 from panos.model.losses import DefaultLossConfig, PaperLossConfig
-from panos.model.signals import RiskScales, normalised_slip, stability_risk
 from panos.model.targets import context_embedding, safe_speed_targets
 from panos.train.data import SequenceData, TokenStore
 

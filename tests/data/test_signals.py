@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from panos.model.signals import fell_within, fit_non_negative_logistic
+from panos.data.signals import fell_within, fit_non_negative_logistic, roc_auc
 
 
 def test_fit_non_negative_logistic_recovers_risky_signals_and_never_rewards_one() -> None:
@@ -24,7 +24,7 @@ def test_fell_within_counts_only_recorded_falls_inside_the_horizon() -> None:
 
 
 def test_steady_command_waits_for_a_held_command() -> None:
-    from panos.model.signals import steady_command
+    from panos.data.signals import steady_command
 
     stamps = np.arange(40) * 100_000_000  # 10 Hz
     command = np.where(np.arange(40) < 20, 0.5, 0.9)
@@ -34,7 +34,7 @@ def test_steady_command_waits_for_a_held_command() -> None:
 
 
 def test_near_misses_ignore_transients_where_not_steady() -> None:
-    from panos.model.signals import NearMissThresholds, near_miss_events
+    from panos.data.signals import NearMissThresholds, near_miss_events
 
     arrays = {
         "slip": np.array([0.0, 0.0, 0.5]),
@@ -45,3 +45,9 @@ def test_near_misses_ignore_transients_where_not_steady() -> None:
     th = NearMissThresholds(slip=0.3, tracking=0.5, effort=1.0)
     got = near_miss_events(arrays, np.zeros(3), th, steady=np.array([False, True, False]))
     assert got.tolist() == [0.0, 1.0, 1.0]  # transient tracking error ignored; a slip burst always counts
+
+
+def test_roc_auc() -> None:
+    assert roc_auc(np.array([0.1, 0.2, 0.8, 0.9]), np.array([0, 0, 1, 1])) == 1.0
+    assert roc_auc(np.array([0.5, 0.5, 0.5]), np.array([0, 1, 1])) == 0.5
+    assert np.isnan(roc_auc(np.array([0.1, 0.2]), np.array([1, 1])))

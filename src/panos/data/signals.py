@@ -285,7 +285,7 @@ class NearMissThresholds(BaseModel):
     quantile: float = 0.98
 
 
-def _effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef: list[float]) -> np.ndarray:
+def effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef: list[float]) -> np.ndarray:
     n = len(arrays["slip"])
     effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
     speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
@@ -317,7 +317,7 @@ def fit_near_miss_thresholds(
     return NearMissThresholds(
         slip=q(arrays["slip"]),
         tracking=q(tracking_error(arrays)),
-        effort=q(_effort_residual(arrays, payload, coef)),
+        effort=q(effort_residual(arrays, payload, coef)),
         effort_coef=coef,
         quantile=quantile,
     )
@@ -342,7 +342,7 @@ def near_miss_events(
     with np.errstate(invalid="ignore"):
         slip = np.asarray(arrays["slip"], np.float64) > thresholds.slip
         track = tracking_error(arrays) > thresholds.tracking
-        effort = _effort_residual(arrays, payload, thresholds.effort_coef) > thresholds.effort
+        effort = effort_residual(arrays, payload, thresholds.effort_coef) > thresholds.effort
     if steady is not None:
         track &= steady
         effort &= steady

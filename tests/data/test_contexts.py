@@ -1,14 +1,15 @@
-"""Visual contexts: one PCA embedding for the hazard's clusters and the risk-curve neighbours."""
+"""Visual contexts: one pooling, one k-means, one PCA embedding for the hazard's clusters, the
+risk-curve neighbours and the coverage report."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
-from panos.hazard.contexts import fit_kmeans, fit_pca_embedding, pool_tokens
+from panos.data.contexts import fit_kmeans, fit_pca_embedding, kmeans, pool_tokens
 from panos.model.losses import DefaultLossConfig
 from panos.model.targets import context_embedding
+from panos.train.data import TokenStore
 
 
 def test_kmeans_separates_clear_clusters() -> None:
@@ -37,9 +38,21 @@ def test_one_embedding_behind_both_context_definitions() -> None:
     assert z[:, 0].var() > z[:, 3].var()
 
 
-def test_pooled_tokens_match_the_training_rows() -> None:
-    tokens = np.random.default_rng(2).normal(size=(3, 7, 5)).astype(np.float32)
-    t = torch.from_numpy(tokens)
-    training = torch.cat([t.mean(dim=1), t.std(dim=1)], dim=1).numpy()  # TokenStore.pooled
-    assert np.allclose(pool_tokens(tokens), training, atol=1e-6)
+def test_kmeans_labels_are_the_nearest_centres() -> None:
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(c, 0.2, (40, 3)) for c in (-3.0, 3.0)])
+    labels, centres = kmeans(x, 2, seed=0)
+    assert centres.shape == (2, 3) and sorted(np.bincount(labels).tolist()) == [40, 40]
+    nearest = ((x[:, None, :] - centres[None]) ** 2).sum(-1).argmin(axis=1)
+    assert (labels == nearest).all()
+    # fewer distinct rows than clusters: every centre is a row, no crash
+    labels, centres = kmeans(np.zeros((5, 2)), 3)
+    assert centres.shape == (3, 2) and (labels == 0).all()
+
+
+def test_training_rows_pool_their_tokens_the_same_way() -> None:
+    tokens = np.random.default_rng(2).normal(size=(3, 7, 5)).astype(np.float16)
+    store = TokenStore([tokens], max_ram_gb=1.0)
+    assert np.array_equal(store.pooled(np.arange(3)), pool_tokens(tokens.astype(np.float32)))
     assert pool_tokens(tokens[0]).shape == (1, 10)
+    assert np.allclose(pool_tokens(tokens)[:, 5:], tokens.astype(np.float64).std(axis=1, ddof=1))
