@@ -287,9 +287,9 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def hazard(rows: Iterable[dict[str, Any]]) -> Any:
     """Per-crossing table (terrain × constant speed × payload) over every run."""
-    from panos.sim.hazard import crossings_from_runs
+    from panos.hazard.crossings import hazard_table, runs_from_metrics
 
-    return crossings_from_runs(rows, speed_of="controller")
+    return hazard_table(runs_from_metrics(rows, speed_of="controller"))
 
 
 def _kinds(cells: list[dict[str, Any]]) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from panos.hazard.crossings import HazardTable, band_of, crossings_from_runs
+from panos.hazard.crossings import HazardTable, band_of, hazard_table, runs_from_metrics
 from panos.hazard.intervals import wilson
 
 
@@ -40,7 +40,7 @@ def _patch(name: str, terrain: str, x0: float, crossed: bool, cmd: float | None 
     }
 
 
-def test_crossings_from_runs_counts_entered_patches_only() -> None:
+def test_metrics_runs_count_entered_patches_only() -> None:
     ok = {
         "controller": "constant:0.9",
         "payload_kg": 3.0,
@@ -63,12 +63,12 @@ def test_crossings_from_runs_counts_entered_patches_only() -> None:
         "fall_patch": None,
         "per_patch": [_patch("g", "gravel", 0.0, True, 0.5)],
     }
-    table = crossings_from_runs([ok, fell, model])
+    table = hazard_table(runs_from_metrics([ok, fell, model]))
     gravel = table.cells[("gravel", 0.9, 3.0)]
     assert (gravel.crossings, gravel.falls) == (2, 1)
     assert gravel.metres == pytest.approx(8.0)  # 6 m crossed + 2 m before the fall
     assert table.cells[("pebble", 0.9, 3.0)].crossings == 1  # the fallen run never reached pebble
-    by_cmd = crossings_from_runs([model], speed_of="command", edges=[0.0, 0.375, 0.625])
+    by_cmd = hazard_table(runs_from_metrics([model], speed_of="command"), edges=[0.0, 0.375, 0.625])
     assert by_cmd.cells[("gravel", 0.375, 3.0)].crossings == 1
 
 

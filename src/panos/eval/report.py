@@ -42,7 +42,7 @@ from panos.eval.records import RunRecord
 from panos.eval.references import References
 from panos.eval.statistics import Comparison, Stats, aggregate, group_by
 from panos.eval.targets import TargetResult, evaluate_targets
-from panos.hazard.crossings import HazardCell, HazardKey, hazard_json, hazard_table
+from panos.hazard.crossings import HazardTable, hazard_json, hazard_table
 
 
 def method_order(methods: Sequence[str]) -> list[str]:
@@ -78,7 +78,7 @@ class ReportData:
     stats_without: dict[str, Stats]
     stats_with: dict[str, Stats]
     stats_all: dict[str, Stats]
-    hazard: dict[HazardKey, HazardCell]
+    hazard: HazardTable
     fits: dict[tuple[str, float], tuple[float, float]]
     excess: dict[str, float]
     pareto: list[an.ParetoPoint]

@@ -1,11 +1,12 @@
 """Per-crossing hazard tables: how often a patch crossing ends in a fall, by terrain × speed × payload.
 
 A *crossing* is one entry of the robot onto a patch at its start; it ends in a fall on that patch
-or in reaching the patch's end. Counts come from closed-loop runs — their typed records
-(:func:`hazard_table`, what the benchmark's references are derived from) or their raw metrics dicts
-(:func:`crossings_from_runs`) — or from teleop bags (their ``/sim/events``, see
-:mod:`panos.sim.plan`). Every table is a :class:`HazardTable` of :class:`HazardCell`, keyed by
-``(terrain, speed, payload)``; intervals are Wilson 95 % (:mod:`panos.hazard.intervals`).
+or in reaching the patch's end. One builder, :func:`hazard_table`, counts the crossings of closed-loop
+runs: their typed records (what the benchmark's references are derived from) or their raw metrics
+dicts read by :func:`runs_from_metrics`; teleop bags are counted from their ``/sim/events``
+(:mod:`panos.sim.plan`). Every table is a :class:`HazardTable` of :class:`HazardCell`, keyed by
+``(terrain, speed, payload)`` and read as a mapping in key order; intervals are Wilson 95 %
+(:mod:`panos.hazard.intervals`).
 
 These tables describe the simulator and the collection (evaluation and reporting only): no model
 may learn from the terrain names or patch boundaries they are keyed by.
@@ -14,7 +15,7 @@ may learn from the terrain names or patch boundaries they are keyed by.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -24,11 +25,13 @@ __all__ = [
     "HazardCell",
     "HazardKey",
     "HazardTable",
+    "PatchCrossing",
+    "RunCrossings",
     "band_of",
     "crossings",
-    "crossings_from_runs",
     "hazard_json",
     "hazard_table",
+    "runs_from_metrics",
     "snap",
 ]
 
@@ -102,10 +105,22 @@ class HazardCell:
 
 
 @dataclass
-class HazardTable:
-    """Cells keyed by (terrain, speed, payload); speeds are grid values or band labels' lower edges."""
+class HazardTable(Mapping[HazardKey, HazardCell]):
+    """Cells keyed by (terrain, speed, payload); speeds are grid values or band labels' lower edges.
+
+    A mapping of its cells in key order (terrain, speed, payload).
+    """
 
     cells: dict[HazardKey, HazardCell] = field(default_factory=dict)
+
+    def __getitem__(self, key: HazardKey) -> HazardCell:
+        return self.cells[key]
+
+    def __iter__(self) -> Iterator[HazardKey]:
+        return iter(sorted(self.cells))
+
+    def __len__(self) -> int:
+        return len(self.cells)
 
     def cell(self, terrain: str, speed: float, payload_kg: float) -> HazardCell:
         """The cell of a key (created empty on first use; keys rounded to 0.1 mm/s and 0.1 g)."""
@@ -126,10 +141,6 @@ class HazardTable:
     ) -> None:
         """Count one crossing."""
         self.cell(terrain, speed, payload_kg).count(fell, metres, time_s)
-
-    def sorted_cells(self) -> dict[HazardKey, HazardCell]:
-        """The cells in key order (terrain, speed, payload)."""
-        return dict(sorted(self.cells.items()))
 
     def rows(self) -> list[dict[str, Any]]:
         """Cells as dicts, sorted by terrain, speed, payload."""
@@ -213,12 +224,14 @@ def crossings(run: _Run) -> list[tuple[int, bool]]:
     return out
 
 
-def hazard_table(runs: Iterable[_Run], speed_grid: Sequence[float] = ()) -> dict[HazardKey, HazardCell]:
-    """Crossings and falls per (terrain, commanded speed, payload) of typed run records; speeds
-    snapped to ``speed_grid``. Crossings without a known command (older model runs) are left out.
+def hazard_table(
+    runs: Iterable[_Run], speed_grid: Sequence[float] = (), edges: Sequence[float] = ()
+) -> HazardTable:
+    """Crossings and falls per (terrain, commanded speed, payload) of runs (:func:`crossings`).
 
-    Returns:
-        The table's cells in key order (what the references read).
+    A crossing's speed is its patch's ``command_mps`` in the band of ``edges`` that holds it
+    (:func:`band_of`) or, without edges, snapped to ``speed_grid`` (:func:`snap`); crossings without
+    a known command (older model runs) are left out.
     """
     table = HazardTable()
     for r in runs:
@@ -226,9 +239,9 @@ def hazard_table(runs: Iterable[_Run], speed_grid: Sequence[float] = ()) -> dict
             p = r.patches[k]
             if not math.isfinite(p.command_mps):
                 continue
-            cell = table.cell(p.terrain, snap(p.command_mps, speed_grid), r.payload_kg)
-            cell.count(fell, p.length_m, p.time_s)
-    return table.sorted_cells()
+            speed = band_of(p.command_mps, edges) if edges else snap(p.command_mps, speed_grid)
+            table.cell(p.terrain, speed, r.payload_kg).count(fell, p.length_m, p.time_s)
+    return table
 
 
 def hazard_json(table: Mapping[HazardKey, HazardCell]) -> list[dict[str, Any]]:
@@ -251,21 +264,39 @@ def hazard_json(table: Mapping[HazardKey, HazardCell]) -> list[dict[str, Any]]:
     return out
 
 
-def crossings_from_runs(
-    runs: Iterable[Mapping[str, Any]],
-    speed_of: str = "controller",
-    edges: Sequence[float] = (),
-) -> HazardTable:
-    """Hazard table from closed-loop run metrics dicts (one crossing per patch a run entered).
+@dataclass(frozen=True)
+class PatchCrossing:
+    """A patch of a run's raw metrics, as :func:`hazard_table` reads it."""
+
+    terrain: str
+    crossed: bool
+    command_mps: float
+    length_m: float
+    time_s: float = math.nan
+
+
+@dataclass(frozen=True)
+class RunCrossings:
+    """The patches a run's raw metrics say it entered (:func:`runs_from_metrics`)."""
+
+    patches: tuple[PatchCrossing, ...]
+    fell: bool
+    payload_kg: float
+
+
+def runs_from_metrics(runs: Iterable[Mapping[str, Any]], speed_of: str = "controller") -> list[RunCrossings]:
+    """Closed-loop run metrics dicts as runs for :func:`hazard_table` (one crossing per patch entered).
+
+    A patch a run fell on counts the metres up to the fall (``fall_x_m``); finished crossings carry
+    no time.
 
     Args:
         runs: metrics dicts with ``per_patch``, ``fall_patch``, ``payload_kg`` and either a
-            ``controller`` spec ``constant:V`` (``speed_of="controller"``) or per-patch
-            ``mean_command_mps`` (``speed_of="command"``).
+            ``controller`` spec ``constant:V`` (``speed_of="controller"``; other runs are left out)
+            or per-patch ``mean_command_mps`` (``speed_of="command"``).
         speed_of: where a crossing's speed comes from.
-        edges: band edges for the speed (empty: the exact value).
     """
-    table = HazardTable()
+    out = []
     for run in runs:
         const = None
         if speed_of == "controller":
@@ -273,18 +304,17 @@ def crossings_from_runs(
             if not spec.startswith("constant:"):
                 continue
             const = float(spec.split(":", 1)[1])
+        patches = []
         for patch in run["per_patch"]:
             fell_here = bool(run.get("fell")) and run.get("fall_patch") == patch["name"]
             if not (patch["crossed"] or fell_here):
                 continue
             speed = const if const is not None else patch.get("mean_command_mps")
-            if speed is None:
-                continue
             x0, x1 = float(patch.get("x_start", 0.0)), float(patch.get("x_end", 0.0))
             if fell_here and run.get("fall_x_m") is not None:
                 x1 = min(x1, float(run["fall_x_m"]))
-            length = max(0.0, x1 - x0)
-            table.add(
-                patch["terrain"], band_of(float(speed), edges), float(run["payload_kg"]), fell_here, length
-            )
-    return table
+            command = math.nan if speed is None else float(speed)
+            patches.append(PatchCrossing(patch["terrain"], not fell_here, command, max(0.0, x1 - x0)))
+        fell = any(not p.crossed for p in patches)
+        out.append(RunCrossings(tuple(patches), fell, float(run["payload_kg"])))
+    return out
