@@ -113,7 +113,7 @@ class _TimedLink:
 
 def latency(run: Path, bag: Path, head: str, seconds: float, domain: int) -> dict[str, Any]:
     """Sample → wire latency percentiles over DDS loopback."""
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.factory import make_model_controller
     from panos.runtime.loop import run_robot
     from panos.runtime.ros2 import DdsLink, preset_topics
 
@@ -172,7 +172,7 @@ class _Timed:
 
 def sim_speed(run: Path | None, head: str, seconds: float) -> dict[str, Any]:
     """One ``mixed`` run (capped at ``seconds`` simulated) with the model (or ``constant:0.8``)."""
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.factory import make_model_controller
     from panos.sim.controllers import ConstantController
     from panos.sim.runner import run_course
 
@@ -285,7 +285,8 @@ def _random_run(root: Path, preset: str, backbone: Any, n_tokens: int, dim: int)
 def _bundles(work: Path, vit_layers: int) -> dict[tuple[str, str], Path]:
     """(preset, backbone) → exported bundle, for ros2 (sim), go2 and spot_ros1 × patchstats / ViT."""
     from panos.features.backbones import PATCHSTATS_DIM, BackboneConfig
-    from panos.runtime.bundle import export_bundle, is_bundle
+    from panos.runtime.bundle import is_bundle
+    from panos.runtime.export import export_bundle
 
     out: dict[tuple[str, str], Path] = {}
     vit = work / "vit-s14-random"
@@ -310,7 +311,7 @@ def _bundles(work: Path, vit_layers: int) -> dict[tuple[str, str], Path]:
 
 def _bundle_latency(robot: str, bundle: Path, work: Path, seconds: float, domain: int) -> dict[str, Any]:
     """One measurement: the bundle's controller over ``robot``'s link against its stand-in."""
-    from panos.runtime.bundle import make_bundle_controller
+    from panos.runtime.factory import make_bundle_controller
     from panos.runtime.loop import run_robot
 
     controller = make_bundle_controller(bundle, async_encode=True)

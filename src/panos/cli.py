@@ -140,10 +140,10 @@ def _command_modules() -> tuple[ModuleType, ...]:
 def _register_all() -> None:
     for module in _command_modules():
         module.register(app)
-    # A later module's command of the same name replaces the earlier one (`export`: the runtime's
-    # --bundle/--onnx command supersedes the training package's --onnx one).
-    last = {info.name: info for info in app.registered_commands}
-    app.registered_commands[:] = [info for info in app.registered_commands if last[info.name] is info]
+    names = [info.name for info in app.registered_commands]
+    twice = sorted({name for name in names if names.count(name) > 1 and name is not None})
+    if twice:  # one home per command: a second registration would silently replace the first
+        raise RuntimeError(f"panos commands registered twice: {', '.join(twice)}")
     guard(app)
 
 

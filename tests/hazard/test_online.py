@@ -11,7 +11,8 @@ from tests.runtime.test_controller import CAMERA, JOINTS, NS, FakeModel, FakeSen
 from panos.data.contexts import KMeans
 from panos.hazard.model import HazardModel
 from panos.hazard.online import FallOdometer, RunHazard
-from panos.runtime.controller import LiveObservation, ModelController
+from panos.runtime.controller import ModelController
+from panos.runtime.protocols import LiveObservation
 from panos.runtime.regulator import Regulator, RegulatorConfig
 
 G0, SV = -9.0, 2.0  # log λ = G0 + SV·v in the one context

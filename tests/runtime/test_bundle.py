@@ -27,15 +27,8 @@ from panos.model.configuration import PanosConfig
 from panos.model.payload import PayloadEstimator
 from panos.model.predictor import SpeedPredictor, build_model
 from panos.model.spec import FittedData, ModelSpec
-from panos.runtime.bundle import (
-    BACKBONE_FILE,
-    HEAD_FILE,
-    MANIFEST_FILE,
-    PARITY_FILE,
-    Bundle,
-    BundleError,
-    export_bundle,
-)
+from panos.runtime.bundle import BACKBONE_FILE, HEAD_FILE, MANIFEST_FILE, PARITY_FILE, Bundle, BundleError
+from panos.runtime.export import export_bundle
 
 
 def _run(root: Path, preset: str, backbone: BackboneConfig, n_tokens: int, dim: int) -> Path:

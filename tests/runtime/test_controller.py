@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from panos.runtime.controller import LiveObservation, ModelController, SensorMismatchError, regulator_config
-from panos.runtime.regulator import Regulator, RegulatorConfig
+from panos.runtime.controller import ModelController, SensorMismatchError
+from panos.runtime.protocols import LiveObservation
+from panos.runtime.regulator import Regulator, RegulatorConfig, regulator_config
 
 NS = 1_000_000_000
 CAMERA, JOINTS = "/cam", "/joints"
@@ -49,6 +50,8 @@ class FakeSensors:
 
 class FakeModel:
     """Encoder: image mean → one token. Head: speed = token + proprio['a'], confidence 1."""
+
+    payload_estimate_kg: float | None = None  # no payload estimate (the Head protocol's attribute)
 
     def __init__(self, nan: bool = False) -> None:
         self.encoded = 0
@@ -244,9 +247,9 @@ def test_every_head_choice_builds_a_controller_for_a_trained_run(
 ) -> None:
     """A run with a payload estimator stays on torch under "auto"; "onnx" forces the exported graph."""
     from panos.model.predictor import SpeedPredictor
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.export import export_onnx
+    from panos.runtime.factory import make_model_controller
     from panos.runtime.onnx_head import OnnxHead
-    from panos.train.export import export_onnx
 
     run = run_factory("sim")
     if head == "onnx":

@@ -145,7 +145,7 @@ def test_spot_link_lost_ends_the_run(run_factory: Callable[[str], Path], tmp_pat
     pytest.importorskip("cryptography")
     from tests.runtime.fake_spot import PASSWORD, USER, FakeSpot
 
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.factory import make_model_controller
     from panos.runtime.loop import LinkLostError, run_robot
     from panos.runtime.spot import SpotLink
 
@@ -196,7 +196,7 @@ def test_go2_link_lost_ends_the_run(
     run_factory: Callable[[str], Path], domain_id: int, loopback_env: dict[str, str], tmp_path: Path
 ) -> None:
     pytest.importorskip("unitree_sdk2py")
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.factory import make_model_controller
     from panos.runtime.go2 import Go2Link
     from panos.runtime.loop import LinkLostError, run_robot
 

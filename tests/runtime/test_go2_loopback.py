@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("unitree_sdk2py")
 
-from panos.runtime.controller import make_model_controller
+from panos.runtime.factory import make_model_controller
 from panos.runtime.go2 import Go2Link
 from panos.runtime.loop import run_robot
 from panos.runtime.safety import SafetyLimits

@@ -14,7 +14,8 @@ import pytest
 from tests.data.bagfactory import write_bag
 
 from panos.data.bagio import BagSource
-from panos.runtime.controller import SensorMismatchError, make_model_controller
+from panos.runtime.controller import SensorMismatchError
+from panos.runtime.factory import make_model_controller
 from panos.runtime.loop import StopFlag, run_robot
 from panos.runtime.safety import SafetyLimits
 

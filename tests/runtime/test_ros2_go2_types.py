@@ -26,8 +26,8 @@ pytest.importorskip("unitree_sdk2py")
 
 from PIL import Image
 
-from panos.runtime.controller import make_model_controller
 from panos.runtime.dds import DdsNode, sensor_qos
+from panos.runtime.factory import make_model_controller
 from panos.runtime.loop import run_robot
 from panos.runtime.ros2 import DdsLink, preset_topics
 

@@ -13,8 +13,10 @@ from tests.data.bagfactory import write_bag
 from typer.testing import CliRunner
 
 from panos.cli import app
-from panos.runtime.controller import LiveObservation, SensorMismatchError, make_model_controller
+from panos.runtime.controller import SensorMismatchError
 from panos.runtime.extras import MissingExtraError, require
+from panos.runtime.factory import make_model_controller
+from panos.runtime.protocols import LiveObservation
 
 
 def test_missing_extra_names_it() -> None:
@@ -96,7 +98,7 @@ def test_sim_decisions_are_recorded_to_mcap(run_factory: Callable[[str], Path], 
 
     path = tmp_path / "sim.mcap"
     model = make_model_controller(run_factory("sim"))
-    model.encoder.payload_estimate_kg = 3.5  # type: ignore[attr-defined]  # a predictor that estimates it
+    model.head.payload_estimate_kg = 3.5  # a head that estimates the payload
     ctrl = RecordedController(model, DecisionView(path, live=False))
     run_course("test", 0.0, ctrl, 0, max_time_s=1.5, plot=False)  # type: ignore[arg-type]
     ctrl.close()

@@ -18,7 +18,7 @@ from tests.runtime.fake_spot import PASSWORD, USER, FakeSpot, robot_state
 
 from panos.data.msgs import make_typestore
 from panos.data.online import OnlineSensors
-from panos.runtime.controller import make_model_controller
+from panos.runtime.factory import make_model_controller
 from panos.runtime.loop import run_robot
 from panos.runtime.safety import SafetyLimits
 from panos.runtime.spot import SpotLink, joint_name, state_to_messages

@@ -66,7 +66,7 @@ class RunJob:
         """
         regulator: dict[str, Any] = self.regulator
         if self.controller == "model":
-            from panos.runtime.controller import regulator_config
+            from panos.runtime.regulator import regulator_config
 
             regulator = regulator_config(self.caution, **self.regulator).model_dump()
         identity = {

@@ -1,9 +1,10 @@
 """Online speed regulation: the safety guard, the caution-shaped regulator and the model controller.
 
 ``make_model_controller(run_dir, caution=...)`` builds what ``sim run --controller model:RUN_DIR``
-drives; ``make_bundle_controller(bundle_dir)`` (:mod:`panos.runtime.bundle`) the same controller from
-an exported bundle, without torch. The ROS 2 (:mod:`panos.runtime.ros2`), Go2
-(:mod:`panos.runtime.go2`) and Spot (:mod:`panos.runtime.spot`) adapters wrap it for a robot.
+drives; ``make_bundle_controller(bundle_dir)`` the same controller from an exported bundle
+(:mod:`panos.runtime.bundle`), without torch; both in :mod:`panos.runtime.factory`. The ROS 2
+(:mod:`panos.runtime.ros2`), Go2 (:mod:`panos.runtime.go2`) and Spot (:mod:`panos.runtime.spot`)
+adapters wrap it for a robot.
 Importing this package loads nothing: the names below are imported on first use, so ``panos --help``
 (which imports :mod:`panos.runtime.cli`) starts without numpy or pydantic.
 """
@@ -22,9 +23,9 @@ _EXPORTS = {
     "RegulatorConfig": "panos.runtime.regulator",
     "ModelController": "panos.runtime.controller",
     "SensorMismatchError": "panos.runtime.controller",
-    "make_model_controller": "panos.runtime.controller",
-    "regulator_config": "panos.runtime.controller",
-    "make_bundle_controller": "panos.runtime.bundle",
+    "make_model_controller": "panos.runtime.factory",
+    "regulator_config": "panos.runtime.regulator",
+    "make_bundle_controller": "panos.runtime.factory",
 }
 
 __all__ = sorted(_EXPORTS)

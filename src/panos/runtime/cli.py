@@ -63,8 +63,9 @@ def run_cmd(
     """Drive a robot with a trained run (same regulator and safety guard as the simulator)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     from panos.config import atomic_write_json
-    from panos.runtime.controller import SensorMismatchError, make_model_controller
+    from panos.runtime.controller import SensorMismatchError
     from panos.runtime.extras import MissingExtraError
+    from panos.runtime.factory import make_model_controller
     from panos.runtime.loop import LinkLostError, run_robot
     from panos.runtime.ros2 import preset_topics
 
@@ -80,7 +81,8 @@ def run_cmd(
             _fail(f"{flag} {path}: the directory {path.parent} does not exist (create it first)")
         if path is not None and not os.access(path.parent.resolve(), os.W_OK):
             _fail(f"{flag} {path}: the directory {path.parent} is not writable")
-    from panos.runtime.bundle import is_bundle, make_bundle_controller
+    from panos.runtime.bundle import is_bundle
+    from panos.runtime.factory import make_bundle_controller
 
     try:
         # The guard's slew limit and the filters count control periods: give them this rate's.
@@ -177,9 +179,7 @@ def export_cmd(
     if (bundle is None) == (onnx is None):
         raise UsageError("give --bundle DIR or --onnx FILE", "panos export", "one of the two")
     if onnx is not None:
-        from panos.train.cli import export_command
-
-        export_command(run_dir, onnx, tolerance)
+        _export_head(run_dir, onnx, tolerance)
         return
     assert bundle is not None
     from panos.train.cli import check_run_dir
@@ -187,7 +187,8 @@ def export_cmd(
     check_run_dir(run_dir)
     if parity_bag is not None and not parity_bag.exists():
         _fail(f"--parity-bag {parity_bag}: no such file or directory")
-    from panos.runtime.bundle import PARITY_FILE, export_bundle
+    from panos.runtime.bundle import PARITY_FILE
+    from panos.runtime.export import export_bundle
 
     report = export_bundle(run_dir, bundle, caution=caution, frames=frames, bag=parity_bag)
     typer.echo(
@@ -197,6 +198,30 @@ def export_cmd(
     )
     if not report["max_abs_speed_mps"] <= tolerance or not report["max_abs_payload_kg"] <= 1e-3:
         typer.echo(f"parity check failed (> {tolerance:g} m/s or > 0.001 kg)", err=True)
+        raise typer.Exit(1)
+
+
+def _export_head(run_dir: Path, onnx: Path, tolerance: float) -> None:
+    """``panos export RUN --onnx FILE``: the head alone (dynamic batch), parity checked with onnxruntime."""
+    from panos.errors import UsageError, check_out_file
+    from panos.train.cli import check_run_dir, run_file_error
+
+    check_out_file(onnx, "--onnx", overwrite=True)  # an existing .onnx file is replaced atomically
+    if not (tolerance >= 0.0):  # NaN too
+        raise UsageError(f"tolerance must be >= 0, got {tolerance}", "--tolerance", "give e.g. 1e-4")
+    check_run_dir(run_dir)
+    from panos.runtime.export import export_onnx
+
+    try:
+        diff = export_onnx(run_dir, onnx)
+    except Exception as exc:
+        error = run_file_error(exc, run_dir)
+        if error is exc:
+            raise
+        raise error from exc
+    typer.echo(f"{onnx}: max abs difference torch vs onnxruntime = {diff:.3g}")
+    if not diff <= tolerance:
+        typer.echo(f"parity check failed (> {tolerance:g})", err=True)
         raise typer.Exit(1)
 
 
@@ -239,7 +264,7 @@ def replay_cmd(
 
 
 def register(app: typer.Typer) -> None:
-    """Add ``run``, ``replay`` and ``export`` (which replaces the training package's) to the main app."""
+    """Add ``run``, ``replay`` and ``export`` to the main app."""
     app.command("run")(run_cmd)
     app.command("replay")(replay_cmd)
     app.command("export")(export_cmd)

@@ -1,14 +1,17 @@
 """The model-driven speed controller: sensors → tokens + proprioception → head → regulator.
 
 One object serves the simulator (``sim run --controller model:RUN_DIR``, through
-:func:`make_model_controller`) and a robot (the ROS 2 and Spot adapters feed it the same messages).
+:func:`panos.runtime.factory.make_model_controller`) and a robot (the ROS 2, Go2 and Spot adapters
+feed it the same messages; :func:`panos.runtime.factory.make_bundle_controller` builds it from a
+bundle). What it is given is typed in :mod:`panos.runtime.protocols`.
 Per control call:
 
 1. every new message goes into :class:`panos.data.online.OnlineSensors` (the very extractors ingest
    used, so the head sees what it was trained on);
 2. when a new camera frame is there, it is encoded to visual tokens: synchronously in the simulator
    (camera rate, not control rate), or on a worker thread on a robot (``async_encode=True``) so that
-   a slow backbone never delays the control loop, which then uses the newest finished tokens;
+   a slow backbone never delays the control loop, which then uses the newest finished tokens
+   (:mod:`panos.runtime.tokens`);
 3. the head runs at control rate on the latest tokens and the latest proprioception;
 4. :class:`panos.runtime.regulator.Regulator` smooths, applies caution and passes the result through
    the safety guard, with the tokens' frame age and the proprioception's age as staleness inputs.
@@ -18,25 +21,21 @@ from __future__ import annotations
 
 import inspect
 import math
-import os
 import sys
-import threading
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from panos.runtime.regulator import Regulator, RegulatorConfig
-from panos.runtime.safety import SafetyLimits
+from panos.runtime.protocols import Encoder, Head, Observation, PayloadWindow, Sensors
+from panos.runtime.regulator import Regulator
+from panos.runtime.tokens import FrameDecode, TokenWorker
 
 if TYPE_CHECKING:
     from panos.hazard.online import FallOdometer
 
 _NS = 1_000_000_000
-#: Attribute names under which a predictor may expose its latest payload estimate (kg).
-_PAYLOAD_ATTRS = ("payload_estimate_kg", "payload_kg_estimate", "payload_estimate", "last_payload_kg")
 
 
 class SensorMismatchError(RuntimeError):
@@ -98,137 +97,6 @@ class Decision:
     intervention: str | None
     image_age_s: float | None
     proprio_age_s: float | None
-
-
-class Head(Protocol):
-    """What the controller needs from a trained head (``SpeedPredictor`` or :class:`OnnxHead`)."""
-
-    def predict(self, tokens: np.ndarray, proprio: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
-
-
-class PayloadWindow(Protocol):
-    """The run-time payload window (``panos.model.payload.PayloadTracker``)."""
-
-    def reset(self) -> None: ...
-
-    def update(self, stamp_ns: int, proprio: np.ndarray) -> float: ...
-
-    @property
-    def run_mean_kg(self) -> float | None: ...
-
-
-class Encoder(Protocol):
-    """Image → tokens (``SpeedPredictor.encode_images``)."""
-
-    def encode_images(self, images: np.ndarray) -> np.ndarray: ...
-
-
-class Sensors(Protocol):
-    """The online sensor view (``panos.data.online.OnlineSensors``)."""
-
-    feature_names: list[str]
-
-    def push(self, topic: str, msg: Any, stamp_ns: int) -> None: ...
-
-    def proprio(self, now_ns: int) -> tuple[np.ndarray | None, float]: ...
-
-    def image(self, now_ns: int) -> tuple[np.ndarray | None, float]: ...
-
-
-class Observation(Protocol):
-    """The fields of ``panos.sim.controllers.ControlObservation`` the controller reads."""
-
-    @property
-    def t_s(self) -> float: ...
-
-    @property
-    def stamp_ns(self) -> int: ...
-
-    @property
-    def messages(self) -> Sequence[tuple[str, Any, int]]: ...
-
-
-@dataclass
-class LiveObservation:
-    """An :class:`Observation` built by a robot adapter from the messages it received."""
-
-    t_s: float
-    stamp_ns: int
-    messages: list[tuple[str, Any, int]] = field(default_factory=list)
-    x_m: float = 0.0
-    """Progress along a course; unknown on a robot (only privileged sim controllers read it)."""
-
-
-class _Decode:
-    """A camera message to turn into the dataset's image (decode, resize, JPEG round trip) later."""
-
-    def __init__(self, msg: Any, size: int) -> None:
-        self.msg, self.size = msg, size
-
-    def __call__(self) -> np.ndarray:
-        from panos.data.images import decode_jpeg, frame_to_jpeg
-
-        return decode_jpeg(frame_to_jpeg(self.msg, self.size))
-
-
-class TokenWorker:
-    """Encodes the newest frame on a background thread; older pending frames are dropped.
-
-    The control loop calls :meth:`submit` (never blocks) and :meth:`latest` (the newest finished
-    tokens and the stamp of their frame).
-    """
-
-    def __init__(self, encoder: Encoder) -> None:
-        self._encoder = encoder
-        self._cv = threading.Condition()
-        self._pending: tuple[int, np.ndarray | _Decode] | None = None
-        self.last_image: np.ndarray | None = None
-        """The newest frame the worker decoded itself."""
-        self._done: tuple[int, np.ndarray] | None = None
-        self._stop = False
-        self.errors = 0
-        self._thread = threading.Thread(target=self._loop, name="panos-token-worker", daemon=True)
-        self._thread.start()
-
-    def submit(self, stamp_ns: int, image: np.ndarray | _Decode) -> None:
-        """Queue ``image`` (or a frame to decode first), replacing any frame not yet started."""
-        with self._cv:
-            self._pending = (stamp_ns, image)
-            self._cv.notify()
-
-    def latest(self) -> tuple[int, np.ndarray] | None:
-        """(frame stamp, tokens (n_v, d_v)) of the newest encoded frame."""
-        with self._cv:
-            return self._done
-
-    def _loop(self) -> None:
-        while True:
-            with self._cv:
-                while self._pending is None and not self._stop:
-                    self._cv.wait()
-                if self._stop:
-                    return
-                assert self._pending is not None
-                stamp, image = self._pending
-                self._pending = None
-            try:
-                if isinstance(image, _Decode):
-                    image = image()
-                    self.last_image = image
-                tokens = self._encoder.encode_images(image)[0]
-            except Exception:  # a failed frame leaves the old tokens to age out (guard falls back)
-                self.errors += 1
-                continue
-            with self._cv:
-                if self._done is None or stamp > self._done[0]:
-                    self._done = (stamp, tokens)
-
-    def close(self) -> None:
-        """Stop the thread."""
-        with self._cv:
-            self._stop = True
-            self._cv.notify()
-        self._thread.join(timeout=5.0)
 
 
 class ModelController:
@@ -376,7 +244,7 @@ class ModelController:
             self._last_frame_ns = raw[0]
             self.frames_encoded += 1
             size = int(getattr(self.sensors, "image_size", 224))
-            self._worker.submit(raw[0], _Decode(raw[1], size))
+            self._worker.submit(raw[0], FrameDecode(raw[1], size))
             self._update_payload(raw[0])
             return
         image, age = self.sensors.image(now_ns)
@@ -492,19 +360,9 @@ class ModelController:
         return math.nan if newest is None else float(newest[src[1]])
 
     def _payload(self) -> float | None:
-        """The model's payload estimate (kg), when its predictor has one (optional attribute)."""
-        for owner in (self.head, self.encoder):
-            for name in _PAYLOAD_ATTRS:
-                value = getattr(owner, name, None)
-                if value is None:
-                    continue
-                try:
-                    value = value() if callable(value) else value
-                    number = float(np.asarray(value).reshape(-1)[-1])
-                except (TypeError, ValueError, IndexError):
-                    continue
-                return number if math.isfinite(number) else None
-        return None
+        """The head's payload estimate (kg) behind its latest prediction, when it has one."""
+        value = self.head.payload_estimate_kg
+        return float(value) if value is not None and math.isfinite(value) else None
 
     def _watch_staleness(self, t_s: float, intervention: str | None) -> None:
         """Report on the console when the sensors stay missing for longer than ``warn_after_s``."""
@@ -616,116 +474,3 @@ class ModelController:
         if self._worker is not None:
             self._worker.close()
             self._worker = None
-
-
-def regulator_config(caution: float | None = None, **overrides: Any) -> RegulatorConfig:
-    """A :class:`RegulatorConfig` from keyword overrides.
-
-    Keys of :class:`SafetyLimits` (``v_max_mps``, ``fallback_mps``, …) go to the limits, the others
-    (``smoothing_tau_s``, …) to the regulator; unknown keys are refused by pydantic.
-    """
-    limit_keys = set(SafetyLimits.model_fields)
-    limits = {k: v for k, v in overrides.items() if k in limit_keys}
-    rest = {k: v for k, v in overrides.items() if k not in limit_keys}
-    base = RegulatorConfig()
-    return RegulatorConfig.model_validate(
-        {
-            **base.model_dump(),
-            **rest,
-            **({} if caution is None else {"caution": caution}),
-            "limits": {**base.limits.model_dump(), **limits},
-        }
-    )
-
-
-def _auto_onnx_head(run_dir: Path, onnx_path: str | Path | None) -> Head | None:
-    """The run's ONNX head (onnxruntime, 1 thread), exported on first use; None if that fails.
-
-    The export is cached as ``RUN_DIR/model.onnx`` (what ``panos export`` writes) when the run
-    directory is writable and the file is older than the weights or missing; the export checks
-    parity with torch, so the ONNX head computes what the torch head does.
-    """
-    from panos.runtime.onnx_head import OnnxHead
-
-    path = Path(onnx_path) if onnx_path else run_dir / "model.onnx"
-    weights = run_dir / "model.safetensors"
-    try:
-        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
-            from panos.train.export import export_onnx
-
-            # A per-process name: parallel evaluation workers may export the same run at once.
-            mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
-            if not export_onnx(run_dir, mine) <= 1e-4:
-                mine.unlink(missing_ok=True)
-                return None
-            os.replace(mine, path)
-        return OnnxHead(path)
-    except Exception:  # no onnx exporter or a read-only run: the torch head does the same work
-        return None
-
-
-def make_model_controller(
-    run_dir: str | Path,
-    caution: float | None = None,
-    *,
-    head: str = "auto",
-    onnx_path: str | Path | None = None,
-    async_encode: bool = False,
-    device: str = "cpu",
-    **regulator_overrides: Any,
-) -> ModelController:
-    """The controller behind ``sim run --controller model:RUN_DIR``.
-
-    Args:
-        run_dir: a trained run directory (``config.json`` + ``model.safetensors``).
-        caution: regulator caution in [0, 1] (None: the regulator's default, 0.25).
-        head: ``auto`` (the ONNX head, exported into the run on first use, falling back to torch),
-            ``torch`` (the run's weights through ``SpeedPredictor``) or ``onnx`` (an exported head
-            run with onnxruntime; the backbone still comes from the run).
-        onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``).
-        async_encode: encode frames on a worker thread (robots).
-        device: torch device of backbone and head.
-        **regulator_overrides: fields of :class:`RegulatorConfig` or :class:`SafetyLimits`.
-
-    Returns:
-        A controller with ``needs_camera``, ``reset(course)``, ``command(obs)``, ``summary()``.
-    """
-    from panos.data.online import OnlineSensors
-    from panos.model.predictor import SpeedPredictor
-
-    predictor = SpeedPredictor.from_run(run_dir, device=device)
-    preset = predictor.preset
-    # refused before anything (the ONNX export) is written into the run
-    feature_index(
-        predictor.proprio_features, OnlineSensors(preset).feature_names, str(getattr(preset, "name", preset))
-    )
-    run_head: Head = predictor
-    # The exported graph takes (tokens, proprio) only: a payload-aware head would estimate the payload
-    # from one instantaneous proprio vector there instead of the 1-s window it is fed here (and the
-    # run's payload estimate would not be reported), so "auto" keeps a run with a payload estimator on
-    # torch; ``head="onnx"`` still forces the graph.
-    if head == "auto":
-        if not predictor.has_payload_estimator:
-            run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
-    elif head == "onnx":
-        from panos.runtime.onnx_head import OnnxHead
-
-        run_head = OnnxHead(onnx_path or Path(run_dir) / "model.onnx")
-    elif head != "torch":
-        raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
-    config = regulator_config(caution, **regulator_overrides)
-    from panos.hazard.online import FallOdometer, RunHazard, run_fall_cost
-
-    run_hazard = RunHazard.from_run(run_dir)
-    return ModelController(
-        encoder=predictor,
-        head=run_head,
-        proprio_features=predictor.proprio_features,
-        sensors_factory=lambda: OnlineSensors(preset),
-        regulator=Regulator(config),
-        async_encode=async_encode,
-        name=f"model:{run_dir}",
-        payload_tracker=predictor.payload_tracker(),
-        fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
-        fall_cost_s=run_fall_cost(run_dir),
-    )

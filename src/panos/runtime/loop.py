@@ -29,7 +29,8 @@ import time
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from panos.runtime.controller import LiveObservation, ModelController, SensorMismatchError
+from panos.runtime.controller import ModelController, SensorMismatchError
+from panos.runtime.protocols import LiveObservation
 
 log = logging.getLogger("panos.run")
 

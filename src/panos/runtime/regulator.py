@@ -64,6 +64,29 @@ class RegulatorConfig(BaseModel):
     limits: SafetyLimits = Field(default_factory=SafetyLimits)
 
 
+def regulator_config(
+    caution: float | None = None, base: RegulatorConfig | None = None, **overrides: Any
+) -> RegulatorConfig:
+    """``base`` (default: :class:`RegulatorConfig`'s defaults) with keyword overrides.
+
+    Keys of :class:`SafetyLimits` (``v_max_mps``, ``fallback_mps``, …) go to the limits, the others
+    (``smoothing_tau_s``, …) to the regulator; ``caution`` (None: the base's); unknown keys are
+    refused by pydantic.
+    """
+    start = base or RegulatorConfig()
+    limit_keys = set(SafetyLimits.model_fields)
+    limits = {k: v for k, v in overrides.items() if k in limit_keys}
+    rest = {k: v for k, v in overrides.items() if k not in limit_keys}
+    return RegulatorConfig.model_validate(
+        {
+            **start.model_dump(),
+            **rest,
+            **({} if caution is None else {"caution": caution}),
+            "limits": {**start.limits.model_dump(), **limits},
+        }
+    )
+
+
 class _Ema:
     """Exponentially weighted mean and variance with a fixed step (one control period)."""
 

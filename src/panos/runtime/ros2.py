@@ -24,7 +24,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from panos.runtime.controller import LiveObservation, ModelController
+from panos.runtime.controller import ModelController
+from panos.runtime.protocols import LiveObservation
 
 
 def preset_topics(controller: ModelController) -> dict[str, str]:
@@ -220,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rclpy = _require_rclpy()
     from panos.data.presets import get_preset
-    from panos.runtime.controller import make_model_controller
+    from panos.runtime.factory import make_model_controller
 
     controller = make_model_controller(args.run_dir, caution=args.caution, async_encode=True)
     sensors: Any = controller.sensors

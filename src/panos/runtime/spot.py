@@ -34,7 +34,8 @@ from typing import Any
 
 import numpy as np
 
-from panos.runtime.controller import LiveObservation, ModelController
+from panos.runtime.controller import ModelController
+from panos.runtime.protocols import LiveObservation
 
 #: bosdyn joint names ("fl.hx") → spot_ros JointState names ("front_left_hip_x").
 _LEG = {"fl": "front_left", "fr": "front_right", "hl": "rear_left", "hr": "rear_right"}

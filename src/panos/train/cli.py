@@ -1,4 +1,5 @@
-"""`panos train`, `panos predict` and `panos export`.
+"""`panos train` and `panos predict`, and the run-directory checks (``check_run_dir``, ``run_file_error``)
+every command that reads a trained run uses (``panos export`` is :mod:`panos.runtime.cli`'s).
 
 Heavy modules (torch, the model, the dataset store) are imported inside each command so that
 ``import panos.cli`` stays cheap. Errors are raised, not printed: the ``panos`` app turns them into
@@ -15,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from panos.errors import PanosError, UsageError, check_device, check_model_path, check_out_file
+from panos.errors import PanosError, UsageError, check_device, check_model_path
 
 if TYPE_CHECKING:
     import numpy as np
@@ -292,31 +293,6 @@ def _payload_estimates(
     return out
 
 
-def export_command(
-    run_dir: Path = typer.Argument(..., help="Trained run directory."),
-    onnx: Path = typer.Option(..., "--onnx", help="Output .onnx file."),
-    tolerance: float = typer.Option(1e-4, "--tolerance", help="Max allowed |torch − onnxruntime|."),
-) -> None:
-    """Export the head to ONNX (dynamic batch) and check parity with onnxruntime."""
-    check_out_file(onnx, "--onnx", overwrite=True)  # an existing .onnx file is replaced atomically
-    if not (tolerance >= 0.0):  # NaN too
-        raise UsageError(f"tolerance must be >= 0, got {tolerance}", "--tolerance", "give e.g. 1e-4")
-    check_run_dir(run_dir)
-    from panos.train.export import export_onnx
-
-    try:
-        diff = export_onnx(run_dir, onnx)
-    except Exception as exc:
-        error = run_file_error(exc, run_dir)
-        if error is exc:
-            raise
-        raise error from exc
-    typer.echo(f"{onnx}: max abs difference torch vs onnxruntime = {diff:.3g}")
-    if not diff <= tolerance:
-        typer.echo(f"parity check failed (> {tolerance:g})", err=True)
-        raise typer.Exit(1)
-
-
 def check_run_dir(run_dir: Path) -> None:
     """Refuse, naming the file, a path that is not a trained run."""
     from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE
@@ -374,4 +350,3 @@ def register(app: typer.Typer) -> None:
     """Add this package's sub-commands to the main `panos` app."""
     app.command("train")(train_command)
     app.command("predict")(predict_command)
-    app.command("export")(export_command)

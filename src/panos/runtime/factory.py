@@ -1,0 +1,195 @@
+"""Building the model controller: from a trained run (in-process, torch) or from a bundle (no torch).
+
+Both go through one wiring (:func:`wire_controller`): the trained proprio features checked against
+the live sensors of the run's preset, the regulator settings (the run's defaults or the bundle's,
+then caution and keyword overrides, :func:`panos.runtime.regulator.regulator_config`), the payload
+window, and the run's fall odometer and price of a fall where it has them.
+
+- :func:`make_model_controller` (``sim run --controller model:RUN_DIR``, ``panos run RUN_DIR``):
+  ``SpeedPredictor`` tokens, and a head that is the run's ONNX export when it can be (exported into
+  the run on first use, :mod:`panos.runtime.export`), else torch; the run's hazard
+  (:mod:`panos.hazard.online`) gives the fall odometer.
+- :func:`make_bundle_controller` (``panos run BUNDLE_DIR``): the bundle's two graphs
+  (:mod:`panos.runtime.bundle`); a bundle carries no hazard model, so no fall odometer.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from panos.runtime.controller import ModelController, feature_index
+from panos.runtime.protocols import Encoder, Head, PayloadWindow
+from panos.runtime.regulator import Regulator, RegulatorConfig, regulator_config
+
+if TYPE_CHECKING:
+    from panos.hazard.online import FallOdometer
+
+
+def check_features(proprio_features: Sequence[str], preset: str) -> None:
+    """Refuse a model whose proprio features the live sensors of ``preset`` do not provide.
+
+    Raises:
+        SensorMismatchError: naming the missing features.
+    """
+    from panos.data.online import OnlineSensors
+
+    feature_index(proprio_features, OnlineSensors(preset).feature_names, preset)
+
+
+def wire_controller(
+    *,
+    encoder: Encoder,
+    head: Head,
+    proprio_features: Sequence[str],
+    preset: str,
+    name: str,
+    caution: float | None,
+    regulator_overrides: dict[str, Any],
+    base: RegulatorConfig | None = None,
+    async_encode: bool = False,
+    payload_tracker: PayloadWindow | None = None,
+    fall_odometer: FallOdometer | None = None,
+    fall_cost_s: float | None = None,
+) -> ModelController:
+    """The :class:`ModelController` of an encoder and a head on the live sensors of ``preset``."""
+    from panos.data.online import OnlineSensors
+
+    config = regulator_config(caution, base, **regulator_overrides)
+    return ModelController(
+        encoder=encoder,
+        head=head,
+        proprio_features=proprio_features,
+        sensors_factory=lambda: OnlineSensors(preset),
+        regulator=Regulator(config),
+        async_encode=async_encode,
+        name=name,
+        payload_tracker=payload_tracker,
+        fall_odometer=fall_odometer,
+        fall_cost_s=fall_cost_s,
+    )
+
+
+def _auto_onnx_head(run_dir: Path, onnx_path: str | Path | None) -> Head | None:
+    """The run's ONNX head (onnxruntime, 1 thread), exported on first use; None if that fails.
+
+    The export is cached as ``RUN_DIR/model.onnx`` (what ``panos export`` writes) when the run
+    directory is writable and the file is older than the weights or missing; the export checks
+    parity with torch, so the ONNX head computes what the torch head does.
+    """
+    from panos.runtime.onnx_head import OnnxHead
+
+    path = Path(onnx_path) if onnx_path else run_dir / "model.onnx"
+    weights = run_dir / "model.safetensors"
+    try:
+        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
+            from panos.runtime.export import export_onnx
+
+            # A per-process name: parallel evaluation workers may export the same run at once.
+            mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
+            if not export_onnx(run_dir, mine) <= 1e-4:
+                mine.unlink(missing_ok=True)
+                return None
+            os.replace(mine, path)
+        return OnnxHead(path)
+    except Exception:  # no onnx exporter or a read-only run: the torch head does the same work
+        return None
+
+
+def make_model_controller(
+    run_dir: str | Path,
+    caution: float | None = None,
+    *,
+    head: str = "auto",
+    onnx_path: str | Path | None = None,
+    async_encode: bool = False,
+    device: str = "cpu",
+    **regulator_overrides: Any,
+) -> ModelController:
+    """The controller behind ``sim run --controller model:RUN_DIR``.
+
+    Args:
+        run_dir: a trained run directory (``config.json`` + ``model.safetensors``).
+        caution: regulator caution in [0, 1] (None: the regulator's default, 0.25).
+        head: ``auto`` (the ONNX head, exported into the run on first use, falling back to torch),
+            ``torch`` (the run's weights through ``SpeedPredictor``) or ``onnx`` (an exported head
+            run with onnxruntime; the backbone still comes from the run).
+        onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``).
+        async_encode: encode frames on a worker thread (robots).
+        device: torch device of backbone and head.
+        **regulator_overrides: fields of :class:`RegulatorConfig` or :class:`SafetyLimits`.
+
+    Returns:
+        A controller with ``needs_camera``, ``reset(course)``, ``command(obs)``, ``summary()``.
+    """
+    from panos.hazard.online import FallOdometer, RunHazard, run_fall_cost
+    from panos.model.predictor import SpeedPredictor
+
+    predictor = SpeedPredictor.from_run(run_dir, device=device)
+    preset = predictor.preset
+    check_features(predictor.proprio_features, preset)  # before anything (the ONNX export) is written
+    run_head: Head = predictor
+    # The exported graph takes (tokens, proprio) only: a payload-aware head would estimate the payload
+    # from one instantaneous proprio vector there instead of the 1-s window it is fed here (and the
+    # run's payload estimate would not be reported), so "auto" keeps a run with a payload estimator on
+    # torch; ``head="onnx"`` still forces the graph.
+    if head == "auto":
+        if not predictor.has_payload_estimator:
+            run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
+    elif head == "onnx":
+        from panos.runtime.onnx_head import OnnxHead
+
+        run_head = OnnxHead(onnx_path or Path(run_dir) / "model.onnx")
+    elif head != "torch":
+        raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
+    run_hazard = RunHazard.from_run(run_dir)
+    return wire_controller(
+        encoder=predictor,
+        head=run_head,
+        proprio_features=predictor.proprio_features,
+        preset=preset,
+        name=f"model:{run_dir}",
+        caution=caution,
+        regulator_overrides=regulator_overrides,
+        async_encode=async_encode,
+        payload_tracker=predictor.payload_tracker(),
+        fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
+        fall_cost_s=run_fall_cost(run_dir),
+    )
+
+
+def make_bundle_controller(
+    directory: str | Path,
+    caution: float | None = None,
+    *,
+    async_encode: bool = False,
+    **regulator_overrides: Any,
+) -> ModelController:
+    """The controller of a bundle (what ``panos run BUNDLE_DIR`` drives): onnxruntime and numpy only.
+
+    Args:
+        directory: the bundle.
+        caution: regulator caution in [0, 1] (None: the bundle's).
+        async_encode: encode frames on a worker thread (robots).
+        **regulator_overrides: fields of :class:`RegulatorConfig` or ``SafetyLimits`` over the
+            bundle's (e.g. ``control_period_s`` for the loop's rate).
+    """
+    from panos.runtime.bundle import Bundle
+
+    bundle = Bundle(directory)
+    check_features(bundle.proprio_features, bundle.preset)
+    return wire_controller(
+        encoder=bundle,
+        head=bundle,
+        proprio_features=bundle.proprio_features,
+        preset=bundle.preset,
+        name=f"bundle:{directory}",
+        caution=caution,
+        regulator_overrides=regulator_overrides,
+        base=bundle.config.regulator,
+        async_encode=async_encode,
+        payload_tracker=bundle.payload_tracker(),
+        fall_cost_s=bundle.config.fall_price_s,
+    )
