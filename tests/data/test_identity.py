@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from panos.cli import app
-from panos.data.bagio import bag_fingerprint
+from panos.data.bagfiles import bag_fingerprint
 from panos.data.ingest import IngestError, ingest
 from panos.data.presets import get_preset
 from panos.data.store import Dataset

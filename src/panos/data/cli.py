@@ -116,7 +116,7 @@ def inspect_command(
     from rich.console import Console
 
     from panos.config import json_safe
-    from panos.data.bagio import BagError
+    from panos.data.bagfiles import BagError
     from panos.data.inspect import inspect_path, render
     from panos.data.store import SCHEMA_FILE, DatasetError
 

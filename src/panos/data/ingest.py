@@ -37,7 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from panos.data.bagio import BagError, BagSource
+from panos.data.bagfiles import BagError
+from panos.data.bagio import BagSource
 from panos.data.extractors import parse_json_string, sample_stamp_ns
 from panos.data.images import ImageDecodeError, frame_payload, frame_to_jpeg, payloads_to_jpeg
 from panos.data.online import FrameRow, OnlineSensors
@@ -711,10 +712,10 @@ def _run_plan(
 def _plan(path: Path, writer: DatasetWriter, result: BagResult, planned: Sequence[_Plan]) -> _Plan | None:
     """Where the bag goes: its record name, the incomplete record it replaces; None when skipped.
 
-    Bags are identified by content (:func:`~panos.data.bagio.bag_fingerprint`), also among the bags
+    Bags are identified by content (:func:`~panos.data.bagfiles.bag_fingerprint`), also among the bags
     of this call. A record this bag replaces is dropped (with its shards) before reading starts.
     """
-    from panos.data.bagio import bag_files, bag_fingerprint
+    from panos.data.bagfiles import bag_files, bag_fingerprint
 
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")

@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from panos.data.bagio import BagSource, bag_files
+from panos.data.bagfiles import bag_files
+from panos.data.bagio import BagSource
 from panos.data.signals import fall_auc, stability_risk
 from panos.data.store import SCHEMA_FILE, Dataset, DatasetError
 

@@ -70,7 +70,7 @@ class BagRecord(BaseModel):
     topics: dict[str, str] = Field(default_factory=dict)
     """Stream name -> topic actually read."""
     fingerprint: str | None = None
-    """Identity of the bag by content (:func:`panos.data.bagio.bag_fingerprint`); None in datasets
+    """Identity of the bag by content (:func:`panos.data.bagfiles.bag_fingerprint`); None in datasets
     written before fingerprints were recorded (those are identified by name)."""
     frames_expected: int | None = None
     """Camera frames the bag's index or summary lists (None when it had none usable)."""

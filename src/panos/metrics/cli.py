@@ -29,7 +29,7 @@ def trial_command(
     json_out: Annotated[bool, typer.Option("--json", help="Print a JSON list, one entry per bag.")] = False,
 ) -> None:
     """Table I from recorded trials: per-IMU mean jerk, vibration cost, duration, distance, speed."""
-    from panos.data.bagio import BagError
+    from panos.data.bagfiles import BagError
     from panos.data.presets import PresetError, get_preset
     from panos.metrics.trial import TrialError, append_rows, measure_trials, parse_imu_specs
 

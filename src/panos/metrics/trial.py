@@ -159,7 +159,7 @@ def measure_trial(
 
     Raises:
         TrialError: an IMU topic missing, mistyped or without a usable sample.
-        panos.data.bagio.BagError: the bag cannot be read at all.
+        panos.data.bagfiles.BagError: the bag cannot be read at all.
     """
     from panos.data.bagio import BagSource
     from panos.data.extractors import make_extractor, sample_stamp_ns

@@ -239,7 +239,7 @@ def replay_cmd(
     seed: int = typer.Option(0, "--seed"),
 ) -> None:
     """Publish a bag's messages at the recorded rate, so PANOS can be tried offline."""
-    from panos.data.bagio import BagError
+    from panos.data.bagfiles import BagError
     from panos.runtime.extras import MissingExtraError
     from panos.runtime.replay import replay
 
