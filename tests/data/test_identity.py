@@ -10,7 +10,8 @@ from typer.testing import CliRunner
 
 from panos.cli import app
 from panos.data.bagfiles import bag_fingerprint
-from panos.data.ingest import IngestError, ingest
+from panos.data.ingest import ingest
+from panos.data.ingest_report import IngestError
 from panos.data.presets import get_preset
 from panos.data.store import Dataset
 

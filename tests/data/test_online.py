@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from panos.data.bag_streams import resolve_streams
 from panos.data.bagio import BagSource
 from panos.data.extractors import sample_stamp_ns
-from panos.data.ingest import ingest, resolve_streams
+from panos.data.ingest import ingest
 from panos.data.online import DEFAULT_WINDOW_S, OnlineSensors, window_mean
 from panos.data.presets import get_preset
 from panos.data.store import Dataset

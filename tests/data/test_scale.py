@@ -11,8 +11,10 @@ import pytest
 from typer.testing import CliRunner
 
 from panos.cli import app
+from panos.data import frame_decode, ingest_worker
 from panos.data import ingest as ingest_module
 from panos.data.ingest import ingest
+from panos.data.ingest_report import IngestError
 from panos.data.presets import get_preset
 from panos.data.store import Dataset
 
@@ -64,14 +66,14 @@ def test_process_decode_and_jobs_give_the_rows_of_a_serial_ingest(tmp_path: Path
 
 def test_auto_decode_uses_processes_for_long_bags(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     seen: list[str] = []
-    original = ingest_module._Decoder.__init__
+    original = frame_decode.FrameDecoder.__init__
 
     def spy(self: object, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
         seen.append(mode)
         original(self, size, mode, workers, max_in_flight)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(ingest_module._Decoder, "__init__", spy)
-    monkeypatch.setattr(ingest_module, "PROCESS_DECODE_FRAMES", 10)
+    monkeypatch.setattr(frame_decode.FrameDecoder, "__init__", spy)
+    monkeypatch.setattr(ingest_worker, "PROCESS_DECODE_FRAMES", 10)
     monkeypatch.setattr(ingest_module, "available_cores", lambda: 2)
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True)
     assert ingest([bag.path], get_preset("spot_ros1"), tmp_path / "ds").sequences == 15
@@ -131,8 +133,9 @@ def test_every_jobs_setting_writes_the_dataset_of_a_one_process_ingest(
 
     with monkeypatch.context() as patch:  # --jobs 1: one process, frames decoded inline
         patch.setattr(ingest_module, "ProcessPoolExecutor", no_processes)
-        patch.setattr(ingest_module, "_process_pool", no_processes)
-        patch.setattr(ingest_module, "ThreadPoolExecutor", no_processes)
+        patch.setattr(frame_decode, "ProcessPoolExecutor", no_processes)
+        patch.setattr(frame_decode, "process_pool", no_processes)
+        patch.setattr(frame_decode, "ThreadPoolExecutor", no_processes)
         serial = ingest(bags, preset, tmp_path / "jobs1", shard_rows=8, jobs=1)
     assert serial.sequences == 30 + 15 + 22
     want_arrays, want_images, want_shards = _everything(tmp_path / "jobs1")
@@ -166,9 +169,9 @@ def test_core_layout_spreads_the_cores_over_the_bags(jobs: int, bags: int, layou
 
 def test_jobs_below_one_is_refused(tmp_path: Path) -> None:
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 0.5, compressed=True).path
-    with pytest.raises(ingest_module.IngestError, match="--jobs 0"):
+    with pytest.raises(IngestError, match="--jobs 0"):
         ingest([bag], get_preset("spot_ros1"), tmp_path / "ds", jobs=0)
-    with pytest.raises(ingest_module.IngestError, match="--jobs 0"):
+    with pytest.raises(IngestError, match="--jobs 0"):
         ingest_module.core_layout(0, 2)
 
 
@@ -186,7 +189,7 @@ def test_frames_decoded_while_the_workers_start_are_the_workers_bytes(tmp_path: 
 
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 2.0, compressed=True, textured_images=True).path
     msgs = _camera_messages(bag, 30)
-    decoder = ingest_module._Decoder(32, "processes", workers=1)
+    decoder = frame_decode.FrameDecoder(32, "processes", workers=1)
     try:
         futures = [decoder.submit(m) for m in msgs]  # the first ones before the worker is up
         decoder._ready.wait(60)
@@ -196,7 +199,7 @@ def test_frames_decoded_while_the_workers_start_are_the_workers_bytes(tmp_path: 
         got = [f.result(timeout=60) for f in futures]
     finally:
         decoder.close()
-        ingest_module._close_pools()
+        frame_decode.close_pools()
     want = [frame_to_jpeg(m, 32) for m in msgs]
     assert got == want + want
 
@@ -210,8 +213,8 @@ def test_a_bad_frame_fails_alone_in_its_batch(tmp_path: Path) -> None:
     good = _camera_messages(bag, 3)
     bad = SimpleNamespace(format="jpeg", data=np.frombuffer(b"not a jpeg", np.uint8))
     msgs = [good[0], bad, good[1], good[2]]
-    assert len(msgs) == ingest_module.BATCH_FRAMES  # one batch: the bad frame shares it
-    decoder = ingest_module._Decoder(32, "processes", workers=1)
+    assert len(msgs) == frame_decode.BATCH_FRAMES  # one batch: the bad frame shares it
+    decoder = frame_decode.FrameDecoder(32, "processes", workers=1)
     try:
         decoder._ready.wait(60)
         futures = [decoder.submit(m) for m in msgs]
@@ -221,7 +224,7 @@ def test_a_bad_frame_fails_alone_in_its_batch(tmp_path: Path) -> None:
         got = [futures[i].result(timeout=60) for i in (0, 2, 3)]
     finally:
         decoder.close()
-        ingest_module._close_pools()
+        frame_decode.close_pools()
     assert got == [frame_to_jpeg(m, 32) for m in good]
 
 
@@ -233,10 +236,10 @@ def test_decoding_falls_back_to_threads_when_no_process_starts(
     def refuse(_workers: int) -> None:
         raise OSError("no processes here")
 
-    monkeypatch.setattr(ingest_module, "_process_pool", refuse)
+    monkeypatch.setattr(frame_decode, "process_pool", refuse)
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
     msgs = _camera_messages(bag, 5)
-    decoder = ingest_module._Decoder(32, "processes", workers=2)
+    decoder = frame_decode.FrameDecoder(32, "processes", workers=2)
     try:
         decoder._ready.wait(60)
         got = [decoder.submit(m).result() for m in msgs]
@@ -250,13 +253,13 @@ def test_ingest_without_jobs_uses_the_available_cores(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     seen: list[tuple[str, int]] = []
-    original = ingest_module._Decoder.__init__
+    original = frame_decode.FrameDecoder.__init__
 
     def spy(self: object, size: int, mode: str, workers: int = 1, max_in_flight: int = 16) -> None:
         seen.append((mode, workers))
         original(self, size, mode, workers, max_in_flight)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(ingest_module._Decoder, "__init__", spy)
+    monkeypatch.setattr(frame_decode.FrameDecoder, "__init__", spy)
     bag = write_bag(tmp_path / "a.bag", "spot_ros1", 1.0, compressed=True).path
     # a short bag: threads, not processes; never more than MAX_DECODE_WORKERS for one bag
     for cores, want in ((1, ("inline", 1)), (3, ("threads", 3)), (16, ("threads", 4))):

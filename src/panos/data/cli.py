@@ -52,7 +52,8 @@ def ingest_command(
 ) -> None:
     """Turn robot bags into a PANOS dataset: one sequence per camera frame."""
     from panos.config import json_safe
-    from panos.data.ingest import IngestError, check_payload, ingest
+    from panos.data.ingest import ingest
+    from panos.data.ingest_report import IngestError, check_payload
     from panos.data.presets import PresetError, get_preset, load_topics_yaml, with_overrides
     from panos.data.store import DatasetError
     from panos.progress import progress
