@@ -12,7 +12,8 @@ from typer.testing import CliRunner
 
 from panos.cli import app
 from panos.data.coverage import CoverageConfig, coverage
-from panos.data.store import BagRecord, DatasetSchema, DatasetWriter
+from panos.data.store import BagRecord, DatasetSchema
+from panos.data.writer import DatasetWriter
 
 runner = CliRunner()
 _NS = 1_000_000_000

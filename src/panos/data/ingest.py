@@ -9,7 +9,7 @@ Consecutive kept frames further apart than ``gap_s``, a clock jump, or a reset a
 new ``segment``; nothing is interpolated across one.
 
 Rows are written in shards of ``shard_rows`` (memory stays flat however long the bag), each shard and
-the schema atomically (:class:`~panos.data.store.DatasetWriter`); a bag is marked complete only after
+the schema atomically (:class:`~panos.data.writer.DatasetWriter`); a bag is marked complete only after
 its last shard, so a killed ingest never leaves a dataset that looks whole.
 
 ``jobs`` is the number of cores ingest may use (:func:`ingest`; by default all this process may run
@@ -35,7 +35,8 @@ from panos.data.ingest_report import BagResult, IngestError, IngestReport, check
 from panos.data.ingest_worker import BagOutcome, BagPlan, Sink, bag_worker, run_plan
 from panos.data.online import OnlineSensors
 from panos.data.presets import Preset
-from panos.data.store import DatasetError, DatasetSchema, DatasetWriter
+from panos.data.store import DatasetError, DatasetSchema
+from panos.data.writer import DatasetWriter
 
 #: Rows per Parquet shard: ~128 × (JPEG ~10–20 kB + proprio) keeps a shard a few MB, and what is
 #: held in memory while one is written small (and the same for a short bag as for a long one).

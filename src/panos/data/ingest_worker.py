@@ -21,7 +21,8 @@ from panos.data.images import ImageDecodeError
 from panos.data.ingest_report import BagResult, IngestError
 from panos.data.online import FrameRow, OnlineSensors
 from panos.data.presets import Preset
-from panos.data.store import COLUMNS, BagRecord, DatasetError, DatasetWriter, ShardRecord, write_shard_file
+from panos.data.store import COLUMNS, BagRecord, DatasetError, ShardRecord
+from panos.data.writer import DatasetWriter, write_shard_file
 
 _NS = 1_000_000_000
 

@@ -7,7 +7,7 @@ exceeds a terrain × payload safe speed. Slip rises with speed (more on rough gr
 little with payload (×0.89 at 4 kg); tracking error and effort variance rise with payload; joint
 velocities reveal the current speed (as real proprioception does); joint efforts reveal the payload.
 
-Written through :class:`panos.data.store.DatasetWriter`, so it is an ordinary dataset.
+Written through :class:`panos.data.writer.DatasetWriter`, so it is an ordinary dataset.
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from panos.config import atomic_write_json
-from panos.data.store import BagRecord, DatasetSchema, DatasetWriter
+from panos.data.store import BagRecord, DatasetSchema
+from panos.data.writer import DatasetWriter
 
 TERRAINS: tuple[str, ...] = ("concrete", "grass", "gravel", "pebble")
 #: Roughness per terrain (0 smooth … 1 rough).
