@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from tests.train.synthetic import make_synthetic_dataset
 from typer.testing import CliRunner
 
 from panos.cli import app
@@ -24,7 +25,6 @@ from panos.config import atomic_write_bytes, atomic_write_json, atomic_write_tex
 from panos.train.checkpoint import list_checkpoints
 from panos.train.config import TrainConfig
 from panos.train.loop import train
-from panos.train.synthetic import make_synthetic_dataset
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 

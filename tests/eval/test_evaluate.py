@@ -310,7 +310,7 @@ def test_collect_jobs_are_the_simulator_plans_bags(tmp_path: Path) -> None:
             "operator_options": {"lead_m": 0.5},
         }
     )
-    jobs = training.collect_jobs(cfg, tmp_path)
+    jobs = training.collect_jobs(cfg)
     first = plan_bags(
         CollectPlan(
             course="test",

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 import typer
+from tests.train.synthetic import make_synthetic_dataset, terrain_image
 from typer.testing import CliRunner
 
 from panos.features import cli as features_cli
 from panos.features.backbones import load_backbone
 from panos.features.cache import extract_tokens, load_tokens, read_meta
-from panos.train.synthetic import make_synthetic_dataset, terrain_image
 
 
 @pytest.fixture(scope="module")

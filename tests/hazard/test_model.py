@@ -156,3 +156,8 @@ def test_brier_and_reliability() -> None:
     assert brier_score(p, y) == pytest.approx(0.01)
     table = reliability_table(p, y, bins=2)
     assert [t["observed"] for t in table] == [0.0, 1.0] and [t["n"] for t in table] == [2, 2]
+
+
+def test_a_config_of_a_run_trained_with_the_retired_slow_factor_still_loads() -> None:
+    old = HazardConfig.model_validate({"clusters": 4, "slow_factor": 0.8})
+    assert old == HazardConfig(clusters=4) and "slow_factor" not in old.model_dump()

@@ -6,10 +6,10 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from tests.train.synthetic import make_synthetic_dataset
 
 from panos.features.backbones import BackboneConfig
 from panos.train.config import TrainConfig
-from panos.train.synthetic import make_synthetic_dataset
 
 BACKBONE = BackboneConfig(name="patchstats", image_size=32, grid=4)
 

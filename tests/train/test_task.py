@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.train.synthetic import SAFE_FALL_PROBABILITY, load_truth
 
 from panos.data.store import Dataset
 from panos.features.cache import load_tokens
 from panos.model.predictor import SpeedPredictor
 from panos.train.config import TrainConfig
 from panos.train.loop import train
-from panos.train.synthetic import SAFE_FALL_PROBABILITY, load_truth
 
 
 def _val_predictions(run: Path, dataset: Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import typer
 from safetensors.torch import load_file
+from tests.train.synthetic import PROPRIO_FEATURES, make_synthetic_dataset
 from typer.testing import CliRunner
 
 from panos.cli import guard
@@ -22,7 +23,6 @@ from panos.train import cli as train_cli
 from panos.train.checkpoint import clear_run_dir, list_checkpoints
 from panos.train.config import TrainConfig
 from panos.train.loop import train
-from panos.train.synthetic import PROPRIO_FEATURES, make_synthetic_dataset
 
 ConfigFn = Callable[..., TrainConfig]
 

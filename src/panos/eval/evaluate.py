@@ -250,7 +250,7 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
         from panos.sim.plan import done_marker
 
         # bags already in the content-addressed collection cache cost nothing
-        missing = [j for j in collect_jobs(config, Path()) if not done_marker(Path(j.bag_dir)).exists()]
+        missing = [j for j in collect_jobs(config) if not done_marker(Path(j.bag_dir)).exists()]
         stages["collect"] = len(missing) * config.collect.duration_s / c.collect_rtf
         stages["train"] = len(trainings) * c.train_s_per_variant
     total = sum(stages.values())

@@ -87,16 +87,15 @@ def collect_plans(config: EvaluateConfig) -> list[CollectPlan]:
     return plans
 
 
-def collect_jobs(config: EvaluateConfig, root: Path) -> list[CollectJob]:
+def collect_jobs(config: EvaluateConfig) -> list[CollectJob]:
     """The teleop bags of the training data, as the simulator's plan lists them.
 
     Bags live in the content-addressed collection cache (:func:`panos.sim.plan.collection_dir`),
-    so every report that asks for the same plan on the same simulator reuses them; ``root`` is
-    kept for the signature's sake (the report records where its bags came from).
+    so every report that asks for the same plan on the same simulator reuses them (the report
+    records where its bags came from, ``train/bags.txt``).
     """
     from panos.sim.plan import collection_dir, plan_bags
 
-    del root
     return [
         CollectJob(bag_dir=str(collection_dir(plan) / spec.name), spec=spec.model_dump(mode="json"))
         for plan in collect_plans(config)
@@ -123,7 +122,7 @@ def ensure_models(
     plans = collect_plans(config)
     for plan in plans:  # refuses a cache folder of another plan or simulator before recording
         prepare_plan_folder(plan, collection_dir(plan))
-    bags = pool.map(execute_collect, collect_jobs(config, root), "collect bags", progress)
+    bags = pool.map(execute_collect, collect_jobs(config), "collect bags", progress)
     data_dir.mkdir(parents=True, exist_ok=True)
     sources = []
     for plan in plans:  # cells x crossings x falls of what was recorded, copied beside the model

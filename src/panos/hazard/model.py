@@ -35,11 +35,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from panos.model.payload import group_runs
 
@@ -87,9 +87,15 @@ class HazardConfig(BaseModel):
     """Its standard deviation: the price of not knowing it."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
-    slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
-    """Unused since the decision rule (which always has a cheapest speed in the range driven); kept
-    so that the ``config.json`` of runs trained before it still loads."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _drop_retired(cls, data: Any) -> Any:
+        """``slow_factor`` (unused since the decision rule) is dropped from the ``config.json`` of
+        runs trained before it was retired, so that they still load."""
+        if isinstance(data, dict) and "slow_factor" in data:
+            data = {k: v for k, v in data.items() if k != "slow_factor"}
+        return data
 
     @property
     def budget_per_m(self) -> float:

@@ -153,6 +153,8 @@ RUN_FILES = (
 RUN_DIRS = (CHECKPOINT_DIR, "tb")
 #: Settings that may change when a run is resumed: they do not change what is learned.
 RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", "data")
+#: Settings an older run's ``config.json`` may still hold that no longer exist (they changed nothing).
+RETIRED_SETTINGS = ("hazard.slow_factor",)
 
 
 @dataclass(frozen=True)
@@ -286,6 +288,8 @@ def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
 def _differing_fields(saved: dict[str, Any], wanted: dict[str, Any], ignore: tuple[str, ...]) -> list[str]:
     a = _flatten({k: v for k, v in saved.items() if k not in ignore})
     b = _flatten({k: v for k, v in wanted.items() if k not in ignore})
+    for retired in RETIRED_SETTINGS:
+        a.pop(retired, None)
     return [
         f"{k}: {a.get(k, '(unset)')} → {b.get(k, '(unset)')}"
         for k in sorted(a.keys() | b.keys())

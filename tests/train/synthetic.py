@@ -1,8 +1,8 @@
 """A synthetic teleop dataset whose right speed depends on both the image and the payload.
 
 It mirrors the measured facts of the simulator (docs/model.md, "The stability signal") in miniature,
-for tests, the benchmark and docs: four terrains with distinct textures (concrete, grass, gravel,
-pebble), payloads in kg, random commanded speeds, and a fall hazard that rises when the speed
+for the tests (features, training, the CLI): four terrains with distinct textures (concrete, grass,
+gravel, pebble), payloads in kg, random commanded speeds, and a fall hazard that rises when the speed
 exceeds a terrain × payload safe speed. Slip rises with speed (more on rough ground) and *drops* a
 little with payload (×0.89 at 4 kg); tracking error and effort variance rise with payload; joint
 velocities reveal the current speed (as real proprioception does); joint efforts reveal the payload.
