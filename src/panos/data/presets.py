@@ -17,6 +17,16 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from panos.data.topics import (
+    TOPIC_CAMERA,
+    TOPIC_CMD,
+    TOPIC_EVENTS,
+    TOPIC_FEET,
+    TOPIC_JOINTS,
+    TOPIC_METADATA,
+    TOPIC_ODOM,
+)
+
 StreamKind = Literal[
     "camera",
     "joint_state",
@@ -231,29 +241,29 @@ SIM = Preset(
     spot_flavour="ros1",
     streams={
         "camera": StreamSpec(
-            topic="/sim/camera/image_raw/compressed",
+            topic=TOPIC_CAMERA,
             msgtype="sensor_msgs/msg/CompressedImage",
             kind="camera",
             tolerance_s=0.5,
         ),
         "joints": StreamSpec(
-            topic="/sim/joint_states",
+            topic=TOPIC_JOINTS,
             msgtype="sensor_msgs/msg/JointState",
             kind="joint_state",
             tolerance_s=0.05,
         ),
         "feet": StreamSpec(
-            topic="/sim/status/feet",
+            topic=TOPIC_FEET,
             msgtype="spot_msgs/msg/FootStateArray",
             kind="spot_feet_terrain",
             tolerance_s=0.05,
             stamp="log",
         ),
         "odometry": StreamSpec(
-            topic="/sim/odometry", msgtype="nav_msgs/msg/Odometry", kind="odometry", tolerance_s=0.05
+            topic=TOPIC_ODOM, msgtype="nav_msgs/msg/Odometry", kind="odometry", tolerance_s=0.05
         ),
         "command": StreamSpec(
-            topic="/sim/cmd_vel",
+            topic=TOPIC_CMD,
             msgtype="geometry_msgs/msg/Twist",
             kind="twist",
             tolerance_s=0.25,
@@ -261,10 +271,10 @@ SIM = Preset(
             stamp="log",
         ),
         "events": StreamSpec(
-            topic="/sim/events", msgtype="std_msgs/msg/String", kind="events", required=False, stamp="log"
+            topic=TOPIC_EVENTS, msgtype="std_msgs/msg/String", kind="events", required=False, stamp="log"
         ),
         "metadata": StreamSpec(
-            topic="/sim/metadata", msgtype="std_msgs/msg/String", kind="metadata", required=False, stamp="log"
+            topic=TOPIC_METADATA, msgtype="std_msgs/msg/String", kind="metadata", required=False, stamp="log"
         ),
     },
     joint_names=_GO2_JOINTS,
