@@ -20,8 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from panos.eval.records import RunRecord
-from panos.eval.records import num as as_number
+from panos.eval.records import RunRecord, num
 from panos.hazard.intervals import wilson
 from panos.metrics.stability import IMU_NAMES, mean_of
 
@@ -156,7 +155,7 @@ def aggregate(runs: Sequence[RunRecord]) -> Stats:
 
 
 def _recoveries(run: RunRecord) -> int:
-    value = as_number(run.raw.get("stall_recoveries"))
+    value = num(run.raw.get("stall_recoveries"))
     return int(value) if math.isfinite(value) else 0  # rows from before the recovery: none
 
 
