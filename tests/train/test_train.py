@@ -19,6 +19,7 @@ from typer.testing import CliRunner
 
 from panos.cli import guard
 from panos.model.predictor import SpeedPredictor
+from panos.runtime import cli as runtime_cli
 from panos.train import cli as train_cli
 from panos.train.checkpoint import clear_run_dir, list_checkpoints
 from panos.train.config import TrainConfig
@@ -30,6 +31,7 @@ ConfigFn = Callable[..., TrainConfig]
 def _app() -> typer.Typer:
     app = typer.Typer()
     train_cli.register(app)
+    runtime_cli.register(app)  # `panos export`
     return guard(app)  # the `panos` app's one error path
 
 
