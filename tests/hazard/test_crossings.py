@@ -4,19 +4,20 @@ from __future__ import annotations
 
 import pytest
 
-from panos.hazard.crossings import HazardTable, band_of, crossings_from_runs, wilson_interval
+from panos.hazard.crossings import HazardTable, band_of, hazard_table, runs_from_metrics
+from panos.hazard.intervals import wilson
 
 
-def test_wilson_interval_known_values() -> None:
-    lo, hi = wilson_interval(0, 10)
+def test_wilson_known_values() -> None:
+    lo, hi = wilson(0, 10)
     assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
-    lo, hi = wilson_interval(5, 10)
+    lo, hi = wilson(5, 10)
     assert lo == pytest.approx(1 - hi) and lo == pytest.approx(0.2366, abs=1e-4)
-    assert wilson_interval(0, 0) == (0.0, 1.0)
+    assert wilson(0, 0) == (0.0, 1.0)
     # 2 % and 8 % of 100 crossings: the intervals barely touch (the plan's sizing rule)
-    assert wilson_interval(2, 100)[1] < 0.075 and wilson_interval(8, 100)[0] > 0.04
+    assert wilson(2, 100)[1] < 0.075 and wilson(8, 100)[0] > 0.04
     with pytest.raises(ValueError):
-        wilson_interval(3, 2)
+        wilson(3, 2)
 
 
 def test_band_of_uses_lower_edges() -> None:
@@ -39,7 +40,7 @@ def _patch(name: str, terrain: str, x0: float, crossed: bool, cmd: float | None 
     }
 
 
-def test_crossings_from_runs_counts_entered_patches_only() -> None:
+def test_metrics_runs_count_entered_patches_only() -> None:
     ok = {
         "controller": "constant:0.9",
         "payload_kg": 3.0,
@@ -62,12 +63,12 @@ def test_crossings_from_runs_counts_entered_patches_only() -> None:
         "fall_patch": None,
         "per_patch": [_patch("g", "gravel", 0.0, True, 0.5)],
     }
-    table = crossings_from_runs([ok, fell, model])
+    table = hazard_table(runs_from_metrics([ok, fell, model]))
     gravel = table.cells[("gravel", 0.9, 3.0)]
     assert (gravel.crossings, gravel.falls) == (2, 1)
     assert gravel.metres == pytest.approx(8.0)  # 6 m crossed + 2 m before the fall
     assert table.cells[("pebble", 0.9, 3.0)].crossings == 1  # the fallen run never reached pebble
-    by_cmd = crossings_from_runs([model], speed_of="command", edges=[0.0, 0.375, 0.625])
+    by_cmd = hazard_table(runs_from_metrics([model], speed_of="command"), edges=[0.0, 0.375, 0.625])
     assert by_cmd.cells[("gravel", 0.375, 3.0)].crossings == 1
 
 

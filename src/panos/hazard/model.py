@@ -5,13 +5,13 @@ walked on the terrain the camera sees, at commanded speed ``v`` with payload ``m
 what a robot's logs hold — pooled image tokens, commands, odometry, proprioception, the recorded
 falls and the payload — never on a simulator's terrain names or patch boundaries:
 
-* **Context** = k-means cluster of the pooled visual tokens (:mod:`panos.hazard.contexts`, the
+* **Context** = k-means cluster of the pooled visual tokens (:mod:`panos.data.contexts`, the
   same standardised PCA embedding as :func:`panos.model.targets.context_embedding`, without the
   payload). Each cluster has its own
   intercept and slopes, shrunk towards the pooled ones by a Gaussian prior (``shrinkage``), so a
   cluster with little evidence borrows from the others.
 * **Near misses** carry the shape. A robot rarely falls, but it often nearly does: a row is a near
-  miss when one of the sensed signals of :mod:`panos.model.signals` — foot slip (slip bursts),
+  miss when one of the sensed signals of :mod:`panos.data.signals` — foot slip (slip bursts),
   positive tracking error (stumbles: the legs did not deliver the command) or joint-effort spread
   (with the part that the payload and speed explain regressed out, since a load raises it on easy
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
@@ -35,11 +35,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from panos.model.payload import group_runs
 
@@ -87,9 +87,15 @@ class HazardConfig(BaseModel):
     """Its standard deviation: the price of not knowing it."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
-    slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
-    """Unused since the decision rule (which always has a cheapest speed in the range driven); kept
-    so that the ``config.json`` of runs trained before it still loads."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _drop_retired(cls, data: Any) -> Any:
+        """``slow_factor`` (unused since the decision rule) is dropped from the ``config.json`` of
+        runs trained before it was retired, so that they still load."""
+        if isinstance(data, dict) and "slow_factor" in data:
+            data = {k: v for k, v in data.items() if k != "slow_factor"}
+        return data
 
     @property
     def budget_per_m(self) -> float:
