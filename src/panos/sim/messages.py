@@ -16,17 +16,20 @@ import numpy as np
 from rosbags.typesys.store import Typestore
 
 from panos.data.msgs import make_typestore
+from panos.data.topics import (
+    TOPIC_CAMERA,
+    TOPIC_CMD,
+    TOPIC_EVENTS,
+    TOPIC_FEET,
+    TOPIC_IMU_PREFIX,
+    TOPIC_JOINTS,
+    TOPIC_METADATA,
+    TOPIC_ODOM,
+)
 from panos.sim import SIM_EPOCH_NS
 from panos.sim.world import IMU_SITES, JOINT_NAMES, LEGS
 
-TOPIC_CAMERA = "/sim/camera/image_raw/compressed"
-TOPIC_JOINTS = "/sim/joint_states"
-TOPIC_FEET = "/sim/status/feet"
-TOPIC_ODOM = "/sim/odometry"
-TOPIC_CMD = "/sim/cmd_vel"
-TOPIC_EVENTS = "/sim/events"
-TOPIC_METADATA = "/sim/metadata"
-IMU_TOPICS: dict[str, str] = {name: f"/sim/imu/{name}" for name in IMU_SITES}
+IMU_TOPICS: dict[str, str] = {name: f"{TOPIC_IMU_PREFIX}{name}" for name in IMU_SITES}
 
 #: topic -> message type of every stream the simulator writes.
 TOPIC_TYPES: dict[str, str] = {

@@ -35,7 +35,8 @@ PROVENANCE_FILE = "provenance.json"
 
 _IMPORT_PROBE = (
     "import json, sys; import panos.sim.collect; "
-    "print(json.dumps(sorted(n for n in sys.modules if n.startswith(('panos.sim', 'panos.data.msgs')))))"
+    "print(json.dumps(sorted(n for n in sys.modules "
+    "if n.startswith(('panos.sim', 'panos.data.msgs', 'panos.data.topics')))))"
 )
 
 
