@@ -15,6 +15,7 @@ from safetensors.torch import save_file
 from panos.data.online import OnlineSensors
 from panos.features.backbones import PATCHSTATS_DIM, BackboneConfig
 from panos.model.configuration import PanosConfig
+from panos.model.payload import PayloadEstimator
 from panos.model.predictor import build_model
 from panos.model.spec import FittedData, ModelSpec
 
@@ -22,7 +23,9 @@ from panos.model.spec import FittedData, ModelSpec
 _DOMAINS = itertools.count(40 + 20 * int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").lstrip("gw") or 0))
 
 
-def make_run(root: Path, preset: str, speed_bias: float = 0.8) -> Path:
+def make_run(
+    root: Path, preset: str, speed_bias: float = 0.8, payload_estimator: PayloadEstimator | None = None
+) -> Path:
     """A run directory whose head is random but predicts about ``speed_bias`` m/s (patchstats, 32 px).
 
     The run has the preset's exact proprio features, so the real ``OnlineSensors`` of the preset
@@ -38,6 +41,8 @@ def make_run(root: Path, preset: str, speed_bias: float = 0.8) -> Path:
         n_tokens=16,
         token_dim=PATCHSTATS_DIM,
         token_key="test",
+        payload_estimator=payload_estimator,
+        trained_payloads_kg=[] if payload_estimator is None else [0.0, 3.0],
     )
     spec = ModelSpec(variant=PanosConfig(attention_dim=8, mlp_hidden=16), backbone=backbone, data=data)
     torch.manual_seed(0)
@@ -48,7 +53,7 @@ def make_run(root: Path, preset: str, speed_bias: float = 0.8) -> Path:
         model.speed_mean.fill_(speed_bias)
         model.speed_std.fill_(0.2)
         model.confidence_mlp[-1].bias.fill_(3.0)  # confidence ≈ 0.95
-    run = root / f"run-{preset}"
+    run = root / (f"run-{preset}" if payload_estimator is None else f"run-{preset}-payload")
     run.mkdir(parents=True, exist_ok=True)
     (run / "config.json").write_text(json.dumps(json.loads(spec.model_dump_json())), encoding="utf-8")
     save_file(

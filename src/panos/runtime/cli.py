@@ -245,6 +245,8 @@ def replay_cmd(
 
     if not dds:
         _fail("replay needs a transport: --dds (ROS 2 over DDS)")
+    # the true load of a simulator bag, once a second, beside what `panos run` estimates
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     try:
         result = replay(
             bag,

@@ -175,6 +175,8 @@ class ModelController:
 
         self.payload_tracker = payload_tracker
         self.payload_estimate_kg: float | None = None
+        self.payload_trace: list[tuple[float, float]] = []
+        """The payload estimate once per second of sensor time: (frame stamp s, kg)."""
         self.fall_odometer = fall_odometer
         self.fall_cost_s = fall_cost_s
         """The price of a fall (s) behind the head's targets (a run's ``metrics.json`` key)."""
@@ -183,6 +185,11 @@ class ModelController:
             self._head_takes_payload = "payload_kg" in inspect.signature(head.predict).parameters
         except (TypeError, ValueError):
             self._head_takes_payload = False
+
+    @property
+    def topics(self) -> frozenset[str] | None:
+        """The topics this controller reads (None: every message); the simulator sends only these."""
+        return None if self._wanted is None else frozenset(self._wanted)
 
     def _topic_set(self) -> set[str] | None:
         """Topics the sensor view reads (None: unknown, every message is pushed)."""
@@ -214,6 +221,7 @@ class ModelController:
         self._checked = False
         self.last_decision = None
         self.payload_estimate_kg = None
+        self.payload_trace = []
         if self.payload_tracker is not None:
             self.payload_tracker.reset()
         if self.fall_odometer is not None:
@@ -272,6 +280,11 @@ class ModelController:
             x = np.asarray(at_frame, dtype=np.float64)[self._index]
             if np.isfinite(x).all():
                 self.payload_estimate_kg = self.payload_tracker.update(frame_ns, x)
+                t = frame_ns / _NS
+                if self.payload_estimate_kg is not None and (
+                    not self.payload_trace or t - self.payload_trace[-1][0] >= 1.0 - 1e-6
+                ):
+                    self.payload_trace.append((t, float(self.payload_estimate_kg)))
 
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
@@ -436,6 +449,7 @@ class ModelController:
             "mean_request_mps": float(self._pred_sums[2] / n) if self._pred_sums[3] else None,
             "frames_encoded": self.frames_encoded,
             "payload_estimate_kg": self.payload_estimate_run_mean_kg,
+            "payload_estimate_trace": [[round(t, 3), kg] for t, kg in self.payload_trace],
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }
 

@@ -194,6 +194,7 @@ def run_robot(
     opened = False
     lost: str | None = None
     camera = _camera_topic(controller)
+    logged_estimates = 0
     try:
         link.open()
         opened = True
@@ -238,6 +239,10 @@ def run_robot(
                 if send_errors == 1 or send_errors % 50 == 0:
                     log.warning("%s: command failed (%d so far): %s", link.name, send_errors, exc)
             steps += 1
+            trace: list[tuple[float, float]] = getattr(controller, "payload_trace", [])
+            if len(trace) > logged_estimates:  # once per second of sensor time
+                logged_estimates = len(trace)
+                log.info("%s: payload estimate %.2f kg, command %.2f m/s", link.name, trace[-1][1], v)
             if view is not None:
                 view.record(controller)
             next_tick += period

@@ -10,6 +10,8 @@ judges their age as it would a live robot's); ``keep_stamps`` publishes them as 
 
 from __future__ import annotations
 
+import json
+import logging
 import random
 import threading
 import time
@@ -18,9 +20,11 @@ from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
+from panos.data.topics import TOPIC_EVENTS, TOPIC_METADATA
 from panos.runtime.dds import DdsNode, DdsTypes, sensor_qos
 
 _NS = 1_000_000_000
+log = logging.getLogger("panos.replay")
 
 
 def _restamp(sample: Any, shift_ns: int, origin_ns: int, rate: float) -> None:
@@ -90,7 +94,9 @@ def replay(
         origin: int | None = None
         wall0 = 0
         shift = 0
+        load = _TrueLoad()
         for topic, log_ns, msg in source.messages(writers):
+            load.see(topic, log_ns, msg)
             if stop is not None and stop.is_set():
                 break
             if origin is None:
@@ -110,9 +116,39 @@ def replay(
             published[topic] += 1
         if own:
             pub.close()
-    return {
+    out: dict[str, Any] = {
         "bag": str(bag),
         "published": dict(published),
         "dropped": dict(dropped),
         "skipped_topics": sorted(set(wanted) - set(writers)),
+        # what was added to every header stamp (0 with keep_stamps): replayed stamp - shift = bag time
+        "stamp_shift_ns": 0 if keep_stamps else shift,
     }
+    if load.trace:
+        out["payload_trace"] = [[round(t, 3), kg] for t, kg in load.trace]
+    return out
+
+
+class _TrueLoad:
+    """The load a simulator bag says the robot carried (its metadata and ``payload_change``
+    events), once per second of bag time: what the run's estimate should follow."""
+
+    def __init__(self) -> None:
+        self.kg: float | None = None
+        self.trace: list[tuple[float, float]] = []
+
+    def see(self, topic: str, log_ns: int, msg: Any) -> None:
+        if topic in (TOPIC_METADATA, TOPIC_EVENTS):
+            try:
+                data = json.loads(getattr(msg, "data", ""))
+            except ValueError:
+                return
+            if topic == TOPIC_METADATA and "payload_kg" in data:
+                self.kg = float(data["payload_kg"])
+            elif data.get("event") == "payload_change":
+                self.kg = float(data["to_kg"])
+                log.info("replay: the load becomes %.2f kg at x = %.2f m", self.kg, float(data.get("x_m", 0)))
+        t = log_ns / _NS
+        if self.kg is not None and (not self.trace or t - self.trace[-1][0] >= 1.0):
+            self.trace.append((t, self.kg))
+            log.info("replay: true payload %.2f kg", self.kg)
