@@ -164,7 +164,13 @@ def _command_cpu(src: Path, argv: list[str], sim_seconds: float | None, work: Pa
     import sys
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    env = {**os.environ, "PYTHONPATH": str(src), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    # one compute thread for both (the benchmark's workers run so; old code's `sim run` did not)
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(src),
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "OMP_NUM_THREADS": "1",
+    }
     subprocess.run([sys.executable, "-m", "panos.cli", *argv], env=env, check=True, capture_output=True)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
