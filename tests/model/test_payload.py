@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from panos.model.payload import (
+    FrozenPayloadTracker,
+    PayloadEstimator,
     PayloadTracker,
     feature_masks,
     fit_payload_estimator,
@@ -94,3 +96,29 @@ def test_tracker_reproduces_the_training_window() -> None:
     assert tracker.run_mean_kg == pytest.approx(np.mean(online))
     tracker.reset()
     assert tracker.run_mean_kg is None
+
+
+def test_frozen_tracker_holds_the_estimate_of_its_first_second() -> None:
+    """``panos-frozen``: the estimate follows the window for the first second, then stays put."""
+    est = PayloadEstimator(w_lin=[1.0], w_abs=[0.0], bias=0.0, window_s=0.5)  # kg = mean of the input
+    frozen = FrozenPayloadTracker(PayloadTracker(est), after_s=1.0)
+    live = PayloadTracker(est)
+    ms = 1_000_000
+    out, ref = [], []
+    for k in range(31):  # 10 Hz for 3 s; the load is 1 kg up to 2 s, then 4 kg
+        kg = 1.0 if k < 20 else 4.0
+        t0 = 0.2 * k  # the first 1 s: a rising input, so the value at 1 s is not the first frame's
+        value = np.array([min(t0, 1.0) if k <= 10 else kg])
+        out.append(frozen.update(5_000 * ms + k * 100 * ms, value))
+        ref.append(live.update(5_000 * ms + k * 100 * ms, value))
+    assert out[:11] == pytest.approx(ref[:11])  # passed through until 1 s after the first frame
+    assert frozen.frozen_kg == pytest.approx(ref[10])
+    assert out[11:] == pytest.approx([ref[10]] * 20)  # held, although the load changed
+    assert ref[-1] == pytest.approx(4.0) and out[-1] != pytest.approx(4.0)
+    assert frozen.run_mean_kg == pytest.approx(float(np.mean(out)))
+    assert frozen.update(5_000 * ms, np.array([9.0])) == out[-1]  # an old frame changes nothing
+    frozen.reset()
+    assert frozen.run_mean_kg is None and frozen.frozen_kg is None
+    assert frozen.update(0, np.array([2.0])) == pytest.approx(2.0)  # a new run follows again
+    with pytest.raises(ValueError):
+        FrozenPayloadTracker(PayloadTracker(est), after_s=-1.0)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
+from typing import Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
@@ -224,4 +225,65 @@ class PayloadTracker:
     @property
     def run_mean_kg(self) -> float | None:
         """Mean of the estimates since :meth:`reset` (None before the first frame)."""
+        return self._sum / self._count if self._count else None
+
+
+class _Window(Protocol):
+    def reset(self) -> None: ...
+
+    def update(self, stamp_ns: int, proprio: np.ndarray) -> float: ...
+
+
+class FrozenPayloadTracker:
+    """A payload window whose estimate is held at its value after the run's first ``after_s``
+    seconds: the "no adaptation" ablation (``panos-frozen`` in the benchmark).
+
+    Until ``after_s`` has passed since the first frame of the run the inner tracker's estimate is
+    passed through; the first frame at or past it fixes the estimate (a full window, for
+    ``after_s`` ≥ the estimator's window), which every later frame returns. :attr:`run_mean_kg`
+    is the mean of what was returned, so the run's reported estimate is the frozen one too.
+
+    Args:
+        inner: the run-time tracker (:class:`PayloadTracker`).
+        after_s: seconds after the first frame at which the estimate freezes.
+    """
+
+    def __init__(self, inner: _Window, after_s: float = 1.0) -> None:
+        if not after_s >= 0.0:
+            raise ValueError(f"after_s must be ≥ 0, got {after_s}")
+        self.inner = inner
+        self.after_s = float(after_s)
+        self.estimate_kg = float("nan")
+        self.frozen_kg: float | None = None
+        self._first_ns: int | None = None
+        self._last_ns: int | None = None
+        self._sum = 0.0
+        self._count = 0
+
+    def reset(self) -> None:
+        """Forget the window, the frozen value and the run mean."""
+        self.inner.reset()
+        self.estimate_kg = float("nan")
+        self.frozen_kg = None
+        self._first_ns = self._last_ns = None
+        self._sum, self._count = 0.0, 0
+
+    def update(self, stamp_ns: int, proprio: np.ndarray) -> float:
+        """Add one frame; returns the (possibly frozen) estimate (kg)."""
+        if self._last_ns is not None and stamp_ns <= self._last_ns:
+            return self.estimate_kg  # the same (or an older) frame again
+        self._last_ns = int(stamp_ns)
+        if self.frozen_kg is None:
+            self.estimate_kg = self.inner.update(stamp_ns, proprio)
+            if self._first_ns is None:
+                self._first_ns = int(stamp_ns)
+            if stamp_ns - self._first_ns >= self.after_s * _NS:
+                self.frozen_kg = self.estimate_kg
+        self._sum += self.estimate_kg
+        self._count += 1
+        return self.estimate_kg
+
+    @property
+    def run_mean_kg(self) -> float | None:
+        """Mean of the returned estimates since :meth:`reset` (None before the first frame)."""
         return self._sum / self._count if self._count else None

@@ -672,6 +672,7 @@ def make_model_controller(
     onnx_path: str | Path | None = None,
     async_encode: bool = False,
     device: str = "cpu",
+    freeze_payload_after_s: float | None = None,
     **regulator_overrides: Any,
 ) -> ModelController:
     """The controller behind ``sim run --controller model:RUN_DIR``.
@@ -685,6 +686,8 @@ def make_model_controller(
         onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``).
         async_encode: encode frames on a worker thread (robots).
         device: torch device of backbone and head.
+        freeze_payload_after_s: hold the payload estimate at its value after this many seconds of
+            the run (``panos.model.payload.FrozenPayloadTracker``: the ``panos-frozen`` ablation).
         **regulator_overrides: fields of :class:`RegulatorConfig` or :class:`SafetyLimits`.
 
     Returns:
@@ -717,6 +720,11 @@ def make_model_controller(
     from panos.hazard.online import FallOdometer, RunHazard, run_fall_cost
 
     run_hazard = RunHazard.from_run(run_dir)
+    tracker: PayloadWindow | None = predictor.payload_tracker()
+    if tracker is not None and freeze_payload_after_s is not None:
+        from panos.model.payload import FrozenPayloadTracker
+
+        tracker = FrozenPayloadTracker(tracker, freeze_payload_after_s)
     return ModelController(
         encoder=predictor,
         head=run_head,
@@ -725,7 +733,7 @@ def make_model_controller(
         regulator=Regulator(config),
         async_encode=async_encode,
         name=f"model:{run_dir}",
-        payload_tracker=predictor.payload_tracker(),
+        payload_tracker=tracker,
         fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
         fall_cost_s=run_fall_cost(run_dir),
     )
