@@ -30,6 +30,15 @@ train:
   epochs: 30
   batch_size: 256
   backbone: patchstats
+# Issue 25's load-change scenarios at 2 seeds (their checks read n/a or underpowered here; without a
+# 3 kg evaluation payload pickup has no reference plan and no constant 3 kg runs to compare with).
+scenarios:
+  - name: pickup
+    seeds: [0, 1]
+    methods: [panos, panos-frozen, extero-only, pca-vision, "constant:0.45", oracle, oracle-terrain, oracle-terrain-blind]
+  - name: drop
+    seeds: [0, 1]
+    methods: [panos, panos-frozen, extero-only, pca-vision, "constant:0.45", oracle, oracle-terrain, oracle-terrain-blind]
 targets:
   - {name: "time vs oracle-terrain", kind: time_ratio, method: panos, reference: oracle-terrain, threshold: 1.1}
   - {name: "falls not above constant:0.45", kind: fall_not_worse, method: panos, reference: "constant:0.45", pooled: true}

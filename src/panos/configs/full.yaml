@@ -68,6 +68,17 @@ train:
       # price of a fall, derived from fall_budget, carries the caution). The 95 % bound (1.645) put
       # every target at the 0.24 m/s floor on 83 min of teleop with ~15 falls (docs/model.md).
       ucb_z: 0.0
+# Issue 25: a load that changes on the way, on mixed at x = 8 m (its grass patch, before gravel and
+# pebble): pickup 0 -> 3 kg, drop 4.5 -> 0 kg. panos-frozen is panos with its payload estimate frozen
+# at its first second (no adaptation); the references drive, per patch, their plan for the mass
+# carried there. Seeds 0-31: the runs pair with the same methods' constant-payload runs.
+scenarios:
+  - name: pickup
+    seeds: {first: 0, count: 32}
+    methods: [panos, panos-frozen, extero-only, pca-vision, "constant:0.45", oracle, oracle-terrain, oracle-terrain-blind]
+  - name: drop
+    seeds: {first: 0, count: 32}
+    methods: [panos, panos-frozen, extero-only, pca-vision, "constant:0.45", oracle, oracle-terrain, oracle-terrain-blind]
 targets:
   # Issue 9: payload awareness.
   - {name: "pebble command at 0 kg", kind: per_patch_command, method: panos, terrain: pebble, payloads: [0.0], op: ge, threshold: 0.6}

@@ -83,6 +83,109 @@ class SeedGroup(BaseModel):
         return ok_m and (not self.courses or course in self.courses)
 
 
+#: The load-change scenarios with a fixed meaning (issue 25): start mass and ``[(x_m, kg), …]``. On
+#: ``mixed`` x = 8 m is on the grass patch (6–12 m), before gravel and pebble.
+SCENARIO_PRESETS: dict[str, tuple[float, tuple[tuple[float, float], ...]]] = {
+    "pickup": (0.0, ((8.0, 3.0),)),
+    "drop": (4.5, ((8.0, 0.0),)),
+}
+
+
+class ScenarioSpec(BaseModel):
+    """A load that changes on the way: methods run with a payload schedule (``panos.sim.payload``).
+
+    Attributes:
+        name: ``pickup`` or ``drop`` (presets: 0 → 3 kg and 4.5 → 0 kg at x = 8 m), or another name
+            with ``payload_kg`` and ``payload_schedule`` given.
+        course: the course it is driven on.
+        payload_kg: the mass at the start (default: the preset's).
+        payload_schedule: ``[[x_m, kg], …]``, the changes along the walk (default: the preset's).
+        seeds: the seeds (a list, or ``{first: A, count: N}``); pair with the same methods' constant
+            runs on these seeds.
+        methods: the methods run (``panos-frozen`` is the "no adaptation" ablation; the references
+            get the schedule optimal for the mass carried on each patch).
+        min_pairs: fewer paired runs than this make the fall checks of the report ``n/a``.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    course: str = "mixed"
+    payload_kg: float | None = None
+    payload_schedule: list[tuple[float, float]] | None = None
+    seeds: list[int]
+    methods: list[str]
+    min_pairs: int = Field(default=32, ge=1)
+
+    @field_validator("seeds", mode="before")
+    @classmethod
+    def _expand(cls, value: Any) -> Any:
+        return _seed_list(value)
+
+    @field_validator("seeds", "methods")
+    @classmethod
+    def _check_lists(cls, value: list[Any]) -> list[Any]:
+        if not value:
+            raise ValueError("must not be empty")
+        return _unique(value, "entries")
+
+    @model_validator(mode="after")
+    def _fill(self) -> ScenarioSpec:
+        preset = SCENARIO_PRESETS.get(self.name)
+        if preset is None and (self.payload_kg is None or self.payload_schedule is None):
+            raise ValueError(
+                f"scenario {self.name!r}: not a preset ({', '.join(SCENARIO_PRESETS)}); give payload_kg "
+                "and payload_schedule"
+            )
+        if preset is not None:
+            if self.payload_kg is None:
+                self.payload_kg = preset[0]
+            if self.payload_schedule is None:
+                self.payload_schedule = list(preset[1])
+        assert self.payload_schedule is not None
+        if not self.payload_schedule:
+            raise ValueError(f"scenario {self.name!r}: payload_schedule must not be empty")
+        self.payload_schedule = sorted((float(x), float(kg)) for x, kg in self.payload_schedule)
+        for kg in (self.start_kg, *(kg for _, kg in self.payload_schedule)):
+            if not (math.isfinite(kg) and 0.0 <= kg <= 5.0):
+                raise ValueError(f"scenario {self.name!r}: mass {kg} kg outside [0, 5]")
+        if not all(math.isfinite(x) for x, _ in self.payload_schedule):
+            raise ValueError(f"scenario {self.name!r}: a change needs a finite x")
+        if self.new_kg == self.start_kg:
+            raise ValueError(f"scenario {self.name!r}: the first change keeps the mass ({self.new_kg:g} kg)")
+        return self
+
+    @property
+    def start_kg(self) -> float:
+        """The mass at the start."""
+        assert self.payload_kg is not None
+        return float(self.payload_kg)
+
+    @property
+    def changes(self) -> list[tuple[float, float]]:
+        """``[(x_m, kg), …]`` sorted by x."""
+        assert self.payload_schedule is not None
+        return [(float(x), float(kg)) for x, kg in self.payload_schedule]
+
+    @property
+    def change_x_m(self) -> float:
+        """Where the (first) change happens."""
+        return self.changes[0][0]
+
+    @property
+    def new_kg(self) -> float:
+        """The mass after the (first) change."""
+        return self.changes[0][1]
+
+    def mass_at(self, x_m: float) -> float:
+        """The mass carried at ``x_m`` (a change applies from its x on)."""
+        kg = self.start_kg
+        for x, after in self.changes:
+            if x_m >= x:
+                kg = after
+        return kg
+
+
 class CollectSettings(BaseModel):
     """Teleop-style data collection in the simulator for training.
 
@@ -160,6 +263,9 @@ class EvaluateConfig(BaseModel):
             predictive fall probability, calibrated out of sample: ``docs/evaluation.md``), a
             level in (0, 1) that upper credible quantile instead (more conservative references).
         targets: the targets evaluated in ``targets.md``.
+        scenarios: load-change scenarios (``pickup``, ``drop``): their runs are apart from the
+            constant-payload runs (own folders, rows with ``scenario``, own report section and
+            checks) and never enter the per-payload tables, the hazard table or the targets.
         regulator: overrides of the regulator/safety settings for all model methods.
         sim: keyword overrides passed to the simulator's ``run_course``.
         collect: training data collection.
@@ -190,6 +296,7 @@ class EvaluateConfig(BaseModel):
     )
     reference_quantile: float | None = Field(default=None, gt=0.0, lt=1.0)
     targets: list[TargetSpec] = Field(default_factory=list)
+    scenarios: list[ScenarioSpec] = Field(default_factory=list)
     regulator: dict[str, Any] = Field(default_factory=dict)
     sim: dict[str, Any] = Field(default_factory=dict)
     collect: CollectSettings = Field(default_factory=CollectSettings)
@@ -248,7 +355,9 @@ class EvaluateConfig(BaseModel):
                 raise ValueError(f"caution level {level} outside [0, 1]")
         if self.nominal_speed_mps not in self.sweep_speeds_mps:
             self.sweep_speeds_mps = sorted({*self.sweep_speeds_mps, self.nominal_speed_mps})
-        evaluation = set(self.seeds).union(*(g.seeds for g in self.seed_groups))
+        evaluation = set(self.seeds).union(
+            *(g.seeds for g in self.seed_groups), *(c.seeds for c in self.scenarios)
+        )
         shared = sorted(evaluation & set(self.calibration_seeds))
         if shared:
             raise ValueError(
@@ -262,6 +371,15 @@ class EvaluateConfig(BaseModel):
             for pattern in group.methods:
                 if not any(fnmatch.fnmatchcase(m, pattern) for m in known):
                     raise ValueError(f"seed_groups[{k}]: {pattern!r} matches no method of this config")
+        _unique([c.name for c in self.scenarios], "scenario names")
+        for sc in self.scenarios:
+            if sc.course not in COURSES:
+                raise ValueError(f"scenario {sc.name!r}: unknown course {sc.course!r}")
+            for name in sc.methods:
+                try:
+                    self.method(name)
+                except ValueError as exc:
+                    raise ValueError(f"scenario {sc.name!r}: {exc}") from None
         from panos.sim.terrain import TERRAINS
 
         for t in self.targets:

@@ -40,6 +40,8 @@ from panos.eval.methods import REFERENCES, TRAININGS, Method, constant_method, s
 from panos.eval.methods import parse_method as _parse
 from panos.eval.records import RunRecord, record_from_row, sort_records
 from panos.eval.references import References, derive_references
+from panos.eval.scenario_report import sort_scenario_records
+from panos.eval.scenarios import is_scenario_row, planned_runs, scenario_jobs, scenario_methods
 from panos.eval.statistics import group_by, hazard_table
 from panos.eval.training import ensure_models, trained_payloads
 from panos.metrics.stability import mean_of
@@ -135,6 +137,7 @@ def plan_runs(
                                 regulator=config.regulator,
                                 sim=config.sim,
                                 trained_payloads_kg=trained_payloads(run),
+                                freeze_payload_after_s=m.freeze_payload_after_s,
                                 **base,
                             )
                         )
@@ -240,19 +243,28 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
     methods = config.resolve_methods()
     stages: dict[str, float] = {"collect": 0.0, "train": 0.0, "calibration": 0.0, "evaluation": 0.0}
     runs: dict[str, int] = {"calibration": 0, "evaluation": 0, "model": 0}
-    for course in config.courses:
+
+    def per_run(m: Method, course: str) -> float:
         crs = get_course(course)
         dist = crs.length_m - crs.start_x_m
+        if m.kind == "model":
+            return dist / c.model_speed_mps / c.model_rtf + c.overhead_s
+        v = m.speed_mps or (0.45 if m.name == "oracle" else 0.7)
+        return dist / v / c.constant_rtf + c.overhead_s
+
+    for course in config.courses:
         for m in methods:
             n = len(config.seeds_for(m.name, course)) * len(config.payloads_kg)
             if m.kind == "model":
-                per = dist / c.model_speed_mps / c.model_rtf + c.overhead_s
                 runs["model"] += n
-            else:
-                v = m.speed_mps or (0.45 if m.name == "oracle" else 0.7)
-                per = dist / v / c.constant_rtf + c.overhead_s
-            stages["evaluation"] += n * per
+            stages["evaluation"] += n * per_run(m, course)
             runs["evaluation"] += n
+    if config.scenarios:
+        # a scenario run costs what a run of the same method on the same course costs
+        stages["scenarios"], runs["scenario"] = 0.0, 0
+        for sc, m, n in planned_runs(config):
+            stages["scenarios"] += n * per_run(m, sc.course)
+            runs["scenario"] += n
     for course in config.reference_courses:
         crs = get_course(course)
         dist = crs.length_m - crs.start_x_m
@@ -260,7 +272,7 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
             n = len(config.calibration_seeds) * len(config.payloads_kg)
             stages["calibration"] += n * (dist / v / c.constant_rtf + c.overhead_s)
             runs["calibration"] += n
-    trainings = {m.training for m in methods if m.kind == "model"}
+    trainings = {m.training for m in [*methods, *scenario_methods(config)] if m.kind == "model"}
     if trainings:
         from panos.eval.training import collect_jobs
         from panos.sim.plan import done_marker
@@ -334,19 +346,24 @@ def run_evaluation(
     env = environment()
     atomic_write_json(root / "config.json", {**config.model_dump(mode="json"), "environment": env})
     methods = config.resolve_methods()
+    in_scenarios = scenario_methods(config)
+    more = " + scenario runs" if config.scenarios else ""
     stages: dict[str, float] = {}
     with make_executor(executor, n_jobs, address) as pool:
         t = time.perf_counter()
-        trainings = {m.training for m in methods if m.kind == "model" and m.training}
+        trainings = {m.training for m in [*methods, *in_scenarios] if m.kind == "model" and m.training}
         model_runs = ensure_models(config, root, trainings, pool, progress) if trainings else {}
         stages["train"] = time.perf_counter() - t
         t = time.perf_counter()
-        rows = _run_jobs(plan_runs(config, root, methods, model_runs), pool, "sweep + model runs", progress)
+        jobs_1 = plan_runs(config, root, methods, model_runs) + scenario_jobs(config, root, model_runs)
+        rows = _run_jobs(jobs_1, pool, "sweep + model runs" + more, progress)
         stages["runs"] = time.perf_counter() - t
-        refs = derive(config, [record_from_row(r) for r in rows])
-        if any(m.name in REFERENCES for m in methods):
+        # a scenario run changes its load on the way: never evidence for the references
+        refs = derive(config, [record_from_row(r) for r in rows if not is_scenario_row(r)])
+        if any(m.name in REFERENCES for m in [*methods, *in_scenarios]):
             t = time.perf_counter()
             ref_jobs = plan_runs(config, root, methods, model_runs, refs)
+            ref_jobs += scenario_jobs(config, root, model_runs, refs)
             rows += _run_jobs(ref_jobs, pool, "reference runs", progress)
             stages["references"] = time.perf_counter() - t
         failures = list(pool.failures)
@@ -358,8 +375,9 @@ def run_evaluation(
     for r in rows:
         r.pop("run_identity", None)
     t = time.perf_counter()
-    records = sort_records([record_from_row(r) for r in rows])
-    data = rp.build_report_data(records, config, refs, versions=env["packages"])
+    records = sort_records([record_from_row(r) for r in rows if not is_scenario_row(r)])
+    in_scenario = sort_scenario_records([record_from_row(r) for r in rows if is_scenario_row(r)])
+    data = rp.build_report_data(records, config, refs, versions=env["packages"], scenario_records=in_scenario)
     files = rp.write_report(root, data, title=f"PANOS benchmark ({config.name})")
     stages["report"] = time.perf_counter() - t
     total = time.perf_counter() - t_start
@@ -378,9 +396,8 @@ def run_evaluation(
             },
         },
     )
-    return EvaluateResult(
-        root, [json_safe(r.to_json()) for r in data.records], data, files, total, stages, failures
-    )
+    every = [*data.records, *data.scenario_records]
+    return EvaluateResult(root, [json_safe(r.to_json()) for r in every], data, files, total, stages, failures)
 
 
 def job_summary(job: RunJob) -> dict[str, Any]:

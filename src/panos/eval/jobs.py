@@ -39,8 +39,12 @@ class RunJob:
         model_run: trained run directory for ``model``.
         caution: regulator caution for ``model``.
         regulator: regulator overrides for ``model``.
-        sim: ``run_course`` keyword overrides.
+        sim: ``run_course`` keyword overrides (a load-change scenario's ``payload_schedule`` too).
         trained_payloads_kg: payloads of the model's training data.
+        freeze_payload_after_s: for ``model``: hold the payload estimate after this many seconds
+            (``panos-frozen``).
+        scenario: the load-change scenario the run belongs to (``pickup``, ``drop``; None: a
+            constant-payload run); written into the row as ``scenario``.
     """
 
     method: str
@@ -56,6 +60,8 @@ class RunJob:
     regulator: dict[str, Any] = field(default_factory=dict)
     sim: dict[str, Any] = field(default_factory=dict)
     trained_payloads_kg: tuple[float, ...] | None = None
+    freeze_payload_after_s: float | None = None
+    scenario: str | None = None
 
     @property
     def identity(self) -> dict[str, Any]:
@@ -77,6 +83,8 @@ class RunJob:
             "regulator": regulator,
             "sim": self.sim,
         }
+        if self.freeze_payload_after_s is not None:  # only its runs carry the key: others stay valid
+            identity["freeze_payload_after_s"] = self.freeze_payload_after_s
         from panos.sim.falls import FALL_RULES_VERSION
 
         # runs judged by other fall rules are other runs (a dip under f1 ended a run that f2 walks on)
@@ -159,6 +167,11 @@ class ProfileRecorder:
         self.v: list[float] = []
         self._k = 0
 
+    @property
+    def payload_estimate_kg(self) -> float | None:
+        """The inner controller's latest payload estimate (the simulator logs it per tick)."""
+        return getattr(self.inner, "payload_estimate_kg", None)
+
     def reset(self, course: Any) -> None:
         self.inner.reset(course)
         self.t, self.x, self.v, self._k = [], [], [], 0
@@ -199,7 +212,12 @@ def _build_controller(job: RunJob) -> Any:
         from panos.runtime import make_model_controller
 
         assert job.model_run is not None
-        return make_model_controller(job.model_run, caution=job.caution, **job.regulator)
+        return make_model_controller(
+            job.model_run,
+            caution=job.caution,
+            freeze_payload_after_s=job.freeze_payload_after_s,
+            **job.regulator,
+        )
     from panos.sim.controllers import parse_controller
 
     return parse_controller(job.controller)
@@ -243,6 +261,11 @@ def execute_run(job: RunJob) -> dict[str, Any]:
         "run_dir": str(out),
         "run_identity": job.identity,
     }
+    if job.scenario is not None:
+        row["scenario"] = job.scenario
+        # the simulator writes both for a scheduled run; kept for a stand-in that does not
+        row.setdefault("payload_schedule", [list(c) for c in job.sim.get("payload_schedule", ())])
+        row.setdefault("payload_follow_s", None)
     add_patch_commands(row.get("per_patch"), profile)
     if job.controller == "model":
         row["trained_payloads_kg"] = list(job.trained_payloads_kg or ())

@@ -3,8 +3,10 @@
 Accepted names: ``constant:V``, ``oracle``, ``oracle-terrain``, ``oracle-terrain-blind``, the trained
 methods ``panos``, ``panos-nearmiss`` (``panos`` trained with the falls withheld from its hazard,
 ``--hazard-labels near-miss``), ``panos-paper``, ``extero-only``, ``pca-vision`` (each at the config's
-``caution``), ``panos-careful`` (``careful_caution``) and ``<trained>@C`` (that model at caution ``C``,
-e.g. ``panos@0.5`` or ``extero-only@0.75``: the points of a method's Pareto curve).
+``caution``), ``panos-careful`` (``careful_caution``), ``panos-frozen`` (``panos``, the same trained run,
+with its payload estimate frozen at its value after the run's first second: the "no adaptation"
+ablation of the load-change scenarios) and ``<trained>@C`` (that model at caution ``C``, e.g.
+``panos@0.5`` or ``extero-only@0.75``: the points of a method's Pareto curve).
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ NOMINAL = "constant:1.0"
 PANOS = "panos"
 PANOS_CAREFUL = "panos-careful"
 PANOS_NEARMISS = "panos-nearmiss"
+PANOS_FROZEN = "panos-frozen"
+#: Seconds of a run after which ``panos-frozen``'s payload estimate is held.
+FROZEN_PAYLOAD_AFTER_S = 1.0
 
 #: Trained model methods → (model variant, loss) of the training run they use.
 TRAININGS: dict[str, tuple[str, str]] = {
@@ -61,6 +66,8 @@ class Method:
         speed_mps: for ``constant``.
         training: key of :data:`TRAININGS` for ``model``.
         caution: regulator caution for ``model``.
+        freeze_payload_after_s: for ``model``: the payload estimate is held after this many seconds
+            (``panos-frozen``); None: it follows the load.
     """
 
     name: str
@@ -68,6 +75,7 @@ class Method:
     speed_mps: float | None = None
     training: str | None = None
     caution: float | None = None
+    freeze_payload_after_s: float | None = None
 
     @property
     def family(self) -> str:
@@ -147,6 +155,10 @@ def parse_method(name: str, caution: float = 0.25, careful_caution: float = 1.0)
         return Method(name, "oracle-terrain-blind")
     if name == PANOS_CAREFUL:
         return Method(name, "model", training=PANOS, caution=careful_caution)
+    if name == PANOS_FROZEN:
+        return Method(
+            name, "model", training=PANOS, caution=caution, freeze_payload_after_s=FROZEN_PAYLOAD_AFTER_S
+        )
     if "@" in name:
         base, level = name.split("@", 1)
         if base in TRAININGS:
@@ -154,5 +166,5 @@ def parse_method(name: str, caution: float = 0.25, careful_caution: float = 1.0)
             return Method(f"{base}@{c:g}", "model", training=base, caution=c)
     if name in TRAININGS:
         return Method(name, "model", training=name, caution=caution)
-    known = ["constant:V", *REFERENCES, *TRAININGS, PANOS_CAREFUL, "<trained>@C"]
+    known = ["constant:V", *REFERENCES, *TRAININGS, PANOS_CAREFUL, PANOS_FROZEN, "<trained>@C"]
     raise ValueError(f"unknown method {name!r}; known: {', '.join(known)}")

@@ -12,7 +12,11 @@ Choices the issue leaves open, fixed here:
 
 Files: ``results.json`` (``runs``, ``hazard``, ``comparisons``, ``references``, ``versions``),
 ``results.csv``, ``report.md``, ``targets.md``, ``hazard.png``, ``pareto.png``,
-``speed_profiles.png``.
+``speed_profiles.png``. With load-change scenarios (:mod:`panos.eval.scenario_report`) their rows
+follow the others in ``results.json``'s ``runs`` (each with ``scenario``), go to ``scenarios.csv``
+(``results.csv`` keeps the constant-payload rows), and add a section to ``report.md`` and
+``targets.md`` and the plots ``scenario_payload.png`` and ``scenario_command.png``; every other
+table, figure and target is computed from the constant-payload runs alone.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +44,15 @@ from panos.eval.methods import (
 )
 from panos.eval.records import RunRecord
 from panos.eval.references import References
+from panos.eval.scenario_report import (
+    load_scenario_profiles,
+    load_series,
+    plot_scenario_commands,
+    plot_scenario_payload,
+    scenario_checks,
+    scenario_checks_markdown,
+    sort_scenario_records,
+)
 from panos.eval.statistics import (
     Comparison,
     HazardCell,
@@ -93,6 +106,9 @@ class ReportData:
     comparisons: list[Comparison]
     targets: list[TargetResult] = field(default_factory=list)
     versions: dict[str, str] = field(default_factory=dict)
+    scenario_records: list[RunRecord] = field(default_factory=list)
+    """The load-change scenario runs (never part of :attr:`records`)."""
+    scenario_checks: list[TargetResult] = field(default_factory=list)
 
     def runs_of(self, method: str) -> list[RunRecord]:
         """The runs of one method."""
@@ -104,8 +120,10 @@ def build_report_data(
     config: EvaluateConfig,
     references: References,
     versions: Mapping[str, str] | None = None,
+    scenario_records: Sequence[RunRecord] = (),
 ) -> ReportData:
-    """Aggregates, hazard table, fits, Pareto points, comparisons and targets from the runs."""
+    """Aggregates, hazard table, fits, Pareto points, comparisons and targets from the runs
+    (``records``: the constant-payload runs), the scenario checks from ``scenario_records``."""
     records = list(records)
     methods = method_order([r.method for r in records])
     payloads = sorted({r.payload_kg for r in records})
@@ -146,6 +164,9 @@ def build_report_data(
     data.targets = evaluate_targets(
         config.targets, by_method, payloads, seen, samples, seed, over_budget_references(references)
     )
+    if config.scenarios:
+        data.scenario_records = sort_scenario_records(scenario_records)
+        data.scenario_checks = scenario_checks(config, data.scenario_records, records, samples, seed)
     return data
 
 
@@ -263,8 +284,9 @@ def write_report(
     """
     out_dir = Path(out_dir)
     rows = [r.to_json() for r in data.records]
+    scenario_rows = [r.to_json() for r in data.scenario_records]
     results = {
-        "runs": rows,
+        "runs": rows + scenario_rows,
         "hazard": hazard_json(data.hazard),
         "comparisons": [c.to_json() for c in data.comparisons],
         "references": references_json(data.references),
@@ -275,18 +297,31 @@ def write_report(
         "results.csv": atomic_write_text(out_dir / "results.csv", rows_to_csv(rows)),
         "report.md": atomic_write_text(out_dir / "report.md", tables.render_markdown(data, title)),
         "targets.md": atomic_write_text(
-            out_dir / "targets.md", "# PANOS targets\n\n" + tables.targets_markdown(data)
+            out_dir / "targets.md",
+            "# PANOS targets\n\n"
+            + tables.targets_markdown(data)
+            + ("\n## Scenario checks\n\n" + scenario_checks_markdown(data) if data.config.scenarios else ""),
         ),
     }
     if profiles is None:
         profiles = load_profiles(out_dir, data.records)
     if patches is None:
         patches = course_patches(sorted({r.course for r in data.records}))
-    for name, draw in (
+    drawings: list[tuple[str, Callable[[Path], None]]] = [
         ("hazard.png", lambda p: plots.plot_hazard(data, p)),
         ("pareto.png", lambda p: plots.plot_pareto(data, p)),
         ("speed_profiles.png", lambda p: plots.plot_speed_profiles(data, profiles, patches, p)),
-    ):
+    ]
+    if data.config.scenarios:
+        if scenario_rows:
+            paths["scenarios.csv"] = atomic_write_text(out_dir / "scenarios.csv", rows_to_csv(scenario_rows))
+        series = load_series(out_dir, data.scenario_records)
+        commands = load_scenario_profiles(out_dir, data.scenario_records)
+        drawings += [
+            ("scenario_payload.png", lambda p: plot_scenario_payload(data, series, p)),
+            ("scenario_command.png", lambda p: plot_scenario_commands(data, commands, profiles, p)),
+        ]
+    for name, draw in drawings:
         draw(out_dir / name)
         paths[name] = out_dir / name
     return paths

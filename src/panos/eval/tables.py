@@ -371,4 +371,8 @@ def render_markdown(data: ReportData, title: str = "PANOS closed-loop benchmark"
         "\nPlots: `hazard.png` (falls per crossing), `pareto.png` (time against fall rate), "
         "`speed_profiles.png` (command along the course).\n",
     ]
+    if data.config.scenarios:  # apart from everything above: their runs change the load on the way
+        from panos.eval.scenario_report import scenarios_markdown
+
+        parts.append("\n" + scenarios_markdown(data))
     return "\n".join(parts)
