@@ -243,3 +243,52 @@ def test_an_evaluation_with_scenarios_leaves_the_constant_payload_report_as_it_w
     sim.calls.clear()
     ev.run_evaluation(with_sc, tmp_path / "scen", jobs=1)
     assert sim.calls == []
+
+
+class _Estimating:
+    """A constant 0.5 m/s with a payload estimate that turns 2.5 kg at x = 2 m (a stand-in for a model)."""
+
+    needs_camera = False
+    needs_messages = False
+
+    def __init__(self) -> None:
+        self.payload_estimate_kg: float | None = None
+
+    def reset(self, course: Any) -> None:
+        self.payload_estimate_kg = None
+
+    def command(self, obs: Any) -> float:
+        self.payload_estimate_kg = 2.5 if obs.x_m >= 2.0 else 0.1
+        return 0.5
+
+    def __repr__(self) -> str:
+        return "estimating"
+
+
+def test_a_scenario_run_in_the_simulator_follows_through_the_recorder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A tiny real run on the test course: the row carries the scenario keys, and the estimate reaches
+    the simulator through the benchmark's profile recorder (so ``payload_follow_s`` is measured)."""
+    from panos.eval import jobs
+
+    monkeypatch.setattr(jobs, "_build_controller", lambda job: _Estimating())
+    job = jobs.RunJob(
+        "panos",
+        "constant:0.5",
+        "test",
+        0.0,
+        3,
+        str(tmp_path / "run"),
+        sim={"payload_schedule": [[1.0, 2.5]], "plot": False},
+        scenario="pickup",
+    )
+    row = jobs.execute_run(job)
+    assert row["scenario"] == "pickup" and row["payload_kg"] == 0.0
+    assert row["payload_schedule"] == [[1.0, 2.5]] and row["payload_changes"][0]["to_kg"] == 2.5
+    # the change at x = 1 m, the estimate right from x = 2 m on: about 2 s later at 0.5 m/s
+    assert row["payload_follow_s"] == pytest.approx(2.0, abs=0.6)
+    header = (tmp_path / "run" / "sim" / "timeseries.csv").read_text().splitlines()[0].split(",")
+    assert "payload_estimate_kg" in header
+    assert jobs.finished_row(job) is not None  # resumable under its identity
+    assert jobs.finished_row(replace(job, sim={"plot": False})) is None  # the constant run is another run
