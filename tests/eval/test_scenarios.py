@@ -69,7 +69,7 @@ def test_presets_and_validation() -> None:
 def test_panos_frozen_is_panos_with_a_frozen_estimate() -> None:
     m = parse_method(PANOS_FROZEN, caution=0.3)
     assert (m.kind, m.training, m.caution, m.freeze_payload_after_s) == ("model", "panos", 0.3, 1.0)
-    assert m.family == "panos"
+    assert m.family == PANOS_FROZEN  # an ablation, not a point of panos's caution curve
     assert parse_method("panos").freeze_payload_after_s is None
 
 

@@ -80,10 +80,11 @@ class Method:
     @property
     def family(self) -> str:
         """The curve a method belongs to: ``constant``, a reference, or its training (``panos@0.5`` →
-        ``panos``; ``panos-careful`` → ``panos``)."""
+        ``panos``; ``panos-careful`` → ``panos``; ``panos-frozen``, an ablation, its own)."""
         if self.kind == "model":
             assert self.training is not None
-            return self.training
+            # an ablation of its training's model, not one of its caution settings
+            return self.name if self.freeze_payload_after_s is not None else self.training
         return "constant" if self.kind == "constant" else self.name
 
 
