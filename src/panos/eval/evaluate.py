@@ -7,11 +7,11 @@ Stages (each skips what a previous, interrupted call already finished):
    references) and every method on its evaluation seeds (:meth:`EvaluateConfig.seeds_for`).
 3. **References**: ``oracle``, ``oracle-terrain`` and ``oracle-terrain-blind`` are derived from the
    calibration hazard table (:mod:`panos.eval.references`) and run on their evaluation seeds.
+4. **Report** (:mod:`panos.eval.report`): ``results.json`` (runs, hazard, comparisons, versions),
+   ``results.csv``, ``report.md``, ``targets.md`` and the plots.
 
 The load-change scenarios (``scenarios:``, :mod:`panos.eval.scenarios`) run beside stages 2 and 3
 (their references once the plans exist) and are reported apart (:mod:`panos.eval.scenario_report`).
-4. **Report** (:mod:`panos.eval.report`): ``results.json`` (runs, hazard, comparisons, versions),
-   ``results.csv``, ``report.md``, ``targets.md`` and the plots.
 
 Jobs run on an executor (:mod:`panos.eval.executors`): a local process pool or Ray.
 """
