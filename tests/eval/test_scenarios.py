@@ -14,7 +14,7 @@ from tests.eval.test_evaluate import FakeSim, _config
 import panos.sim.runner
 from panos.eval import evaluate as ev
 from panos.eval import scenarios as scn
-from panos.eval.config import ScenarioSpec
+from panos.eval.config import ScenarioSpec, load_evaluate_config
 from panos.eval.jobs import ProfileRecorder
 from panos.eval.methods import PANOS_FROZEN, parse_method
 from panos.eval.references import Plan, References
@@ -147,7 +147,7 @@ def test_the_profile_recorder_passes_the_payload_estimate_on() -> None:
 def test_plan_counts_the_scenario_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     if "mixed-b" not in COURSES:
         monkeypatch.setitem(COURSES, "mixed-b", replace(COURSES["mixed"], name="mixed-b"))
-    full = ev.load_evaluate_config()
+    full = load_evaluate_config()
     assert {sc.name for sc in full.scenarios} == {"pickup", "drop"}
     for sc in full.scenarios:
         assert len(sc.seeds) >= 32 and sc.course == "mixed"
@@ -159,7 +159,7 @@ def test_plan_counts_the_scenario_runs(monkeypatch: pytest.MonkeyPatch) -> None:
     assert with_scenarios["core_s"]["scenarios"] > 0 and "scenario" not in without["runs"]
     assert with_scenarios["wall_min"] > without["wall_min"]
     assert {k: v for k, v in with_scenarios["runs"].items() if k != "scenario"} == without["runs"]
-    demo = ev.load_evaluate_config(demo=True)
+    demo = load_evaluate_config(demo=True)
     est = ev.estimate_cost(demo, cores=2)
     assert est["wall_min"] <= 20 and est["runs"]["scenario"] > 0
     # the demo has no 3 kg payload: pickup's references have no plan and are not counted
