@@ -292,3 +292,17 @@ def test_a_scenario_run_in_the_simulator_follows_through_the_recorder(
     assert "payload_estimate_kg" in header
     assert jobs.finished_row(job) is not None  # resumable under its identity
     assert jobs.finished_row(replace(job, sim={"plot": False})) is None  # the constant run is another run
+
+
+def test_profile_recorder_passes_the_model_figures_through() -> None:
+    class Model:
+        topics = frozenset({"/sim/joint_states"})
+        predicted_fall_prob = 0.012
+        fall_cost_s = 900.0
+        payload_estimate_run_mean_kg = 2.9
+
+    rec = ProfileRecorder(Model())
+    assert rec.topics == Model.topics and rec.predicted_fall_prob == 0.012 and rec.fall_cost_s == 900.0
+    assert rec.payload_estimate_run_mean_kg == 2.9
+    bare = ProfileRecorder(object())
+    assert not hasattr(bare, "predicted_fall_prob") and not hasattr(bare, "topics")

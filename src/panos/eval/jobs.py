@@ -172,6 +172,17 @@ class ProfileRecorder:
         """The inner controller's latest payload estimate (the simulator logs it per tick)."""
         return getattr(self.inner, "payload_estimate_kg", None)
 
+    #: What the simulator asks a controller for beyond ``command``, passed through when the inner
+    #: controller has it (and absent when it has not: the runner tests with ``hasattr``).
+    _PASSED_THROUGH = frozenset(
+        {"topics", "payload_estimate_run_mean_kg", "predicted_fall_prob", "fall_cost_s"}
+    )
+
+    def __getattr__(self, name: str) -> Any:
+        if name in ProfileRecorder._PASSED_THROUGH:
+            return getattr(self.inner, name)
+        raise AttributeError(name)
+
     def reset(self, course: Any) -> None:
         self.inner.reset(course)
         self.t, self.x, self.v, self._k = [], [], [], 0
