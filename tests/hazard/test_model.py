@@ -156,3 +156,80 @@ def test_brier_and_reliability() -> None:
     assert brier_score(p, y) == pytest.approx(0.01)
     table = reliability_table(p, y, bins=2)
     assert [t["observed"] for t in table] == [0.0, 1.0] and [t["n"] for t in table] == [2, 2]
+
+
+def _dip_world(n: int, seed: int = 0) -> HazardInputs:
+    """Context 0 flat, 1 rough. Falls are few and blind to the load (as in ten teaching bags); trunk
+    dips are many, only on rough ground, and rise 0.4 per kg there."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, 2, n)
+    v = rng.uniform(0.3, 1.2, n)
+    m = rng.choice([0.0, 1.0, 2.0, 3.0, 4.0], n)
+    d = v * 0.1
+    lam = np.exp(np.where(k == 1, -7.5, -12.0) + 3.0 * v)
+    falls = (rng.random(n) < -np.expm1(-lam * d)).astype(float)
+    near = (rng.random(n) < -np.expm1(-lam * NEAR_PER_FALL * d)).astype(float)
+    dip_rate = np.where(k == 1, np.exp(-2.5 + 1.0 * v + 0.4 * m), 1e-6)
+    dips = (rng.random(n) < -np.expm1(-dip_rate * d)).astype(float)
+    return HazardInputs(
+        cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near, trunk_dip=dips
+    )
+
+
+def test_trunk_dips_carry_the_load_the_falls_are_too_few_to_show() -> None:
+    data = _dip_world(200_000)
+    assert (
+        10 < data.falls.sum() < 200
+        and data.trunk_dip is not None
+        and data.trunk_dip.sum() > 20 * data.falls.sum()
+    )
+    config = HazardConfig(clusters=2)
+    from_dips = fit_hazard(data, config)
+    from_falls = fit_hazard(data, config.model_copy(update={"payload_from": "falls"}))
+    assert from_dips.payload_from == "trunk-dips" and from_falls.payload_from == "falls"
+    # the dip stage finds the load's slope where the trunk dips, and the hazard takes it there only
+    assert from_dips.dip_c[1] == pytest.approx(0.4, abs=0.1)
+    assert from_dips.dip_prevalence[1] == pytest.approx(1.0) and from_dips.dip_prevalence[0] < 0.05
+    assert from_dips.slope_m_k[1] == pytest.approx(from_dips.dip_c[1])
+    assert from_dips.slope_m_k[0] < 0.05
+    # monotone in speed and load
+    v = np.linspace(0.3, 1.2, 10)
+    for m in (0.0, 4.0):
+        assert np.all(np.diff(from_dips.hazard(np.ones(10, int), v, np.full(10, m))) >= 0)
+    assert from_dips.hazard(1, 0.8, 4.0) > 3 * from_dips.hazard(1, 0.8, 0.0)
+    # the targets follow: rough ground slower under load, flat ground as before
+    c = 600.0
+    heavy, light = _speed(from_dips, 1, 4.0, config, c), _speed(from_dips, 1, 0.0, config, c)
+    assert light - heavy >= 0.1
+    assert (
+        abs(_speed(from_dips, 0, 4.0, config, c) - _speed(from_dips, 0, 0.0, config, c)) <= config.speed_step
+    )
+    # falls withheld: the payload shape still comes from the dips
+    near_only = fit_hazard(data, config.model_copy(update={"labels": "near-miss"}))
+    assert near_only.slope_m_k[1] == pytest.approx(from_dips.slope_m_k[1])
+
+
+def test_an_infeasible_budget_never_lets_the_edge_of_the_range_decide() -> None:
+    from panos.hazard.rule import FALL_COST_RANGE_S
+
+    data = _dip_world(100_000, seed=1)
+    model = fit_hazard(data, HazardConfig(clusters=2, labels="near-miss", near_miss_log_ratio=-1.0))
+    config = HazardConfig(clusters=2, fall_budget=0.02)
+    price = derive_fall_cost(model, data.cluster, data.payload, data.exposure_m, 0.3, 1.2, config)
+    assert price.status == "infeasible"
+    floor = price.floor_probability
+    assert floor is not None and floor > config.fall_budget
+    assert price.fall_cost_s < FALL_COST_RANGE_S[1] / 10
+    # the budget is spent on top of what the slowest speeds cost
+    budget = -math.log1p(-config.fall_budget)
+    assert price.floor_falls is not None
+    assert price.floor_falls < price.expected_falls <= price.floor_falls + budget * (1 + 1e-9)
+    speeds = rule_speeds(
+        model, np.asarray([0, 1]), np.asarray([0.0, 0.0]), 0.3, 1.2, config, price.fall_cost_s
+    )
+    assert speeds[0] > 0.3  # flat ground is not crawled over
+    # with the price at the top of the range every target would be the slowest speed
+    edge = rule_speeds(
+        model, np.asarray([0, 1]), np.asarray([0.0, 0.0]), 0.3, 1.2, config, FALL_COST_RANGE_S[1]
+    )
+    assert np.all(edge == pytest.approx(0.3))

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 
 from panos.model.signals import fell_within, fit_non_negative_logistic
 
@@ -45,3 +48,27 @@ def test_near_misses_ignore_transients_where_not_steady() -> None:
     th = NearMissThresholds(slip=0.3, tracking=0.5, effort=1.0)
     got = near_miss_events(arrays, np.zeros(3), th, steady=np.array([False, True, False]))
     assert got.tolist() == [0.0, 1.0, 1.0]  # transient tracking error ignored; a slip burst always counts
+
+
+def test_trunk_height_over_the_stance_feet_and_its_dips() -> None:
+    from panos.model.signals import fit_near_miss_thresholds, trunk_dip_events, trunk_height
+
+    names = ["joint_pos/x"]
+    for foot in ("FR", "FL", "RR", "RL"):
+        names += [f"foot_pos/{foot}/x", f"foot_pos/{foot}/z", f"foot_contact/{foot}"]
+    row = [0.0]
+    for z, c in ((-0.30, 1.0), (-0.28, 1.0), (-0.10, 0.0), (-0.26, 1.0)):  # a swing foot is ignored
+        row += [0.1, z, c]
+    lowered = list(row)
+    lowered[2], lowered[5], lowered[11] = -0.18, -0.18, -0.18
+    airborne = [0.0] + [0.1, -0.3, 0.0] * 4
+    h = trunk_height(np.asarray([row, lowered, airborne]), names)
+    assert h[0] == pytest.approx(0.28) and h[1] == pytest.approx(0.18) and np.isnan(h[2])
+    assert np.isnan(trunk_height(np.zeros((2, 1)), ["joint_pos/x"])).all()  # no foot features
+    heights = np.concatenate([np.full(99, 0.28), [0.18]])
+    n = len(heights)
+    arrays = {"slip": np.zeros(n), "v_applied": np.ones(n), "v_command": np.ones(n)}
+    th = fit_near_miss_thresholds(arrays, np.zeros(n), height=heights, trunk_quantile=0.02)
+    assert 0.18 < th.trunk <= 0.28
+    assert trunk_dip_events(h, th).tolist() == [0.0, 1.0, 0.0]
+    assert fit_near_miss_thresholds(arrays, np.zeros(n)).trunk == -math.inf  # not sensed: no dips

@@ -16,16 +16,26 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   (with the part that the payload and speed explain regressed out, since a load raises it on easy
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
   Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
+* **Trunk dips** carry the load: a row is a dip when the trunk's height over its stance feet (leg
+  kinematics, :func:`panos.model.signals.trunk_height`) is below a low quantile of the training
+  rows'. Their rate is a second Poisson regression of the same form, ``log μ_dip = a'_k + b'_k·v +
+  c'_k·m``. Slip bursts and stumbles get *rarer* under load (a heavier trunk grips better), dips get
+  more frequent, and falls are too few in hours of teleop to show the load by themselves.
 * **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m`` with ``γ1, s_v,
-  s_m,k ≥ 0`` and ``δ_k``, ``s_m,k`` shrunk (to 0 and to their mean), fitted by Poisson likelihood
-  on the recorded falls (each fall spread over the rows of the ``fall_window_s`` before it). λ is
-  monotone non-decreasing in speed and payload by construction.
+  s_m,k ≥ 0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each fall
+  spread over the rows of the ``fall_window_s`` before it). The payload slope ``s_m,k`` is the dip
+  rate's slope ``c'_k`` times the context's dip prevalence (its dip rate relative to the average
+  context's, capped at 1): falls per dip do not depend on the load, and the load acts where the
+  trunk dips, not on flat ground (``payload_from: trunk-dips``; ``falls`` fits ``s_m,k`` on the
+  falls, shrunk to their mean, as before). λ is monotone non-decreasing in speed and payload by
+  construction.
 * **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
   penalised likelihood) gives ``sd(log λ)``; targets use the posterior mean, or the upper bound
   ``log λ + z·sd`` when ``ucb_z > 0``.
 * **Falls withheld** (``labels: near-miss``, the usual case on a robot): the fall stage is not
-  fitted; ``γ1 = 1``, no direct terms, and ``γ0`` (log falls per near miss) comes from the config
-  prior with its sd, which widens the bound — that width is what training without falls costs.
+  fitted; ``γ1 = 1``, the payload slopes from the dips, and ``γ0`` (log falls per near miss) and a
+  speed slope come from the robot prior (:mod:`panos.hazard.prior`) or the config prior, with its
+  sd, which widens the bound — that width is what training without falls costs.
 
 Target speed of a (context, payload): the decision rule of :mod:`panos.hazard.rule` on this λ
 (:mod:`panos.hazard.speeds`): least ``1/v + C·λ``, with ``C`` the price of a fall in seconds.
@@ -35,13 +45,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import torch
 from pydantic import BaseModel, ConfigDict, Field
 
 from panos.model.payload import group_runs
+
+if TYPE_CHECKING:  # the fit needs torch; evaluating a fitted hazard (the run time) does not
+    import torch
 
 _NS = 1_000_000_000
 
@@ -85,6 +97,28 @@ class HazardConfig(BaseModel):
     the fitted value when they are not)."""
     near_miss_log_ratio_sd: float = Field(default=1.0, ge=0.0)
     """Its standard deviation: the price of not knowing it."""
+    near_miss_speed_slope: float = Field(default=0.0, ge=0.0)
+    """Prior speed slope of log(falls per near miss), per m/s (falls withheld)."""
+    robot_prior: Literal["auto", "off"] = "auto"
+    """Falls withheld (or none recorded): ``auto`` takes falls per near miss (``near_miss_log_ratio``,
+    its sd, ``near_miss_speed_slope``) and the near-miss thresholds from the robot prior shipped for
+    the data's preset and robot (panos.hazard.prior), where there is one; ``off`` (or none shipped):
+    the settings above and the data's own quantile thresholds."""
+    trunk_dip_quantile: float = Field(default=0.01, gt=0.0, lt=0.5)
+    """A row is a trunk dip when the trunk's height over its stance feet is below this quantile of
+    the training rows' heights (panos.model.signals.trunk_height; the load is not regressed out)."""
+    payload_from: Literal["trunk-dips", "falls"] = "trunk-dips"
+    """Where the fall hazard's payload slope per context comes from. ``trunk-dips`` (default): the
+    trunk-dip rate's payload slope in that context times its dip prevalence (its dip rate relative
+    to the average context's, capped at 1: the load acts where the trunk dips, ~not on flat ground)
+    times ``dip_payload_weight`` — falls per dip do not depend on the load; the falls set the level
+    and the speed shape. Teaching data holds many more dips than falls, and the dips carry the load
+    where the falls are too few to (docs/model.md). ``falls``: per-context slopes fitted on the
+    falls, shrunk to their mean (the earlier fit). Without dips (no foot features) the falls decide
+    either way."""
+    dip_payload_weight: float = Field(default=1.0, ge=0.0)
+    """Share of the trunk-dip rate's payload slope the fall hazard takes (``payload_from:
+    trunk-dips``): 1, falls per dip independent of the load."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
     slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)
@@ -112,7 +146,9 @@ class HazardInputs:
     falls: np.ndarray
     """(N,) share of a recorded fall attributed to the row (sums to the number of falls)."""
     near_miss: np.ndarray
-    """(N,) 0/1 near-miss events."""
+    """(N,) 0/1 near-miss events (slip bursts, stumbles, unexplained effort spread)."""
+    trunk_dip: np.ndarray | None = None
+    """(N,) 0/1 trunk dips (panos.model.signals.trunk_dip_events); None: not sensed."""
 
 
 class HazardModel(BaseModel):
@@ -143,6 +179,18 @@ class HazardModel(BaseModel):
     falls_fitted: float
     near_misses_fitted: float
     exposure_m: float
+    dip_a: list[float] = Field(default_factory=list)
+    """Per-cluster trunk-dip intercept (empty: no dips were sensed)."""
+    dip_b: list[float] = Field(default_factory=list)
+    """Per-cluster trunk-dip speed slope ``≥ 0`` (per m/s, log scale)."""
+    dip_c: list[float] = Field(default_factory=list)
+    """Per-cluster trunk-dip payload slope ``≥ 0`` (per kg, log scale)."""
+    trunk_dips_fitted: float = 0.0
+    dip_prevalence: list[float] = Field(default_factory=list)
+    """Per-cluster trunk-dip rate at the training rows' mean speed and payload, relative to the
+    metres-weighted average cluster's, capped at 1."""
+    payload_from: str = "falls"
+    """Where ``slope_m_k`` came from: ``trunk-dips`` (``dip_payload_weight · dip_c``) or ``falls``."""
 
     def log_near(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``log μ`` per metre."""
@@ -188,6 +236,8 @@ class HazardModel(BaseModel):
 
 
 def _softplus(x: torch.Tensor) -> torch.Tensor:
+    import torch
+
     return torch.nn.functional.softplus(x)
 
 
@@ -196,6 +246,8 @@ def _inv_softplus(y: float) -> float:
 
 
 def _lbfgs(params: list[torch.Tensor], closure_fn: object, steps: int = 200) -> None:
+    import torch
+
     opt = torch.optim.LBFGS(params, lr=1.0, max_iter=steps, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
@@ -207,8 +259,54 @@ def _lbfgs(params: list[torch.Tensor], closure_fn: object, steps: int = 200) -> 
     opt.step(closure)
 
 
+def _fit_rate(
+    k: torch.Tensor,
+    v: torch.Tensor,
+    m: torch.Tensor,
+    d: torch.Tensor,
+    events: torch.Tensor,
+    clusters: int,
+    shrinkage: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Poisson rate per metre ``log μ = a_k + b_k·v + c_k·m``, ``b_k, c_k ≥ 0`` (softplus), each
+    cluster's deviation from the pooled terms shrunk by a Gaussian prior (precision ``shrinkage``).
+
+    The loss is the penalised likelihood per event (not per row), so that L-BFGS's tolerances do not
+    stop it near the softplus floor when events are rare among many rows."""
+    import torch
+
+    tiny = 1e-12
+    total_d = float(d.sum())
+    count = float(events.sum())
+    rate = (count + 0.5) / max(total_d, 1e-6)
+    a0 = torch.tensor(math.log(rate), dtype=torch.float64, requires_grad=True)
+    b0 = torch.tensor(_inv_softplus(0.5), dtype=torch.float64, requires_grad=True)
+    c0 = torch.tensor(_inv_softplus(0.05), dtype=torch.float64, requires_grad=True)
+    da = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
+    db = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
+    dc = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
+    log_d = torch.log(d + tiny)
+
+    def terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc)
+
+    def nll() -> torch.Tensor:
+        a, b, c = terms()
+        log_mu = a[k] + b[k] * v + c[k] * m
+        loss = (torch.exp(log_mu) * d).sum() - (events * (log_mu + log_d)).sum()
+        prior = 0.5 * shrinkage * ((da**2).sum() + (db**2).sum() + (dc**2).sum())
+        return (loss + prior) / max(count, 1.0)
+
+    _lbfgs([a0, b0, c0, da, db, dc], nll)
+    with torch.no_grad():
+        a, b, c = (t.detach().clone() for t in terms())
+    return a, b, c
+
+
 def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     """Fit the two stages (see the module docstring) on one split's rows."""
+    import torch
+
     k_n = config.clusters
     k = torch.as_tensor(np.asarray(data.cluster, np.int64))
     v = torch.as_tensor(np.asarray(data.speed, np.float64))
@@ -218,29 +316,30 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     y_fall = torch.as_tensor(np.asarray(data.falls, np.float64))
     tiny = 1e-12
     total_d = float(d.sum())
-    rate = (float(z_near.sum()) + 0.5) / max(total_d, 1e-6)
 
     # Stage 1: near-miss rate, per-cluster intercepts and non-negative slopes, shrunk to pooled.
-    a0 = torch.tensor(math.log(rate), dtype=torch.float64, requires_grad=True)
-    b0 = torch.tensor(_inv_softplus(0.5), dtype=torch.float64, requires_grad=True)
-    c0 = torch.tensor(_inv_softplus(0.05), dtype=torch.float64, requires_grad=True)
-    da = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
-    db = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
-    dc = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
-
-    def near_terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc)
-
-    def near_nll() -> torch.Tensor:
-        a, b, c = near_terms()
-        log_mu = a[k] + b[k] * v + c[k] * m
-        nll = (torch.exp(log_mu) * d).sum() - (z_near * (log_mu + torch.log(d + tiny))).sum()
-        prior = 0.5 * config.shrinkage * ((da**2).sum() + (db**2).sum() + (dc**2).sum())
-        return (nll + prior) / max(len(v), 1)
-
-    _lbfgs([a0, b0, c0, da, db, dc], near_nll)
+    a, b, c = _fit_rate(k, v, m, d, z_near, k_n, config.shrinkage)
+    # Stage 1b: trunk dips, the near misses that carry the load (same form, own rate).
+    dips = None if data.trunk_dip is None else torch.as_tensor(np.asarray(data.trunk_dip, np.float64))
+    dip_terms: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    if dips is not None and float(dips.sum()) >= 1.0:
+        dip_terms = _fit_rate(k, v, m, d, dips, k_n, config.shrinkage)
+    dip_slope: np.ndarray | None = None
+    prevalence: np.ndarray | None = None
+    if dip_terms is not None:
+        # The load acts where the trunk dips: each context's dip rate at the rows' mean speed and
+        # payload relative to the average context's (metres-weighted), capped at 1 — the full slope
+        # where the trunk dips at least as often as on average, ~0 on flat ground (where a context
+        # without dips would otherwise inherit the pooled slope through the shrinkage).
+        w = d / max(total_d, 1e-12)
+        v_ref, m_ref = float((w * v).sum()), float((w * m).sum())
+        da_, db_, dc_ = (t.numpy() for t in dip_terms)
+        level = np.exp(da_ + db_ * v_ref + dc_ * m_ref)
+        share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
+        prevalence = np.minimum(level / max(float((share * level).sum()), 1e-300), 1.0)
+        if config.payload_from == "trunk-dips":
+            dip_slope = config.dip_payload_weight * dc_ * prevalence
     with torch.no_grad():
-        a, b, c = (t.detach().clone() for t in near_terms())
         log_mu = a[k] + b[k] * v + c[k] * m
         moving = d > 0
         ell_mean = float((log_mu[moving] * d[moving]).sum() / d[moving].sum()) if bool(moving.any()) else 0.0
@@ -253,6 +352,9 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         theta = np.zeros(n_params)
         theta[0] = ell_mean + config.near_miss_log_ratio
         theta[1] = 1.0
+        theta[2 + k_n] = config.near_miss_speed_slope
+        if dip_slope is not None:
+            theta[3 + k_n :] = dip_slope
         cov = np.zeros((n_params, n_params))
         cov[0, 0] = config.near_miss_log_ratio_sd**2
         labels = "near-miss"
@@ -264,7 +366,9 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         g1r = torch.tensor(_inv_softplus(1.0), dtype=torch.float64, requires_grad=True)
         dl = torch.zeros(k_n, dtype=torch.float64, requires_grad=True)
         svr = torch.tensor(_inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
-        smr = torch.full((k_n,), _inv_softplus(0.01), dtype=torch.float64, requires_grad=True)
+        fixed_m = dip_slope is not None
+        smr = torch.full((k_n,), _inv_softplus(0.01), dtype=torch.float64, requires_grad=not fixed_m)
+        sm_fixed = torch.as_tensor(dip_slope if dip_slope is not None else np.zeros(k_n), dtype=torch.float64)
 
         def fall_nll_of(theta_t: torch.Tensor) -> torch.Tensor:
             g0_, g1_, dl_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n]
@@ -282,17 +386,22 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
             return nll + prior
 
         def constrained() -> torch.Tensor:
-            return torch.cat([g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], _softplus(smr)])
+            sm = sm_fixed if fixed_m else _softplus(smr)
+            return torch.cat([g0[None], _softplus(g1r)[None], dl, _softplus(svr)[None], sm])
 
         def stage2() -> torch.Tensor:
-            return fall_nll_of(constrained()) / max(len(v), 1)
+            return fall_nll_of(constrained()) / max(falls_total, 1.0)
 
-        _lbfgs([g0, g1r, dl, svr, smr], stage2)
+        _lbfgs([g0, g1r, dl, svr] + ([] if fixed_m else [smr]), stage2)
         with torch.no_grad():
             theta_t = constrained().detach()
         hess = torch.autograd.functional.hessian(fall_nll_of, theta_t).numpy()
         hess = 0.5 * (hess + hess.T) + 1e-6 * np.eye(n_params)
-        cov = np.linalg.pinv(hess)
+        # With the payload slopes taken from the dips, the Laplace approximation is over the rest
+        # (the dip stage's own uncertainty is not propagated, like the near-miss stage's).
+        free = np.arange(n_params) if not fixed_m else np.arange(3 + k_n)
+        cov = np.zeros((n_params, n_params))
+        cov[np.ix_(free, free)] = np.linalg.pinv(hess[np.ix_(free, free)])
         theta = theta_t.numpy()
         labels = "falls+near-miss"
     return HazardModel(
@@ -312,6 +421,12 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         falls_fitted=falls_total,
         near_misses_fitted=float(z_near.sum()),
         exposure_m=total_d,
+        dip_a=[] if dip_terms is None else dip_terms[0].tolist(),
+        dip_b=[] if dip_terms is None else dip_terms[1].tolist(),
+        dip_c=[] if dip_terms is None else dip_terms[2].tolist(),
+        trunk_dips_fitted=0.0 if dips is None else float(dips.sum()),
+        dip_prevalence=[] if prevalence is None else prevalence.tolist(),
+        payload_from="trunk-dips" if dip_slope is not None else "falls",
     )
 
 

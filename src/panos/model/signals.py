@@ -269,6 +269,36 @@ def fall_auc(score: np.ndarray, time_to_fall_s: np.ndarray, horizon_s: float = 2
     return roc_auc(score[keep], fell_within(ttf, horizon_s)[keep])
 
 
+def trunk_height(proprio: np.ndarray, feature_names: list[str]) -> np.ndarray:
+    """Height of the trunk over its stance feet per row, m: minus the mean body-frame ``z`` of the
+    feet in contact (``foot_pos/<foot>/z``, ``foot_contact/<foot>``), what a legged robot's own leg
+    kinematics tell it. NaN where no foot is in contact or the features are absent.
+
+    A trunk that sinks towards the ground is the sensed counterpart of the simulator's trunk dip
+    (its height above the local ground below ``near_miss_height_m``): where the teaching data's
+    falls are too few to show what a load does, the dips show it (pebble: ~5× more dips per
+    crossing at 4 kg than at 0 kg in the full collection, docs/model.md)."""
+    x = np.asarray(proprio, np.float64)
+    index = {name: i for i, name in enumerate(feature_names)}
+    feet = [
+        name.split("/")[1]
+        for name in feature_names
+        if name.startswith("foot_pos/")
+        and name.endswith("/z")
+        and f"foot_contact/{name.split('/')[1]}" in index
+    ]
+    n = x.shape[0] if x.ndim == 2 else 0
+    if not feet or n == 0:
+        return np.full(n, np.nan)
+    z = x[:, [index[f"foot_pos/{f}/z"] for f in feet]]
+    contact = np.nan_to_num(x[:, [index[f"foot_contact/{f}"] for f in feet]], nan=0.0) > 0.5
+    contact &= np.isfinite(z)
+    count = contact.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        height = -np.where(contact, z, 0.0).sum(axis=1) / count
+    return np.where(count > 0, height, np.nan)
+
+
 class NearMissThresholds(BaseModel):
     """Where each sensed signal marks a near miss (fitted on the training split)."""
 
@@ -283,6 +313,11 @@ class NearMissThresholds(BaseModel):
     effort_coef: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
     """``effort_std ≈ c0 + c1·payload + c2·speed`` on the training rows; the residual is the signal."""
     quantile: float = 0.98
+    trunk: float = -math.inf
+    """Trunk height over the stance feet (:func:`trunk_height`, m) below which the row is a trunk
+    dip; the load is not regressed out (a loaded trunk sits lower, and a lower trunk is nearer the
+    ground it falls on). -inf: no dips (no foot features)."""
+    trunk_quantile: float = 0.01
 
 
 def _effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef: list[float]) -> np.ndarray:
@@ -294,11 +329,16 @@ def _effort_residual(arrays: Mapping[str, np.ndarray], payload: np.ndarray, coef
 
 
 def fit_near_miss_thresholds(
-    arrays: Mapping[str, np.ndarray], payload: np.ndarray, quantile: float = 0.98
+    arrays: Mapping[str, np.ndarray],
+    payload: np.ndarray,
+    quantile: float = 0.98,
+    height: np.ndarray | None = None,
+    trunk_quantile: float = 0.01,
 ) -> NearMissThresholds:
     """Per-signal ``quantile`` thresholds; the effort spread is first regressed on payload and speed,
     because a load raises it on easy ground as much as rough ground does (the payload shows in the
-    efforts: docs/model.md, "Payload as an explicit estimate")."""
+    efforts: docs/model.md, "Payload as an explicit estimate"). ``height`` (:func:`trunk_height`)
+    gives the trunk-dip threshold, its ``trunk_quantile`` (the low tail)."""
     n = len(arrays["slip"])
     effort = np.asarray(arrays.get("effort_std", np.full(n, np.nan)), np.float64)
     speed = np.nan_to_num(np.asarray(arrays["v_applied"], np.float64), nan=0.0)
@@ -314,13 +354,23 @@ def fit_near_miss_thresholds(
         finite = finite[np.isfinite(finite)]
         return float(np.quantile(finite, quantile)) if finite.size else math.inf
 
+    heights = np.asarray([] if height is None else height, np.float64)
+    heights = heights[np.isfinite(heights)]
     return NearMissThresholds(
         slip=q(arrays["slip"]),
         tracking=q(tracking_error(arrays)),
         effort=q(_effort_residual(arrays, payload, coef)),
         effort_coef=coef,
         quantile=quantile,
+        trunk=float(np.quantile(heights, trunk_quantile)) if heights.size else -math.inf,
+        trunk_quantile=trunk_quantile,
     )
+
+
+def trunk_dip_events(height: np.ndarray, thresholds: NearMissThresholds) -> np.ndarray:
+    """0/1 (N,): the trunk is below its dip threshold over the stance feet (NaN height: no dip)."""
+    with np.errstate(invalid="ignore"):
+        return np.asarray(np.asarray(height, np.float64) < thresholds.trunk, np.float64)
 
 
 def near_miss_events(
