@@ -97,3 +97,90 @@ def test_a_controller_without_a_hazard_reports_none() -> None:
         regulator=Regulator(RegulatorConfig()),
     )
     assert ctrl.predicted_fall_prob is None and ctrl.fall_cost_s is None
+
+
+def _payload_hazard(slope_m: float = 0.5) -> RunHazard:
+    """Like :func:`_hazard` with a payload slope: heavier is riskier."""
+    h = _hazard()
+    model = h.model.model_copy(update={"slope_m_k": [slope_m], "slope_m": slope_m})
+    return RunHazard(kmeans=h.kmeans, model=model, mode=h.mode, fall_cost_s=h.fall_cost_s)
+
+
+def test_priced_head_chooses_the_rule_speed_at_a_run_time_price() -> None:
+    from panos.hazard.online import PricedHead
+
+    h = _payload_hazard()
+    model = TwoTokenModel()
+    tokens = model.encode_images(np.full((4, 4, 3), 102, np.uint8))
+    proprio = np.asarray([[0.5, 9.0]], np.float32)
+    cheap = PricedHead(h, 100.0, head=model)
+    dear = PricedHead(h, 1e5, head=model)
+    s_cheap, conf = cheap.predict(tokens, proprio, payload_kg=0.0)
+    s_dear, _ = dear.predict(tokens, proprio, payload_kg=0.0)
+    # the rule on the live curve at the price given now, not the training price
+    assert s_cheap[0] == pytest.approx(h.best_speed(0, 0.0, 100.0))
+    assert s_dear[0] == pytest.approx(h.best_speed(0, 0.0, 1e5))
+    assert s_dear[0] < s_cheap[0] and conf[0] == 1.0
+    assert cheap.last_head_speed == pytest.approx(0.4 + 0.5, abs=1e-6)  # the head still reports
+    # the payload is the run mean of the estimates it was given (the hazard's covariate)
+    trained = PricedHead(h)  # the training price
+    assert trained.fall_cost_s == 1234.0
+    trained.predict(tokens, proprio, payload_kg=0.0)
+    heavy, _ = trained.predict(tokens, proprio, payload_kg=8.0)
+    assert trained.payload_run_mean_kg == pytest.approx(4.0)
+    assert heavy[0] == pytest.approx(h.best_speed(0, 4.0)) and heavy[0] < h.best_speed(0, 0.0)
+    trained.reset()
+    assert trained.payload_run_mean_kg is None
+    with pytest.raises(ValueError, match="positive"):
+        PricedHead(h, -1.0)
+
+
+def test_a_controller_driven_by_the_priced_head_follows_the_price() -> None:
+    from panos.hazard.online import PricedHead
+
+    h = _hazard()
+    sent = {}
+    for price in (100.0, 1e5):
+        model = TwoTokenModel()
+        ctrl = ModelController(
+            encoder=model,
+            head=PricedHead(h, price, head=model),
+            proprio_features=["a", "b"],
+            sensors_factory=FakeSensors,
+            regulator=Regulator(RegulatorConfig(caution=0.0)),
+        )
+        ctrl.reset(None)
+        image = np.full((4, 4, 3), 102, np.uint8)
+        for k in range(400):
+            t = k * 0.02
+            msgs = [(JOINTS, [0.5, 9.0], int(t * NS))] + (
+                [(CAMERA, image, int(t * NS))] if k % 5 == 0 else []
+            )
+            ctrl.command(LiveObservation(t, int(t * NS), msgs))
+        sent[price] = ctrl.last_prediction[0]
+    assert sent[100.0] == pytest.approx(h.best_speed(0, 0.0, 100.0))
+    assert sent[1e5] == pytest.approx(h.best_speed(0, 0.0, 1e5)) and sent[1e5] < sent[100.0]
+
+
+def test_the_run_price_comes_from_the_spec_then_the_report(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from panos.hazard.online import run_fall_cost
+
+    run = tmp_path / "run"
+    run.mkdir()
+    assert run_fall_cost(run) is None
+    (run / "report.json").write_text(json.dumps({"hazard": {"fall_cost_s": 900.0}}))
+    assert run_fall_cost(run) == 900.0  # a run trained before the spec carried it
+    (run / "config.json").write_text(json.dumps({"fall_cost_s": 1500.0, "hazard": {"speed_step": 0.05}}))
+    assert run_fall_cost(run) == 1500.0
+    h = _hazard()
+    (run / "hazard.json").write_text(
+        json.dumps({"kmeans": h.kmeans.model_dump(), "models": {"falls+near-miss": h.model.model_dump()}})
+    )
+    loaded = RunHazard.from_run(run)
+    assert loaded is not None and loaded.fall_cost_s == 1500.0
+    at_run_time = RunHazard.from_run(run, fall_cost_s=50.0)
+    assert at_run_time is not None and at_run_time.fall_cost_s == 50.0
+    with pytest.raises(ValueError):
+        RunHazard.from_run(run, fall_cost_s=0.0)

@@ -2,15 +2,17 @@
 probability of a run along the path and speeds it drove.
 
 ``hazard.json`` (written by training: the k-means contexts and the fitted hazard per mode) and the
-training report's price of a fall (``report.json: hazard.fall_cost_s``) are all it reads; nothing
-from the run directory is executed. Contexts come from the pooled tokens exactly as in training
-(:func:`panos.hazard.contexts.pool_tokens`), the payload is the robot's own estimate (the run mean
-of the payload window, the covariate the hazard was fitted on: the bag's mean estimate).
+run's price of a fall (the spec's ``fall_cost_s`` in ``config.json``; for runs trained before the
+spec carried it, ``report.json: hazard.fall_cost_s``) are all it reads; nothing from the run
+directory is executed, and nothing here imports torch. Contexts come from the pooled tokens exactly
+as in training (:func:`panos.hazard.contexts.pool_tokens`), the payload is the robot's own estimate
+(the run mean of the payload window, the covariate the hazard was fitted on: the bag's mean
+estimate).
 
-:meth:`RunHazard.best_speed` is the decision rule on the live curve at any price: what a regulator
-would call to pick the speed online, so that the price can change at deployment without retraining.
-The shipped regulator still follows the head (which regresses the rule's targets at the training
-price); wiring :meth:`RunHazard.best_speed` into it is left open (docs/model.md).
+:meth:`RunHazard.best_speed` is the decision rule on the live curve at any price, and
+:class:`PricedHead` is that rule in the shape of a head (``predict(tokens, proprio, payload_kg)``):
+a regulator fed by it chooses the speed online at a price given at run time, without retraining.
+The head itself regresses the rule's targets at the training price (``RunHazard.fall_cost_s``).
 """
 
 from __future__ import annotations
@@ -28,17 +30,48 @@ from panos.hazard.rule import metre_choice, speed_grid
 
 HAZARD_FILE = "hazard.json"
 REPORT_FILE = "report.json"
+CONFIG_FILE = "config.json"
+
+
+def _price(value: object) -> float | None:
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    return float(value) if ok else None  # type: ignore[arg-type]
 
 
 def run_fall_cost(run_dir: str | Path) -> float | None:
-    """The price of a fall (s) the run's targets used (None: not recorded, e.g. ``risk-curve``)."""
+    """The price of a fall (s) the run's targets used: the spec's ``fall_cost_s`` (``config.json``),
+    else the report's ``hazard.fall_cost_s`` (runs trained before the spec carried it; None: not
+    recorded, e.g. ``risk-curve``)."""
+    run = Path(run_dir)
     try:
-        report = json.loads((Path(run_dir) / REPORT_FILE).read_text(encoding="utf-8"))
+        spec = json.loads((run / CONFIG_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        spec = None
+    if isinstance(spec, dict) and (price := _price(spec.get("fall_cost_s"))) is not None:
+        return price
+    try:
+        report = json.loads((run / REPORT_FILE).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
     hazard = report.get("hazard") if isinstance(report, dict) else None
-    value = hazard.get("fall_cost_s") if isinstance(hazard, dict) else None
-    return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
+    return _price(hazard.get("fall_cost_s")) if isinstance(hazard, dict) else None
+
+
+def run_price(run_dir: str | Path) -> dict[str, object]:
+    """The run's price of a fall and how it was set: ``fall_cost_s`` (:func:`run_fall_cost`),
+    ``fall_cost_status`` (``met``, ``not-binding``, ``infeasible`` or ``set``), ``fall_cost_source``
+    and ``fall_cost_note`` (in words) from its ``report.json`` (None where not recorded)."""
+    out: dict[str, object] = {"fall_cost_s": run_fall_cost(run_dir)}
+    try:
+        report = json.loads((Path(run_dir) / REPORT_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        report = {}
+    hazard = report.get("hazard") if isinstance(report, dict) else None
+    hazard = hazard if isinstance(hazard, dict) else {}
+    for key in ("fall_cost_status", "fall_cost_source", "fall_cost_note"):
+        value = hazard.get(key)
+        out[key] = value if isinstance(value, str) else None
+    return out
 
 
 @dataclass
@@ -64,8 +97,19 @@ class RunHazard:
     speed_step: float = 0.05
 
     @classmethod
-    def from_run(cls, run_dir: str | Path) -> RunHazard | None:
-        """Load ``run_dir``'s ``hazard.json`` (None when the run has none, or no contexts)."""
+    def from_run(cls, run_dir: str | Path, fall_cost_s: float | None = None) -> RunHazard | None:
+        """Load ``run_dir``'s ``hazard.json`` (None when the run has none, or no contexts).
+
+        Args:
+            run_dir: a trained run.
+            fall_cost_s: a price of a fall (s) given at run time, in force instead of the training
+                price (None: the run's own, :func:`run_fall_cost`).
+
+        Raises:
+            ValueError: ``fall_cost_s`` is not a positive number of seconds.
+        """
+        if fall_cost_s is not None and _price(fall_cost_s) is None:
+            raise ValueError(f"the price of a fall must be a positive number of seconds, got {fall_cost_s}")
         run = Path(run_dir)
         try:
             doc = json.loads((run / HAZARD_FILE).read_text(encoding="utf-8"))
@@ -90,7 +134,7 @@ class RunHazard:
         z = report.get("ucb_z")
         step = 0.05
         try:
-            saved = json.loads((run / "config.json").read_text(encoding="utf-8")).get("hazard") or {}
+            saved = json.loads((run / CONFIG_FILE).read_text(encoding="utf-8")).get("hazard") or {}
             step = float(saved.get("speed_step", step))
         except (OSError, ValueError, AttributeError, TypeError):
             pass
@@ -98,7 +142,7 @@ class RunHazard:
             kmeans=KMeans.model_validate(doc["kmeans"]),
             model=HazardModel.model_validate(models[mode]),
             mode=mode,
-            fall_cost_s=run_fall_cost(run),
+            fall_cost_s=run_fall_cost(run) if fall_cost_s is None else float(fall_cost_s),
             ucb_z=float(z) if isinstance(z, int | float) else 0.0,
             speed_range=speed_range,
             speed_step=step,
@@ -123,12 +167,106 @@ class RunHazard:
         return grid, np.asarray(lam)
 
     def best_speed(self, cluster: int, payload_kg: float, fall_cost_s: float | None = None) -> float:
-        """The decision rule on the live curve: least ``1/v + C·λ`` (``C``: the training price)."""
+        """The decision rule on the live curve: least ``1/v + C·λ`` (``C``: :attr:`fall_cost_s`)."""
         c = self.fall_cost_s if fall_cost_s is None else fall_cost_s
         if c is None:
             raise ValueError("no price of a fall recorded with the run: give fall_cost_s")
         grid, lam = self.curve(cluster, payload_kg)
         return float(grid[int(metre_choice(grid, lam, c))])
+
+    def speed_for(self, tokens: np.ndarray, payload_kg: float, fall_cost_s: float | None = None) -> float:
+        """:meth:`best_speed` in the context of one frame's tokens (n_v, d_v)."""
+        return self.best_speed(self.context(tokens), payload_kg, fall_cost_s)
+
+
+class PricedHead:
+    """The decision rule on the live hazard curve, shaped like a head: the speed a regulator follows
+    when the price of a fall is given at run time (no retraining).
+
+    ``predict(tokens, proprio, payload_kg)`` returns, per frame, the speed of least ``1/v + C·λ`` in
+    the context of the frame's tokens at the run mean of the payload estimates it was given (the
+    covariate the hazard was fitted on: a bag's mean estimate), and the wrapped head's confidence
+    (1 without a head). The wrapped head is still called on every frame, so that what it reports
+    (its own speed, kept in :attr:`last_head_speed`, and its payload estimate) stays available; its
+    per-frame estimate is used when no ``payload_kg`` is given.
+
+    Args:
+        hazard: the run's hazard (:meth:`RunHazard.from_run`).
+        fall_cost_s: the price of a fall in force, seconds (None: the hazard's, i.e. the training price).
+        head: the trained head (anything with ``predict(tokens, proprio[, payload_kg])``), or None.
+
+    Raises:
+        ValueError: no price given and none recorded with the run.
+    """
+
+    def __init__(
+        self, hazard: RunHazard, fall_cost_s: float | None = None, head: object | None = None
+    ) -> None:
+        price = hazard.fall_cost_s if fall_cost_s is None else _price(fall_cost_s)
+        if price is None:
+            raise ValueError(f"the price of a fall must be a positive number of seconds, got {fall_cost_s}")
+        self.hazard = hazard
+        self.fall_cost_s = price
+        self.head = head
+        self.last_head_speed = math.nan
+        self._payload_sum = 0.0
+        self._payload_n = 0
+        self._head_takes_payload = False
+        if head is not None:
+            import inspect
+
+            try:
+                self._head_takes_payload = "payload_kg" in inspect.signature(head.predict).parameters  # type: ignore[attr-defined]
+            except (TypeError, ValueError, AttributeError):
+                self._head_takes_payload = False
+
+    def reset(self) -> None:
+        """Start a run (the payload run mean restarts)."""
+        self._payload_sum, self._payload_n = 0.0, 0
+        self.last_head_speed = math.nan
+        reset = getattr(self.head, "reset", None)
+        if callable(reset):
+            reset()
+
+    @property
+    def payload_run_mean_kg(self) -> float | None:
+        """The run mean of the payload estimates seen so far (None before the first)."""
+        return self._payload_sum / self._payload_n if self._payload_n else None
+
+    def _head_payload(self) -> float | None:
+        value = getattr(self.head, "payload_estimate_kg", None)
+        try:
+            number = float(np.asarray(value).reshape(-1)[-1]) if value is not None else math.nan
+        except (TypeError, ValueError, IndexError):
+            return None
+        return number if math.isfinite(number) else None
+
+    def predict(
+        self, tokens: np.ndarray, proprio: np.ndarray, payload_kg: np.ndarray | float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Args: tokens (B, n_v, d_v), proprio (B, d_P), the windowed payload estimate (scalar or (B,)).
+        Returns the rule's speed (B,) and the head's confidence (B,)."""
+        tokens = np.asarray(tokens)
+        b = tokens.shape[0]
+        confidence = np.ones(b)
+        if self.head is not None:
+            if self._head_takes_payload and payload_kg is not None:
+                s, c = self.head.predict(tokens, proprio, payload_kg=payload_kg)  # type: ignore[attr-defined]
+            else:
+                s, c = self.head.predict(tokens, proprio)  # type: ignore[attr-defined]
+            confidence = np.asarray(c, np.float64).reshape(-1)
+            self.last_head_speed = float(np.asarray(s, np.float64).reshape(-1)[-1])
+        given = None if payload_kg is None else np.asarray(payload_kg, np.float64).reshape(-1)
+        if given is None and (est := self._head_payload()) is not None:
+            given = np.asarray([est])
+        if given is not None:
+            finite = given[np.isfinite(given)]
+            self._payload_sum += float(finite.mean()) if len(finite) else 0.0
+            self._payload_n += 1 if len(finite) else 0
+        m = self.payload_run_mean_kg or 0.0
+        clusters = self.hazard.kmeans.assign(pool_tokens(tokens))
+        speed = np.asarray([self.hazard.best_speed(int(k), m, self.fall_cost_s) for k in clusters])
+        return speed, confidence
 
 
 @dataclass

@@ -78,3 +78,8 @@ class ModelSpec(BaseModel):
     """Backbone that produces the tokens."""
     data: FittedData | None = None
     """Filled when training starts."""
+    fall_cost_s: float | None = Field(default=None, gt=0.0)
+    """The price of a fall in seconds behind the head's targets (the decision rule's ``C`` in
+    ``1/v + C·λ``): the setting ``hazard.fall_cost_s`` or the price derived from the fall budget,
+    filled when the hazard is fitted (None: no hazard targets, e.g. ``risk-curve`` or the paper
+    loss). How it was set is in the run's ``report.json`` (``hazard.fall_cost_source``)."""

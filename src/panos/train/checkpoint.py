@@ -151,8 +151,9 @@ RUN_FILES = (
     "hazard_reliability.png",
 )
 RUN_DIRS = (CHECKPOINT_DIR, "tb")
-#: Settings that may change when a run is resumed: they do not change what is learned.
-RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", "data")
+#: Settings that may change when a run is resumed: they do not change what is learned (``data`` and
+#: ``fall_cost_s`` are not settings: training fills them in from the data).
+RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", "data", "fall_cost_s")
 
 
 @dataclass(frozen=True)

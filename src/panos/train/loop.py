@@ -24,7 +24,7 @@ from torch.utils.data import Dataset, DistributedSampler
 from panos.config import atomic_write_json, save_config
 from panos.features.backbones import backbone_from_config
 from panos.model.base import SpeedModel, SpeedOutput
-from panos.model.losses import LossOutput, make_loss
+from panos.model.losses import DefaultLossConfig, LossOutput, make_loss
 from panos.model.modeling_pca import PcaVisionModel
 from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE, build_model
 from panos.model.signals import fall_auc, fit_risk_scales, normalised_slip, sensed_risk, tracking_error
@@ -228,7 +228,14 @@ def train(
     fitted = _fitted_data(
         config, data, backbone.key, split.train_bags, split.val_bags, split.train, payload_hazard
     )
-    config = config.model_copy(update={"data": fitted})
+    # The price of a fall behind the targets goes on the spec (config.json), for the run time.
+    hazard_targets = (
+        isinstance(config.loss, DefaultLossConfig)
+        and config.loss.targets == "hazard"
+        and payload_hazard.target is not None
+    )
+    price = payload_hazard.fall_cost_s if hazard_targets else None
+    config = config.model_copy(update={"data": fitted, "fall_cost_s": price})
     prepared = prepare_splits(
         data,
         {"train": split.train, "val": split.val},
