@@ -68,12 +68,23 @@ class Price:
         expected_falls: the expected falls the rule's choices give at that price (over the course).
         status: ``met`` (the budget is met at this price), ``not-binding`` (even the fastest choices
             keep the budget: the lowest price of the range), ``infeasible`` (even the slowest choices
-            break it: the highest price of the range).
+            break it: :func:`price_for_budget` returns the highest price of the range, and
+            :func:`panos.hazard.speeds.derive_fall_cost` the price that keeps the budget on top of
+            what the slowest choices cost, so that the edge of the range never decides), ``set``
+            (given, not derived).
+        floor_falls: ``infeasible`` only: the expected falls of the slowest choices, the least that
+            any price can reach (a budget needs at least ``1 − exp(−floor_falls)`` to be met).
     """
 
     fall_cost_s: float
     expected_falls: float
     status: str
+    floor_falls: float | None = None
+
+    @property
+    def floor_probability(self) -> float | None:
+        """``1 − exp(−floor_falls)``: the smallest budget that could be met (``infeasible`` only)."""
+        return None if self.floor_falls is None else float(-math.expm1(-self.floor_falls))
 
     @property
     def fall_probability(self) -> float:
@@ -100,7 +111,7 @@ def price_for_budget(
     if f_lo <= budget_falls:
         return Price(math.exp(lo), f_lo, "not-binding")
     if f_hi > budget_falls:
-        return Price(math.exp(hi), f_hi, "infeasible")
+        return Price(math.exp(hi), f_hi, "infeasible", floor_falls=f_hi)
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
         f = falls_at(math.exp(mid))

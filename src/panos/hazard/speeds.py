@@ -8,7 +8,10 @@ The price ``C`` (``fall_cost_s``) is the user's setting; without one it is deriv
 budget (:func:`derive_fall_cost`): the smallest ``C`` at which the model's own expected falls on a
 course of ``course_length_m`` with the training bags' mix of (context, payload) — each pair weighted
 by the metres walked in it — meet ``fall_budget``. The mix is the only course the training data
-knows; a deployment that drives another mix can set ``C`` itself.
+knows; a deployment that drives another mix can set ``C`` itself. Where even the slowest speeds
+break the budget (``infeasible``) the price is the one that keeps the budget *on top of* what the
+slowest speeds cost, never the top of the search range, and the report says what budget would be
+needed (:attr:`panos.hazard.rule.Price.floor_probability`).
 """
 
 from __future__ import annotations
@@ -114,6 +117,16 @@ def derive_fall_cost(
     """
     grid, lam_rule, lam_mean, share = mix_falls(model, cluster, payload, metres, v_lo, v_hi, config)
     budget = -math.log1p(-config.fall_budget)
-    return price_for_budget(
-        lambda c: expected_course_falls(grid, lam_rule, lam_mean, share, config.course_length_m, c), budget
-    )
+
+    def falls_at(c: float) -> float:
+        return expected_course_falls(grid, lam_rule, lam_mean, share, config.course_length_m, c)
+
+    price = price_for_budget(falls_at, budget)
+    if price.status != "infeasible" or price.floor_falls is None:
+        return price
+    # Even the slowest speeds break the budget. The top of the price range would put every target at
+    # the slowest speed, however little speed costs where the ground is easy (a numerically floored
+    # slope times 10⁹ s decides). Instead the budget is spent on top of what the slowest speeds
+    # already cost: the smallest price whose expected falls stay within floor + budget.
+    above = price_for_budget(falls_at, price.floor_falls + budget)
+    return Price(above.fall_cost_s, above.expected_falls, "infeasible", floor_falls=price.floor_falls)
