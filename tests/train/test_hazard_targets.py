@@ -125,3 +125,78 @@ def test_a_trained_run_gives_its_hazard_curve_at_run_time(
     assert all(
         loaded.best_speed(k, 4.0, 10 * hazard["fall_cost_s"]) <= loaded.best_speed(k, 4.0) for k in range(4)
     )
+
+
+def test_the_price_is_on_the_spec_and_an_infeasible_budget_is_said(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from panos.hazard.online import run_fall_cost
+    from panos.hazard.rule import FALL_COST_RANGE_S
+    from panos.model.predictor import load_spec
+
+    # The synthetic bags fall often: on a 30 m course even the slowest speeds break a 2 % budget.
+    run = tmp_path / "run"
+    result = train(make_config(epochs=1, hazard={"clusters": 4}), [small_dataset], run, progress=False)
+    hazard = result.report["hazard"]
+    assert isinstance(hazard, dict) and hazard["fall_cost_status"] == "infeasible"
+    err = capsys.readouterr().err
+    assert err.count("is infeasible") == 1 and "would be met" in err
+    needed = hazard["fall_budget_needed"]
+    assert (
+        needed > hazard["fall_budget"] and f"{needed:.2%}" in err and "infeasible" in hazard["fall_cost_note"]
+    )
+    # the edge of the price range does not decide: the budget is spent above the slowest speeds' floor
+    assert hazard["fall_cost_s"] < FALL_COST_RANGE_S[1] / 10
+    mode = hazard["modes"][hazard["labels"]]
+    assert needed <= mode["predicted_course_fall_prob"] and mode["fall_budget_needed"] == needed
+    # the price in force is on the model's spec, saved in config.json, and what the run time reads
+    spec, _ = load_spec(run)
+    assert spec.fall_cost_s == pytest.approx(hazard["fall_cost_s"])
+    assert json.loads((run / "config.json").read_text())["fall_cost_s"] == pytest.approx(
+        hazard["fall_cost_s"]
+    )
+    assert run_fall_cost(run) == pytest.approx(hazard["fall_cost_s"])
+
+
+def test_a_feasible_budget_says_nothing_and_the_paper_loss_has_no_price(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from panos.model.predictor import load_spec
+
+    hazard = {"clusters": 4, "fall_budget": 0.15, "course_length_m": 0.3}
+    train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / "met", progress=False)
+    assert "infeasible" not in capsys.readouterr().err
+    paper = make_config(epochs=1, hazard={"clusters": 4}, loss={"loss": "paper"})
+    train(paper, [small_dataset], tmp_path / "paper", progress=False)
+    assert "infeasible" not in capsys.readouterr().err  # its head does not regress the rule's targets
+    assert load_spec(tmp_path / "paper")[0].fall_cost_s is None
+
+
+def test_training_without_falls_takes_the_robot_prior(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import panos.hazard.fit as fit_mod
+    from panos.hazard.prior import RobotPrior
+    from panos.model.signals import NearMissThresholds
+
+    prior = RobotPrior(
+        preset="synthetic",
+        robot="go2",
+        thresholds=NearMissThresholds(slip=0.05, tracking=0.1, effort=10.0),
+        log_falls_per_near_miss=-7.0,
+        log_falls_per_near_miss_sd=0.25,
+        speed_slope=0.8,
+    )
+    monkeypatch.setattr(
+        fit_mod, "load_robot_prior", lambda preset, robot: prior if preset == "synthetic" else None
+    )
+    cfg = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss"})
+    report = train(cfg, [small_dataset], tmp_path / "run", progress=False).report["hazard"]  # type: ignore[index]
+    assert "robot prior" in report["falls_per_near_miss_from"]
+    params = report["modes"]["near-miss"]["params"]
+    assert params["log_falls_per_near_miss"] == pytest.approx(-7.0)
+    assert params["slope_v"] == pytest.approx(0.8)
+    off = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss", "robot_prior": "off"})
+    report = train(off, [small_dataset], tmp_path / "off", progress=False).report["hazard"]  # type: ignore[index]
+    assert "robot prior off" in report["falls_per_near_miss_from"]
+    assert report["modes"]["near-miss"]["params"]["log_falls_per_near_miss"] == pytest.approx(-4.0)

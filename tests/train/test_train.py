@@ -139,7 +139,7 @@ def test_cli_train_predict_export(small_dataset: Path, tmp_path: Path, make_conf
     assert result.exit_code == 0, result.output
     saved = TrainConfig.model_validate_json((run / "config.json").read_text())
     assert saved.variant.variant == "pca-vision" and saved.data is not None
-    assert saved.hazard.fall_cost_s == 1500.0
+    assert saved.hazard.fall_cost_s == 1500.0 and saved.fall_cost_s == 1500.0  # the setting, the spec
     # the price is the one the targets used, reported as set (not derived)
     hazard = json.loads((run / "report.json").read_text())["hazard"]
     assert hazard["fall_cost_s"] == 1500.0 and hazard["fall_cost_source"] == "set"
@@ -147,8 +147,11 @@ def test_cli_train_predict_export(small_dataset: Path, tmp_path: Path, make_conf
     assert result.exit_code == 0, result.output
     records = json.loads(result.stdout)
     keys = {"index", "bag", "stamp_ns", "speed", "confidence", "payload_kg", "fall_cost_s"}
+    keys |= {"fall_cost_status", "fall_cost_source", "fall_cost_note"}
     assert len(records) == 240 and set(records[0]) == keys
     assert records[0]["fall_cost_s"] == 1500.0
+    assert records[0]["fall_cost_status"] == "set" and records[0]["fall_cost_source"] == "set"
+    assert "1500" in records[0]["fall_cost_note"]
     assert all(r["speed"] >= 0 and 0 <= r["confidence"] <= 1 for r in records)
     # payload_kg: the 1-s estimate of the linear estimator fitted on the 0 and 4 kg training bags
     truth = {r["bag"]: 0.0 if r["bag"].endswith("-0kg") else 4.0 for r in records}

@@ -20,7 +20,7 @@ are scored with what training learned):
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,7 @@ from panos.hazard.model import (
     reliability_table,
     row_exposure,
 )
+from panos.hazard.prior import RobotPrior, load_robot_prior, prior_path
 from panos.hazard.rule import Price
 from panos.hazard.speeds import derive_fall_cost, expected_course_falls, mix_falls, rule_speeds
 from panos.model.payload import (
@@ -55,6 +56,8 @@ from panos.model.signals import (
     near_miss_events,
     roc_auc,
     steady_command,
+    trunk_dip_events,
+    trunk_height,
 )
 from panos.train.data import SequenceData
 
@@ -79,6 +82,10 @@ class PayloadHazard:
     prices: dict[str, Price] = field(default_factory=dict)
     """The price of a fall each mode's targets used (the setting, or derived from the budget)."""
     speed_range: tuple[float, float] = (0.0, 0.0)
+    inputs: HazardInputs | None = None
+    """The hazard fit's training rows (the configured mode's near-miss definitions)."""
+    prior: RobotPrior | None = None
+    """The robot prior behind the ``near-miss`` mode (None: the config's ratio)."""
 
     @property
     def fall_cost_s(self) -> float | None:
@@ -96,6 +103,50 @@ class PayloadHazard:
             return Price(c, expected_course_falls(*args, self.config.course_length_m, c), "set")
         return derive_fall_cost(
             model, self.cluster[rows], self.bag_payload[rows], metres, *self.speed_range, self.config
+        )
+
+    def price_source(self, mode: str | None = None) -> str | None:
+        """``set`` or ``derived from fall_budget`` (None: no hazard fitted)."""
+        price = self.prices.get(mode or self.mode)
+        if price is None:
+            return None
+        return "set" if price.status == "set" else "derived from fall_budget"
+
+    def price_note(self, mode: str | None = None) -> str | None:
+        """How the price of ``mode`` (default: the targets' mode) was set, in words."""
+        price = self.prices.get(mode or self.mode)
+        if price is None:
+            return None
+        if price.status == "set":
+            return (
+                f"set: hazard.fall_cost_s = {price.fall_cost_s:g} s ({price.fall_probability:.2%} per course)"
+            )
+        budget = f"fall_budget {self.config.fall_budget:g} per {self.config.course_length_m:g} m course"
+        if price.status == "infeasible" and price.floor_probability is not None:
+            return (
+                f"derived from {budget}: infeasible, the slowest speeds driven predict "
+                f"{price.floor_probability:.2%} per course; the budget is spent on top of that floor "
+                f"({price.fall_probability:.2%} per course)"
+            )
+        if price.status == "not-binding":
+            return f"derived from {budget}: not binding, even the fastest speeds driven keep it"
+        return (
+            f"derived from {budget}: met at {price.fall_cost_s:.0f} s "
+            f"({price.fall_probability:.2%} per course)"
+        )
+
+    def infeasible_line(self) -> str | None:
+        """One line for stderr when the targets' price could not meet the budget (else None)."""
+        price = self.prices.get(self.mode)
+        if price is None or price.status != "infeasible" or price.floor_probability is None:
+            return None
+        budget, course = self.config.fall_budget, self.config.course_length_m
+        return (
+            f"panos: warning: fall budget {budget:.2%} per {course:g} m "
+            f"course is infeasible for the {self.mode} hazard on the training mix: even the slowest speeds "
+            f"driven predict {price.floor_probability:.2%}; targets keep the budget on top of that floor "
+            f"(price {price.fall_cost_s:.0f} s, {price.fall_probability:.2%} per course); a budget of at "
+            f"least {price.floor_probability:.2%} (hazard.fall_budget) would be met, or set --fall-cost-s"
         )
 
     @property
@@ -181,14 +232,20 @@ def fit_payload_hazard(
         steady[valid] = steady_command(_command_speed(a)[valid], a["stamp_ns"][valid], runs)
     # thresholds from steady walking only: start-up transients are not the ground's doing
     steady_train = train_rows[steady[train_rows]] if steady[train_rows].any() else train_rows
+    height = trunk_height(a["proprio"], data.proprio_features)
     thresholds = fit_near_miss_thresholds(
-        {k: v[steady_train] for k, v in a.items()}, bag_payload[steady_train], config.near_miss_quantile
+        {k: v[steady_train] for k, v in a.items()},
+        bag_payload[steady_train],
+        config.near_miss_quantile,
+        height=height[train_rows],
+        trunk_quantile=config.trunk_dip_quantile,
     )
     out.thresholds = thresholds
     speed = _command_speed(a)
     exposure = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, config.fall_window_s)
     near = near_miss_events(a, bag_payload, thresholds, steady)
+    dips = trunk_dip_events(height, thresholds)
     inputs = HazardInputs(
         cluster=cluster[train_rows],
         speed=speed[train_rows],
@@ -196,14 +253,37 @@ def fit_payload_hazard(
         exposure_m=exposure[train_rows],
         falls=falls[train_rows],
         near_miss=near[train_rows],
+        trunk_dip=dips[train_rows] if np.isfinite(thresholds.trunk) else None,
     )
+    out.inputs = inputs
     moving = speed[train_rows][exposure[train_rows] > 0]
     v_lo = float(np.percentile(moving, 2)) if len(moving) else 0.3
     v_hi = float(np.percentile(moving, 98)) if len(moving) else 1.0
     out.speed_range = (max(v_lo, 0.05), max(v_hi, v_lo + config.speed_step))
     modes = ["near-miss"] + (["falls+near-miss"] if falls[train_rows].sum() >= 1.0 else [])
+    prior = load_robot_prior(data.preset, data.robot) if config.robot_prior == "auto" else None
     for mode in modes:
-        model = fit_hazard(inputs, config.model_copy(update={"labels": mode}))
+        mode_config = config.model_copy(update={"labels": mode})
+        mode_inputs = inputs
+        if mode == "near-miss" and prior is not None:
+            # falls withheld: this robot's falls per near miss, near misses counted as it counts them
+            out.prior = prior
+            mode_config = mode_config.model_copy(
+                update={
+                    "near_miss_log_ratio": prior.log_falls_per_near_miss,
+                    "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
+                    "near_miss_speed_slope": prior.speed_slope,
+                }
+            )
+            th = prior.thresholds
+            mode_inputs = replace(
+                inputs,
+                near_miss=near_miss_events(a, bag_payload, th, steady)[train_rows],
+                trunk_dip=trunk_dip_events(height, th)[train_rows] if np.isfinite(th.trunk) else None,
+            )
+            if config.labels == "near-miss" or "falls+near-miss" not in modes:
+                out.thresholds, out.inputs = th, mode_inputs
+        model = fit_hazard(mode_inputs, mode_config)
         out.models[mode] = model
         price = out.price_of(mode, model, train_rows, exposure[train_rows])
         out.prices[mode] = price
@@ -227,13 +307,31 @@ def hazard_report(
         "budget_per_m": fit.config.budget_per_m,
         "ucb_z": fit.config.ucb_z,
         "fall_cost_s": fit.fall_cost_s,
-        "fall_cost_source": "set" if fit.config.fall_cost_s is not None else "derived from fall_budget",
+        "fall_cost_status": None if fit.mode not in fit.prices else fit.prices[fit.mode].status,
+        "fall_cost_source": fit.price_source()
+        or ("set" if fit.config.fall_cost_s is not None else "derived from fall_budget"),
+        "fall_cost_note": fit.price_note(),
+        "fall_budget_needed": None if fit.mode not in fit.prices else fit.prices[fit.mode].floor_probability,
         "clusters": fit.config.clusters,
         "speed_range_mps": list(fit.speed_range),
     }
     if not fit.models:
         report["note"] = "too few training rows for a hazard model"
         return report
+    if fit.prior is not None:
+        p = fit.prior
+        report["falls_per_near_miss_from"] = (
+            f"robot prior {prior_path(p.preset, p.robot).name} (refit: {p.command}), fitted on "
+            f"{len(p.fitted_on.get('bags', []))} bags with {p.fitted_on.get('falls', 0):.0f} falls"
+        )
+        report["robot_prior"] = p.model_dump(mode="json", exclude={"thresholds"})
+    else:
+        report["falls_per_near_miss_from"] = (
+            f"config near_miss_log_ratio {fit.config.near_miss_log_ratio:g} ± "
+            f"{fit.config.near_miss_log_ratio_sd:g} (no robot prior for this preset and robot)"
+            if fit.config.robot_prior == "auto"
+            else f"config near_miss_log_ratio {fit.config.near_miss_log_ratio:g} (robot prior off)"
+        )
     ttf = np.asarray(a["time_to_fall_s"], np.float64)[val_rows]
     recorded = ~np.isnan(ttf)
     speed = _command_speed(a)[val_rows]
@@ -293,6 +391,9 @@ def hazard_report(
             "val_target_mean_mps": float(np.nanmean(target)) if len(target) else None,
             "fall_cost_s": price.fall_cost_s,
             "fall_cost_status": price.status,
+            "fall_cost_source": fit.price_source(mode),
+            "fall_cost_note": fit.price_note(mode),
+            "fall_budget_needed": price.floor_probability,
             "predicted_course_fall_prob": price.fall_probability,
             "safe_speed_by_cluster_and_payload": grid,
             "params": {
@@ -303,6 +404,11 @@ def hazard_report(
                 "slope_m_k": model.slope_m_k,
                 "near_b": model.near_b,
                 "near_c": model.near_c,
+                "payload_from": model.payload_from,
+                "dip_b": model.dip_b,
+                "dip_c": model.dip_c,
+                "dip_prevalence": model.dip_prevalence,
+                "trunk_dips_fitted": model.trunk_dips_fitted,
                 "falls_fitted": model.falls_fitted,
                 "near_misses_fitted": model.near_misses_fitted,
                 "exposure_m": model.exposure_m,

@@ -216,10 +216,10 @@ def predict_command(
     import numpy as np
 
     from panos.data.store import Dataset
-    from panos.hazard.online import run_fall_cost
+    from panos.hazard.online import run_price
 
     predictor = _load_predictor(run_dir)
-    fall_cost = run_fall_cost(run_dir)
+    price = run_price(run_dir)
     data = Dataset(dataset)
     predictor.data.check_features(data.proprio_features, where=str(dataset))
     tokens = _dataset_tokens(predictor, dataset)
@@ -245,7 +245,7 @@ def predict_command(
             "payload_kg": None
             if payload is None or not np.isfinite(payload[i])
             else round(float(payload[i]), 4),
-            "fall_cost_s": fall_cost,
+            **price,
         }
         for i in range(len(data))
     ]

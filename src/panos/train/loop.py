@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -236,6 +237,8 @@ def train(
     )
     price = payload_hazard.fall_cost_s if hazard_targets else None
     config = config.model_copy(update={"data": fitted, "fall_cost_s": price})
+    if d.main and hazard_targets and (line := payload_hazard.infeasible_line()) is not None:
+        print(line, file=sys.stderr, flush=True)
     prepared = prepare_splits(
         data,
         {"train": split.train, "val": split.val},

@@ -1,0 +1,193 @@
+"""A robot's prior for training without falls: falls per near miss by speed (and load, through the
+trunk dips), with the near-miss thresholds it counts them by.
+
+Where the teaching data holds no fall (a demo's short random-teleop bags, or falls withheld), the
+fall stage of :mod:`panos.hazard.model` cannot be fitted, and a flat guess of falls per near miss
+(``near_miss_log_ratio``, one per ~55) puts a robot's slowest speeds over any course budget: the
+price goes to the top of its range and every target to the floor. A robot prior replaces that guess
+with what this robot's own teaching data measured:
+
+* ``log λ = log μ(context, v, m) + r0 + r_v·v + s_m,k·m`` — falls per metre are the near-miss rate
+  ``μ`` (of the data at hand, counted with the prior's *absolute* thresholds, so that a near miss
+  means the same event on every dataset of this robot) times falls per near miss ``exp(r0 + r_v·v)``;
+  the load enters through the trunk dips (``s_m,k``: the dip rate's payload slope, as in the fit
+  with falls, ``payload_from: trunk-dips``);
+* ``r0`` and ``r_v ≥ 0`` are fitted on the falls of teaching data by Poisson likelihood, ``r0``'s sd
+  from its curvature (it is the prior's ``near_miss_log_ratio_sd``).
+
+It is used only in the ``near-miss`` mode (falls withheld or none recorded), for datasets of the same
+preset and robot (``HazardConfig.robot_prior: auto``); the mode with falls stays on the data's own
+falls and thresholds. Shipped priors live in ``panos/hazard/priors/<preset>-<robot>.json``; refit one
+with ``python -m panos.hazard.prior DATASET [DATASET …] --out FILE`` (the datasets' tokens are
+extracted by ``panos features`` first; the command is recorded in the file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from panos.hazard.model import HazardInputs, HazardModel
+from panos.model.signals import NearMissThresholds
+
+PRIOR_DIR = Path(__file__).with_name("priors")
+REFIT_COMMAND = "python -m panos.hazard.prior DATASET [DATASET ...] --out FILE"
+
+
+class RobotPrior(BaseModel):
+    """Falls per near miss of one robot (preset + robot), with the thresholds that define a near miss."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: str
+    robot: str
+    thresholds: NearMissThresholds
+    """Absolute near-miss thresholds (slip, tracking, effort residual, trunk height) of the fit."""
+    log_falls_per_near_miss: float
+    """``r0``: log falls per near miss at 0 m/s (the speed term on top)."""
+    log_falls_per_near_miss_sd: float = Field(ge=0.0)
+    speed_slope: float = Field(ge=0.0)
+    """``r_v``: per m/s, log scale."""
+    fitted_on: dict[str, Any] = Field(default_factory=dict)
+    """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
+    command: str = REFIT_COMMAND
+    """The command that refits it."""
+
+
+def prior_path(preset: str, robot: str) -> Path:
+    """Where the shipped prior of ``preset`` + ``robot`` lives."""
+    safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in f"{preset}-{robot}")
+    return PRIOR_DIR / f"{safe}.json"
+
+
+def load_robot_prior(preset: str, robot: str) -> RobotPrior | None:
+    """The shipped prior of ``preset`` + ``robot`` (None: none shipped, or unreadable)."""
+    path = prior_path(preset, robot)
+    try:
+        prior = RobotPrior.model_validate_json(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return prior if (prior.preset, prior.robot) == (preset, robot) else None
+
+
+def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float, float, float]:
+    """``(r0, sd of r0, r_v)``: falls per near miss by speed, on ``inputs``' falls.
+
+    Args:
+        inputs: rows with falls (their near misses counted as ``near_only`` was fitted).
+        near_only: the ``near-miss`` mode hazard of the same rows (its near-miss stage and payload
+            slopes give the offset ``log μ + s_m,k·m``).
+    """
+    import torch
+
+    k = np.asarray(inputs.cluster, np.int64)
+    v = np.asarray(inputs.speed, np.float64)
+    m = np.nan_to_num(np.asarray(inputs.payload, np.float64), nan=0.0)
+    offset = near_only.log_near(k, v, m) + np.asarray(near_only.slope_m_k)[k] * m
+    d = np.maximum(np.asarray(inputs.exposure_m, np.float64), 0.0)
+    y = np.asarray(inputs.falls, np.float64)
+    falls = float(y.sum())
+    if falls < 1.0:
+        raise ValueError("the teaching data holds no fall: a prior of falls per near miss needs some")
+    base = math.log(falls / max(float((np.exp(offset) * d).sum()), 1e-300))
+    o = torch.as_tensor(offset + np.log(d + 1e-12))
+    vt, yt, dt = torch.as_tensor(v), torch.as_tensor(y), torch.as_tensor(d)
+    r0 = torch.tensor(base, dtype=torch.float64, requires_grad=True)
+    rv_raw = torch.tensor(-3.0, dtype=torch.float64, requires_grad=True)
+    moving = dt > 0
+
+    def nll() -> torch.Tensor:
+        eta = r0 + torch.nn.functional.softplus(rv_raw) * vt
+        log_rate = eta + o
+        loss = torch.exp(log_rate[moving]).sum() - (yt * log_rate)[moving].sum()
+        return loss / falls
+
+    opt = torch.optim.LBFGS([r0, rv_raw], lr=1.0, max_iter=200, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = nll()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    rv = float(torch.nn.functional.softplus(rv_raw).detach())
+    # sd of r0: the Poisson curvature in r0 is the expected falls (= the recorded ones at the optimum)
+    sd = 1.0 / math.sqrt(max(falls, 1.0))
+    return float(r0.detach()), sd, rv
+
+
+def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior:
+    """Fit a robot prior on every row of ``datasets`` (teaching data with falls, tokens extracted).
+
+    The contexts, thresholds and near-miss stages are fitted exactly as in training
+    (:func:`panos.hazard.fit.fit_payload_hazard` with the default settings, prior off), on all rows.
+    """
+    from panos.features.backbones import backbone_from_config
+    from panos.hazard.fit import fit_payload_hazard
+    from panos.train.config import TrainConfig
+    from panos.train.data import load_sequences
+
+    config = TrainConfig()
+    hazard_config = config.hazard.model_copy(update={"robot_prior": "off", "labels": "near-miss"})
+    data = load_sequences(
+        datasets, backbone_from_config(config.backbone, device="cpu"), config.max_ram_tokens_gb, extract=False
+    )
+    rows = np.flatnonzero(data.valid)
+    fit = fit_payload_hazard(data, rows, hazard_config, ridge=config.payload_ridge, seed=seed)
+    model = fit.models.get("near-miss")
+    if model is None or fit.thresholds is None or fit.inputs is None:
+        raise ValueError("too few rows to fit the contexts and near misses of a robot prior")
+    r0, sd, rv = fit_fall_ratio(fit.inputs, model)
+    bags = sorted({str(b) for b in data.arrays["bag"][rows]})
+    return RobotPrior(
+        preset=data.preset,
+        robot=data.robot,
+        thresholds=fit.thresholds,
+        log_falls_per_near_miss=r0,
+        log_falls_per_near_miss_sd=sd,
+        speed_slope=rv,
+        fitted_on={
+            "datasets": [str(d) for d in data.datasets],
+            "bags": bags,
+            "rows": len(rows),
+            "falls": float(fit.inputs.falls.sum()),
+            "near_misses": float(fit.inputs.near_miss.sum()),
+            "trunk_dips": None if fit.inputs.trunk_dip is None else float(fit.inputs.trunk_dip.sum()),
+            "metres": float(fit.inputs.exposure_m.sum()),
+        },
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m panos.hazard.prior DATASET … --out FILE``: refit a robot prior."""
+    ap = argparse.ArgumentParser(description="Fit a robot prior (falls per near miss) on teaching datasets.")
+    ap.add_argument("datasets", nargs="+", type=Path, help="datasets with falls (`panos features` done)")
+    ap.add_argument("--out", type=Path, help="file to write (default: the shipped prior of the data's robot)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    prior = fit_robot_prior(args.datasets, seed=args.seed)
+    out = args.out or prior_path(prior.preset, prior.robot)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    text = json.dumps(prior.model_dump(mode="json"), indent=1)
+    out.write_text(text + "\n", encoding="utf-8")
+    f = prior.fitted_on
+    print(
+        f"{out}: log falls per near miss {prior.log_falls_per_near_miss:.2f} ± "
+        f"{prior.log_falls_per_near_miss_sd:.2f} + {prior.speed_slope:.2f}·v, from {f['falls']:.0f} falls, "
+        f"{f['near_misses']:.0f} near misses in {f['metres']:.0f} m ({len(f['bags'])} bags)",
+        file=sys.stderr,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
