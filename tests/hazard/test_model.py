@@ -183,8 +183,10 @@ def test_trunk_dips_carry_the_load_the_falls_are_too_few_to_show() -> None:
         and data.trunk_dip is not None
         and data.trunk_dip.sum() > 20 * data.falls.sum()
     )
-    config = HazardConfig(clusters=2)
+    config = HazardConfig(clusters=2, dip_payload_weight=1.0)  # falls per dip independent of the load
     from_dips = fit_hazard(data, config)
+    half = fit_hazard(data, HazardConfig(clusters=2))  # the default takes half the dips' slope
+    assert half.slope_m_k[1] == pytest.approx(0.5 * from_dips.slope_m_k[1])
     from_falls = fit_hazard(data, config.model_copy(update={"payload_from": "falls"}))
     assert from_dips.payload_from == "trunk-dips" and from_falls.payload_from == "falls"
     # the dip stage finds the load's slope where the trunk dips, and the hazard takes it there only
@@ -220,10 +222,14 @@ def test_an_infeasible_budget_never_lets_the_edge_of_the_range_decide() -> None:
     floor = price.floor_probability
     assert floor is not None and floor > config.fall_budget
     assert price.fall_cost_s < FALL_COST_RANGE_S[1] / 10
-    # the budget is spent on top of what the slowest speeds cost
+    # as safe as the data allows, to within floor_slack × the budget above what the slowest speeds cost
     budget = -math.log1p(-config.fall_budget)
     assert price.floor_falls is not None
-    assert price.floor_falls < price.expected_falls <= price.floor_falls + budget * (1 + 1e-9)
+    assert price.floor_falls < price.expected_falls <= price.floor_falls + config.floor_slack * budget + 1e-12
+    # a higher floor (a heavier load) does not make the fall cheaper (up to the speed grid's steps)
+    heavier = derive_fall_cost(model, data.cluster, data.payload + 1.0, data.exposure_m, 0.3, 1.2, config)
+    assert heavier.floor_falls is not None and heavier.floor_falls > price.floor_falls
+    assert heavier.fall_cost_s >= 0.95 * price.fall_cost_s
     speeds = rule_speeds(
         model, np.asarray([0, 1]), np.asarray([0.0, 0.0]), 0.3, 1.2, config, price.fall_cost_s
     )

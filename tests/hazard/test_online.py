@@ -184,3 +184,39 @@ def test_the_run_price_comes_from_the_spec_then_the_report(tmp_path) -> None:  #
     assert at_run_time is not None and at_run_time.fall_cost_s == 50.0
     with pytest.raises(ValueError):
         RunHazard.from_run(run, fall_cost_s=0.0)
+
+
+def test_a_price_per_payload_is_read_between_the_training_payloads() -> None:
+    from panos.hazard.online import PricedHead
+    from panos.hazard.speeds import price_at
+
+    table = [(0.0, 100.0), (4.0, 10_000.0)]
+    assert price_at(table, 2.0) == pytest.approx(1000.0)  # linear in log C
+    assert price_at(table, -1.0) == pytest.approx(100.0) and price_at(table, 9.0) == pytest.approx(10_000.0)
+    h = _hazard()
+    h = RunHazard(kmeans=h.kmeans, model=h.model, mode=h.mode, fall_cost_s=1000.0, price_table=table)
+    assert h.price(4.0) == pytest.approx(10_000.0)
+    assert h.best_speed(0, 4.0) == pytest.approx(h.best_speed(0, 4.0, 10_000.0))
+    assert h.best_speed(0, 0.0) == pytest.approx(h.best_speed(0, 0.0, 100.0))
+    assert h.best_speed(0, 0.0) > h.best_speed(0, 4.0)  # the dearer fall under load is slower
+    head = PricedHead(h)  # no price given: the run's own, per payload
+    tokens = TwoTokenModel().encode_images(np.full((4, 4, 3), 102, np.uint8))
+    heavy, _ = head.predict(tokens, np.zeros((1, 2)), payload_kg=4.0)
+    assert heavy[0] == pytest.approx(h.best_speed(0, 4.0, 10_000.0))
+    given = PricedHead(h, 100.0)  # a price given at run time holds at every payload
+    assert given.predict(tokens, np.zeros((1, 2)), payload_kg=4.0)[0][0] == pytest.approx(
+        h.best_speed(0, 4.0, 100.0)
+    )
+
+
+def test_a_run_hazard_travels_as_one_json_document() -> None:
+    import json
+
+    h = _payload_hazard()
+    h = RunHazard(
+        kmeans=h.kmeans, model=h.model, mode=h.mode, fall_cost_s=900.0, price_table=[(0.0, 50.0), (4.0, 5e3)]
+    )
+    back = RunHazard.from_json(json.loads(json.dumps(h.to_json())))
+    assert back.price_table == h.price_table and back.fall_cost_s == 900.0 and back.mode == h.mode
+    for m in (0.0, 2.0, 4.0):
+        assert back.best_speed(0, m) == h.best_speed(0, m) and back.rate(0, 0.7, m) == h.rate(0, 0.7, m)

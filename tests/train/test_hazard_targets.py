@@ -82,11 +82,26 @@ def test_default_price_is_derived_from_the_budget_and_reported(
 ) -> None:
     # The synthetic bags fall often: on a 30 m course no price keeps any budget; on a 0.3 m one
     # the budget binds, so the derived price is the one that meets it.
-    def run(budget: float, name: str) -> dict:
-        hazard = {"clusters": 4, "fall_budget": budget, "course_length_m": 0.3}
+    def run(budget: float, name: str, by_payload: bool = False) -> dict:
+        hazard = {
+            "clusters": 4,
+            "fall_budget": budget,
+            "course_length_m": 0.3,
+            "price_by_payload": by_payload,
+        }
         report = train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / name, progress=False)
         return report.report["hazard"]  # type: ignore[return-value]
 
+    # the budget at each training payload (the default): one price per payload, each within it
+    each = run(0.15, "each", by_payload=True)
+    table = each["modes"][each["labels"]]["fall_cost_by_payload"]
+    light, heavy = sorted(table, key=lambda t: t["payload_kg"])
+    assert len(table) == 2 and heavy["status"] == "met" and light["status"] in ("met", "not-binding")
+    assert 0.9 * 0.15 <= heavy["predicted_course_fall_prob"] <= 0.15
+    assert light["predicted_course_fall_prob"] <= 0.15
+    assert heavy["fall_cost_s"] > light["fall_cost_s"]  # the heavier load's fall is dearer here
+    assert "at each training payload" in each["fall_cost_note"]
+    # one price for the mix of payloads
     loose, tight = run(0.15, "loose"), run(0.08, "tight")
     assert loose["fall_cost_source"] == tight["fall_cost_source"] == "derived from fall_budget"
     assert loose["ucb_z"] == 0.0  # the posterior mean by default
@@ -123,7 +138,8 @@ def test_a_trained_run_gives_its_hazard_curve_at_run_time(
     assert len({s for by_payload in table.values() for s in by_payload.values()}) > 1
     # and a dearer fall at deployment is never faster
     assert all(
-        loaded.best_speed(k, 4.0, 10 * hazard["fall_cost_s"]) <= loaded.best_speed(k, 4.0) for k in range(4)
+        loaded.best_speed(k, 4.0, 10 * (loaded.price(4.0) or 0.0)) <= loaded.best_speed(k, 4.0)
+        for k in range(4)
     )
 
 
@@ -148,7 +164,10 @@ def test_the_price_is_on_the_spec_and_an_infeasible_budget_is_said(
     # the edge of the price range does not decide: the budget is spent above the slowest speeds' floor
     assert hazard["fall_cost_s"] < FALL_COST_RANGE_S[1] / 10
     mode = hazard["modes"][hazard["labels"]]
-    assert needed <= mode["predicted_course_fall_prob"] and mode["fall_budget_needed"] == needed
+    assert mode["fall_budget_needed"] == needed
+    infeasible = [t for t in mode["fall_cost_by_payload"] if t["status"] == "infeasible"]
+    assert infeasible and max(t["fall_budget_needed"] for t in infeasible) == needed
+    assert all(t["fall_budget_needed"] <= t["predicted_course_fall_prob"] + 1e-12 for t in infeasible)
     # the price in force is on the model's spec, saved in config.json, and what the run time reads
     spec, _ = load_spec(run)
     assert spec.fall_cost_s == pytest.approx(hazard["fall_cost_s"])

@@ -40,7 +40,14 @@ from panos.hazard.model import (
 )
 from panos.hazard.prior import RobotPrior, load_robot_prior, prior_path
 from panos.hazard.rule import Price
-from panos.hazard.speeds import derive_fall_cost, expected_course_falls, mix_falls, rule_speeds
+from panos.hazard.speeds import (
+    derive_fall_cost,
+    expected_course_falls,
+    mix_falls,
+    price_at,
+    rule_speeds,
+    rule_speeds_priced,
+)
 from panos.model.payload import (
     PayloadEstimator,
     fit_payload_estimator,
@@ -87,11 +94,56 @@ class PayloadHazard:
     prior: RobotPrior | None = None
     """The robot prior behind the ``near-miss`` mode (None: the config's ratio)."""
 
+    price_tables: dict[str, list[tuple[float, Price]]] = field(default_factory=dict)
+    """Per mode, the price derived at each training payload (``price_by_payload``; empty: one price)."""
+
     @property
     def fall_cost_s(self) -> float | None:
-        """The price of a fall behind :attr:`target` (None before a hazard was fitted)."""
+        """The price of a fall behind :attr:`target` (with a price per payload, the one at the
+        training rows' mean payload; None before a hazard was fitted)."""
         price = self.prices.get(self.mode)
         return None if price is None else price.fall_cost_s
+
+    def table(self, mode: str | None = None) -> list[tuple[float, float]]:
+        """``(payload kg, price s)`` of ``mode`` (default: the targets'); empty with one price."""
+        return [(m, p.fall_cost_s) for m, p in self.price_tables.get(mode or self.mode, [])]
+
+    def price_for(self, mode: str, payload_kg: float) -> float:
+        """The price of ``mode`` at ``payload_kg`` (the table's, else the one price)."""
+        table = self.table(mode)
+        return price_at(table, payload_kg) if table else self.prices[mode].fall_cost_s
+
+    def derive_prices(self, mode: str, model: HazardModel, rows: np.ndarray, metres: np.ndarray) -> None:
+        """Fill ``prices[mode]`` (and ``price_tables[mode]`` with ``price_by_payload``)."""
+        cfg = self.config
+        if cfg.fall_cost_s is not None or not cfg.price_by_payload:
+            self.prices[mode] = self.price_of(mode, model, rows, metres)
+            return
+        payloads = sorted({round(float(m), 2) for m in self.bag_payload[rows]})
+        k = self.cluster[rows]
+        table = [
+            (m, derive_fall_cost(model, k, np.full(len(rows), m), metres, *self.speed_range, cfg))
+            for m in payloads
+        ]
+        self.price_tables[mode] = table
+        # the summary: the price at the rows' mean payload, the mix's expected falls at each row's own
+        # payload's price, the worst status and floor
+        w = np.maximum(np.asarray(metres, np.float64), 0.0)
+        mean_m = float(np.average(self.bag_payload[rows], weights=w)) if w.sum() > 0 else 0.0
+        falls = 0.0
+        own = np.round(self.bag_payload[rows], 2)
+        for m, price in table:
+            share = float(w[own == m].sum() / max(w.sum(), 1e-12))
+            falls += share * price.expected_falls
+        statuses = {p.status for _, p in table}
+        status = next(s for s in ("infeasible", "met", "not-binding") if s in statuses)
+        floors = [p.floor_falls for _, p in table if p.floor_falls is not None]
+        self.prices[mode] = Price(
+            price_at([(m, p.fall_cost_s) for m, p in table], mean_m),
+            falls,
+            status,
+            floor_falls=max(floors) if floors else None,
+        )
 
     def price_of(self, mode: str, model: HazardModel, rows: np.ndarray, metres: np.ndarray) -> Price:
         """The configured price, or the one derived from the budget on ``rows``' context mix."""
@@ -117,6 +169,16 @@ class PayloadHazard:
         price = self.prices.get(mode or self.mode)
         if price is None:
             return None
+        table = self.price_tables.get(mode or self.mode, [])
+        if table:
+            budget = f"fall_budget {self.config.fall_budget:g} per {self.config.course_length_m:g} m course"
+            parts = []
+            for m, p in table:
+                part = f"{m:g} kg {p.fall_cost_s:.0f} s ({p.status}"
+                if p.status == "infeasible" and p.floor_probability is not None:
+                    part += f": the slowest speeds predict {p.floor_probability:.2%}"
+                parts.append(part + ")")
+            return f"derived from {budget} at each training payload: " + ", ".join(parts)
         if price.status == "set":
             return (
                 f"set: hazard.fall_cost_s = {price.fall_cost_s:g} s ({price.fall_probability:.2%} per course)"
@@ -125,7 +187,8 @@ class PayloadHazard:
         if price.status == "infeasible" and price.floor_probability is not None:
             return (
                 f"derived from {budget}: infeasible, the slowest speeds driven predict "
-                f"{price.floor_probability:.2%} per course; the budget is spent on top of that floor "
+                f"{price.floor_probability:.2%} per course; the price keeps within "
+                f"{self.config.floor_slack:.0%} of the budget above that floor "
                 f"({price.fall_probability:.2%} per course)"
             )
         if price.status == "not-binding":
@@ -141,10 +204,21 @@ class PayloadHazard:
         if price is None or price.status != "infeasible" or price.floor_probability is None:
             return None
         budget, course = self.config.fall_budget, self.config.course_length_m
+        table = [(m, p) for m, p in self.price_tables.get(self.mode, []) if p.status == "infeasible"]
+        if table:
+            where = ", ".join(f"{m:g} kg ({p.floor_probability or 0.0:.2%})" for m, p in table)
+            return (
+                f"panos: warning: fall budget {budget:.2%} per {course:g} m course is infeasible for the "
+                f"{self.mode} hazard at {len(table)} training payload(s), where even the slowest speeds "
+                f"driven predict more: {where}; targets there keep within {self.config.floor_slack:.0%} of "
+                f"the budget above that floor; a budget of at least {price.floor_probability:.2%} "
+                f"(hazard.fall_budget) would be met at every payload, or set --fall-cost-s"
+            )
         return (
             f"panos: warning: fall budget {budget:.2%} per {course:g} m "
             f"course is infeasible for the {self.mode} hazard on the training mix: even the slowest speeds "
-            f"driven predict {price.floor_probability:.2%}; targets keep the budget on top of that floor "
+            f"driven predict {price.floor_probability:.2%}; targets keep within "
+            f"{self.config.floor_slack:.0%} of the budget above that floor "
             f"(price {price.fall_cost_s:.0f} s, {price.fall_probability:.2%} per course); a budget of at "
             f"least {price.floor_probability:.2%} (hazard.fall_budget) would be met, or set --fall-cost-s"
         )
@@ -285,12 +359,21 @@ def fit_payload_hazard(
                 out.thresholds, out.inputs = th, mode_inputs
         model = fit_hazard(mode_inputs, mode_config)
         out.models[mode] = model
-        price = out.price_of(mode, model, train_rows, exposure[train_rows])
-        out.prices[mode] = price
+        out.derive_prices(mode, model, train_rows, exposure[train_rows])
         target = np.full(n, np.nan)
-        target[valid] = rule_speeds(
-            model, cluster[valid], bag_payload[valid], *out.speed_range, config, price.fall_cost_s
-        )
+        if out.table(mode):
+            target[valid] = rule_speeds_priced(
+                model, cluster[valid], bag_payload[valid], *out.speed_range, config, out.table(mode)
+            )
+        else:
+            target[valid] = rule_speeds(
+                model,
+                cluster[valid],
+                bag_payload[valid],
+                *out.speed_range,
+                config,
+                out.prices[mode].fall_cost_s,
+            )
         out.targets[mode] = target
     return out
 
@@ -371,7 +454,7 @@ def hazard_report(
                         np.asarray([p]),
                         *fit.speed_range,
                         fit.config,
-                        price.fall_cost_s,
+                        fit.price_for(mode, p),
                     )[0]
                 )
                 for p in payload_grid
@@ -391,6 +474,16 @@ def hazard_report(
             "val_target_mean_mps": float(np.nanmean(target)) if len(target) else None,
             "fall_cost_s": price.fall_cost_s,
             "fall_cost_status": price.status,
+            "fall_cost_by_payload": [
+                {
+                    "payload_kg": m,
+                    "fall_cost_s": p.fall_cost_s,
+                    "status": p.status,
+                    "predicted_course_fall_prob": p.fall_probability,
+                    "fall_budget_needed": p.floor_probability,
+                }
+                for m, p in fit.price_tables.get(mode, [])
+            ],
             "fall_cost_source": fit.price_source(mode),
             "fall_cost_note": fit.price_note(mode),
             "fall_budget_needed": price.floor_probability,

@@ -116,9 +116,23 @@ class HazardConfig(BaseModel):
     where the falls are too few to (docs/model.md). ``falls``: per-context slopes fitted on the
     falls, shrunk to their mean (the earlier fit). Without dips (no foot features) the falls decide
     either way."""
-    dip_payload_weight: float = Field(default=1.0, ge=0.0)
+    dip_payload_weight: float = Field(default=0.5, ge=0.0)
     """Share of the trunk-dip rate's payload slope the fall hazard takes (``payload_from:
-    trunk-dips``): 1, falls per dip independent of the load."""
+    trunk-dips``; 1: falls per dip independent of the load). 0.5: the sensed dips' slope (~0.5 per
+    kg on pebble in ten teaching bags) is steeper than the falls' — on the benchmark's constant
+    sweep, pebble fell ~×5 per crossing from 0 to 4.5 kg at 0.75–0.9 m/s (0.36 per kg) and gravel
+    not at all; of 0, 0.3, 0.5, 0.7 and 1, 0.5 predicted the sweep's pebble falls best (binomial
+    log-likelihood over its 18 speed × payload cells, docs/model.md)."""
+    floor_slack: float = Field(default=0.1, gt=0.0)
+    """Where even the slowest speeds break the budget (``infeasible``), the derived price allows this
+    share of the budget in expected falls above the slowest speeds' own: as safe as the data allows
+    to within a tenth of the budget, spent where speed is cheapest (flat ground), never the top of
+    the price range."""
+    price_by_payload: bool = True
+    """The course budget holds at each payload: the price is derived per training payload (on the
+    training rows' context mix at that payload) and interpolated in ``log C`` between them. False:
+    one price for the training mix of payloads (a load that raises the hazard then also slows the
+    light-load targets, and the heavy ones break the budget)."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
     slow_factor: float = Field(default=0.8, gt=0.0, le=1.0)

@@ -21,12 +21,14 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from panos.hazard.contexts import KMeans, pool_tokens
 from panos.hazard.model import HazardModel
 from panos.hazard.rule import metre_choice, speed_grid
+from panos.hazard.speeds import price_at
 
 HAZARD_FILE = "hazard.json"
 REPORT_FILE = "report.json"
@@ -86,6 +88,8 @@ class RunHazard:
         ucb_z: the bound its targets used.
         speed_range: the target speed range (m/s).
         speed_step: the grid step of the rule (m/s).
+        price_table: ``(payload kg, price s)`` the targets used per payload (``price_by_payload``;
+            empty: one price, ``fall_cost_s``), unless a price was given at run time.
     """
 
     kmeans: KMeans
@@ -95,6 +99,7 @@ class RunHazard:
     ucb_z: float = 0.0
     speed_range: tuple[float, float] = (0.3, 1.2)
     speed_step: float = 0.05
+    price_table: list[tuple[float, float]] = field(default_factory=list)
 
     @classmethod
     def from_run(cls, run_dir: str | Path, fall_cost_s: float | None = None) -> RunHazard | None:
@@ -138,7 +143,13 @@ class RunHazard:
             step = float(saved.get("speed_step", step))
         except (OSError, ValueError, AttributeError, TypeError):
             pass
+        table: list[tuple[float, float]] = []
+        prices = doc.get("prices")
+        saved_table = prices.get(mode) if isinstance(prices, dict) else None
+        if fall_cost_s is None and isinstance(saved_table, list):
+            table = [(float(m), float(c)) for m, c in saved_table if _price(c) is not None]
         return cls(
+            price_table=table,
             kmeans=KMeans.model_validate(doc["kmeans"]),
             model=HazardModel.model_validate(models[mode]),
             mode=mode,
@@ -146,6 +157,34 @@ class RunHazard:
             ucb_z=float(z) if isinstance(z, int | float) else 0.0,
             speed_range=speed_range,
             speed_step=step,
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        """Everything :meth:`from_json` needs, in one JSON-ready document (e.g. for a bundle)."""
+        return {
+            "kmeans": self.kmeans.model_dump(mode="json"),
+            "model": self.model.model_dump(mode="json"),
+            "mode": self.mode,
+            "fall_cost_s": self.fall_cost_s,
+            "ucb_z": self.ucb_z,
+            "speed_range": list(self.speed_range),
+            "speed_step": self.speed_step,
+            "price_table": [list(row) for row in self.price_table],
+        }
+
+    @classmethod
+    def from_json(cls, doc: dict[str, Any]) -> RunHazard:
+        """The inverse of :meth:`to_json` (numpy and pydantic only)."""
+        lo, hi = doc.get("speed_range") or (0.3, 1.2)
+        return cls(
+            kmeans=KMeans.model_validate(doc["kmeans"]),
+            model=HazardModel.model_validate(doc["model"]),
+            mode=str(doc.get("mode", "")),
+            fall_cost_s=_price(doc.get("fall_cost_s")),
+            ucb_z=float(doc.get("ucb_z") or 0.0),
+            speed_range=(float(lo), float(hi)),
+            speed_step=float(doc.get("speed_step") or 0.05),
+            price_table=[(float(m), float(c)) for m, c in doc.get("price_table") or []],
         )
 
     def context(self, tokens: np.ndarray) -> int:
@@ -166,9 +205,14 @@ class RunHazard:
         )
         return grid, np.asarray(lam)
 
+    def price(self, payload_kg: float) -> float | None:
+        """The price in force at ``payload_kg``: the training table's, else :attr:`fall_cost_s`."""
+        return price_at(self.price_table, payload_kg) if self.price_table else self.fall_cost_s
+
     def best_speed(self, cluster: int, payload_kg: float, fall_cost_s: float | None = None) -> float:
-        """The decision rule on the live curve: least ``1/v + C·λ`` (``C``: :attr:`fall_cost_s`)."""
-        c = self.fall_cost_s if fall_cost_s is None else fall_cost_s
+        """The decision rule on the live curve: least ``1/v + C·λ`` (``C``: :meth:`price` at the
+        payload unless given)."""
+        c = self.price(payload_kg) if fall_cost_s is None else fall_cost_s
         if c is None:
             raise ValueError("no price of a fall recorded with the run: give fall_cost_s")
         grid, lam = self.curve(cluster, payload_kg)
@@ -203,10 +247,13 @@ class PricedHead:
         self, hazard: RunHazard, fall_cost_s: float | None = None, head: object | None = None
     ) -> None:
         price = hazard.fall_cost_s if fall_cost_s is None else _price(fall_cost_s)
-        if price is None:
+        if price is None and not (fall_cost_s is None and hazard.price_table):
             raise ValueError(f"the price of a fall must be a positive number of seconds, got {fall_cost_s}")
         self.hazard = hazard
         self.fall_cost_s = price
+        """The price in force (no price given: the training price, per payload where the run has a
+        table, :meth:`RunHazard.price`)."""
+        self._given = fall_cost_s is not None
         self.head = head
         self.last_head_speed = math.nan
         self._payload_sum = 0.0
@@ -265,7 +312,8 @@ class PricedHead:
             self._payload_n += 1 if len(finite) else 0
         m = self.payload_run_mean_kg or 0.0
         clusters = self.hazard.kmeans.assign(pool_tokens(tokens))
-        speed = np.asarray([self.hazard.best_speed(int(k), m, self.fall_cost_s) for k in clusters])
+        price = self.fall_cost_s if self._given else None  # None: the run's own, per payload
+        speed = np.asarray([self.hazard.best_speed(int(k), m, price) for k in clusters])
         return speed, confidence
 
 

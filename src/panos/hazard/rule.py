@@ -69,8 +69,9 @@ class Price:
         status: ``met`` (the budget is met at this price), ``not-binding`` (even the fastest choices
             keep the budget: the lowest price of the range), ``infeasible`` (even the slowest choices
             break it: :func:`price_for_budget` returns the highest price of the range, and
-            :func:`panos.hazard.speeds.derive_fall_cost` the price that keeps the budget on top of
-            what the slowest choices cost, so that the edge of the range never decides), ``set``
+            :func:`panos.hazard.speeds.derive_fall_cost` the price that keeps the expected falls
+            within ``floor_slack`` × the budget of what the slowest choices cost, so that the edge
+            of the range never decides), ``set``
             (given, not derived).
         floor_falls: ``infeasible`` only: the expected falls of the slowest choices, the least that
             any price can reach (a budget needs at least ``1 − exp(−floor_falls)`` to be met).

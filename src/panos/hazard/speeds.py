@@ -9,9 +9,10 @@ budget (:func:`derive_fall_cost`): the smallest ``C`` at which the model's own e
 course of ``course_length_m`` with the training bags' mix of (context, payload) — each pair weighted
 by the metres walked in it — meet ``fall_budget``. The mix is the only course the training data
 knows; a deployment that drives another mix can set ``C`` itself. Where even the slowest speeds
-break the budget (``infeasible``) the price is the one that keeps the budget *on top of* what the
-slowest speeds cost, never the top of the search range, and the report says what budget would be
-needed (:attr:`panos.hazard.rule.Price.floor_probability`).
+break the budget (``infeasible``) the price is the one that keeps the expected falls within
+``floor_slack`` (10 %) of the budget above what the slowest speeds cost, never the top of the search
+range, and the report says what budget would be needed
+(:attr:`panos.hazard.rule.Price.floor_probability`).
 """
 
 from __future__ import annotations
@@ -126,7 +127,40 @@ def derive_fall_cost(
         return price
     # Even the slowest speeds break the budget. The top of the price range would put every target at
     # the slowest speed, however little speed costs where the ground is easy (a numerically floored
-    # slope times 10⁹ s decides). Instead the budget is spent on top of what the slowest speeds
-    # already cost: the smallest price whose expected falls stay within floor + budget.
-    above = price_for_budget(falls_at, price.floor_falls + budget)
+    # slope times 10⁹ s decides). Instead: the smallest price whose expected falls stay within
+    # floor_slack × the budget of what the slowest speeds cost, spent where speed is cheapest (the
+    # same absolute slack at every floor: a relative one would let a higher floor buy a cheaper
+    # price, i.e. a heavier load drive faster).
+    above = price_for_budget(falls_at, price.floor_falls + config.floor_slack * budget)
     return Price(above.fall_cost_s, above.expected_falls, "infeasible", floor_falls=price.floor_falls)
+
+
+def price_at(table: list[tuple[float, float]], payload_kg: float) -> float:
+    """The price of a fall at ``payload_kg`` from a table of ``(payload kg, price s)``: linear in
+    ``log C`` between the table's payloads, the end values beyond them (a price never extrapolates)."""
+    if not table:
+        raise ValueError("an empty price table")
+    pts = sorted((float(m), float(c)) for m, c in table)
+    ms = np.asarray([m for m, _ in pts])
+    logc = np.log(np.asarray([c for _, c in pts]))
+    m = float(np.nan_to_num(payload_kg, nan=float(ms.mean())))
+    return float(np.exp(np.interp(m, ms, logc)))
+
+
+def rule_speeds_priced(
+    model: HazardModel,
+    cluster: np.ndarray,
+    payload: np.ndarray,
+    v_lo: float,
+    v_hi: float,
+    config: HazardConfig,
+    table: list[tuple[float, float]],
+) -> np.ndarray:
+    """:func:`rule_speeds` with each row's price read from ``table`` at its payload."""
+    k = np.asarray(cluster, np.int64)
+    m = np.round(np.nan_to_num(np.asarray(payload, np.float64), nan=0.0), 2)
+    out = np.zeros(len(k))
+    for value in np.unique(m):
+        rows = m == value
+        out[rows] = rule_speeds(model, k[rows], m[rows], v_lo, v_hi, config, price_at(table, float(value)))
+    return out

@@ -350,6 +350,7 @@ def train(
                     if payload_hazard.thresholds is None
                     else payload_hazard.thresholds.model_dump(),
                     "models": {k: v.model_dump() for k, v in payload_hazard.models.items()},
+                    "prices": {k: payload_hazard.table(k) for k in payload_hazard.models},
                 },
             )
         report["ddp"] = {"world_size": d.world, "identical_weights": ddp}
