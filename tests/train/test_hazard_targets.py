@@ -82,11 +82,26 @@ def test_default_price_is_derived_from_the_budget_and_reported(
 ) -> None:
     # The synthetic bags fall often: on a 30 m course no price keeps any budget; on a 0.3 m one
     # the budget binds, so the derived price is the one that meets it.
-    def run(budget: float, name: str) -> dict:
-        hazard = {"clusters": 4, "fall_budget": budget, "course_length_m": 0.3}
+    def run(budget: float, name: str, by_payload: bool = False) -> dict:
+        hazard = {
+            "clusters": 4,
+            "fall_budget": budget,
+            "course_length_m": 0.3,
+            "price_by_payload": by_payload,
+        }
         report = train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / name, progress=False)
         return report.report["hazard"]  # type: ignore[return-value]
 
+    # the budget at each training payload (the default): one price per payload, each within it
+    each = run(0.15, "each", by_payload=True)
+    table = each["modes"][each["labels"]]["fall_cost_by_payload"]
+    light, heavy = sorted(table, key=lambda t: t["payload_kg"])
+    assert len(table) == 2 and heavy["status"] == "met" and light["status"] in ("met", "not-binding")
+    assert 0.9 * 0.15 <= heavy["predicted_course_fall_prob"] <= 0.15
+    assert light["predicted_course_fall_prob"] <= 0.15
+    assert heavy["fall_cost_s"] > light["fall_cost_s"]  # the heavier load's fall is dearer here
+    assert "at each training payload" in each["fall_cost_note"]
+    # one price for the mix of payloads
     loose, tight = run(0.15, "loose"), run(0.08, "tight")
     assert loose["fall_cost_source"] == tight["fall_cost_source"] == "derived from fall_budget"
     assert loose["ucb_z"] == 0.0  # the posterior mean by default
@@ -123,5 +138,84 @@ def test_a_trained_run_gives_its_hazard_curve_at_run_time(
     assert len({s for by_payload in table.values() for s in by_payload.values()}) > 1
     # and a dearer fall at deployment is never faster
     assert all(
-        loaded.best_speed(k, 4.0, 10 * hazard["fall_cost_s"]) <= loaded.best_speed(k, 4.0) for k in range(4)
+        loaded.best_speed(k, 4.0, 10 * (loaded.price(4.0) or 0.0)) <= loaded.best_speed(k, 4.0)
+        for k in range(4)
     )
+
+
+def test_the_price_is_on_the_spec_and_an_infeasible_budget_is_said(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from panos.hazard.online import run_fall_cost
+    from panos.hazard.rule import FALL_COST_RANGE_S
+    from panos.model.predictor import load_spec
+
+    # The synthetic bags fall often: on a 30 m course even the slowest speeds break a 2 % budget.
+    run = tmp_path / "run"
+    result = train(make_config(epochs=1, hazard={"clusters": 4}), [small_dataset], run, progress=False)
+    hazard = result.report["hazard"]
+    assert isinstance(hazard, dict) and hazard["fall_cost_status"] == "infeasible"
+    err = capsys.readouterr().err
+    assert err.count("is infeasible") == 1 and "would be met" in err
+    needed = hazard["fall_budget_needed"]
+    assert (
+        needed > hazard["fall_budget"] and f"{needed:.2%}" in err and "infeasible" in hazard["fall_cost_note"]
+    )
+    # the edge of the price range does not decide: the budget is spent above the slowest speeds' floor
+    assert hazard["fall_cost_s"] < FALL_COST_RANGE_S[1] / 10
+    mode = hazard["modes"][hazard["labels"]]
+    assert mode["fall_budget_needed"] == needed
+    infeasible = [t for t in mode["fall_cost_by_payload"] if t["status"] == "infeasible"]
+    assert infeasible and max(t["fall_budget_needed"] for t in infeasible) == needed
+    assert all(t["fall_budget_needed"] <= t["predicted_course_fall_prob"] + 1e-12 for t in infeasible)
+    # the price in force is on the model's spec, saved in config.json, and what the run time reads
+    spec, _ = load_spec(run)
+    assert spec.fall_cost_s == pytest.approx(hazard["fall_cost_s"])
+    assert json.loads((run / "config.json").read_text())["fall_cost_s"] == pytest.approx(
+        hazard["fall_cost_s"]
+    )
+    assert run_fall_cost(run) == pytest.approx(hazard["fall_cost_s"])
+
+
+def test_a_feasible_budget_says_nothing_and_the_paper_loss_has_no_price(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from panos.model.predictor import load_spec
+
+    hazard = {"clusters": 4, "fall_budget": 0.15, "course_length_m": 0.3}
+    train(make_config(epochs=1, hazard=hazard), [small_dataset], tmp_path / "met", progress=False)
+    assert "infeasible" not in capsys.readouterr().err
+    paper = make_config(epochs=1, hazard={"clusters": 4}, loss={"loss": "paper"})
+    train(paper, [small_dataset], tmp_path / "paper", progress=False)
+    assert "infeasible" not in capsys.readouterr().err  # its head does not regress the rule's targets
+    assert load_spec(tmp_path / "paper")[0].fall_cost_s is None
+
+
+def test_training_without_falls_takes_the_robot_prior(
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import panos.hazard.fit as fit_mod
+    from panos.data.signals import NearMissThresholds
+    from panos.hazard.prior import RobotPrior
+
+    prior = RobotPrior(
+        preset="synthetic",
+        robot="go2",
+        thresholds=NearMissThresholds(slip=0.05, tracking=0.1, effort=10.0),
+        log_falls_per_near_miss=-7.0,
+        log_falls_per_near_miss_sd=0.25,
+        speed_slope=0.8,
+    )
+    monkeypatch.setattr(
+        fit_mod, "load_robot_prior", lambda preset, robot: prior if preset == "synthetic" else None
+    )
+    cfg = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss"})
+    report = train(cfg, [small_dataset], tmp_path / "run", progress=False).report["hazard"]  # type: ignore[index]
+    assert "robot prior" in report["falls_per_near_miss_from"]
+    params = report["modes"]["near-miss"]["params"]
+    assert params["log_falls_per_near_miss"] == pytest.approx(-7.0)
+    assert params["slope_v"] == pytest.approx(0.8)
+    off = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss", "robot_prior": "off"})
+    report = train(off, [small_dataset], tmp_path / "off", progress=False).report["hazard"]  # type: ignore[index]
+    assert "robot prior off" in report["falls_per_near_miss_from"]
+    assert report["modes"]["near-miss"]["params"]["log_falls_per_near_miss"] == pytest.approx(-4.0)

@@ -20,7 +20,7 @@ are scored with what training learned):
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -35,6 +35,8 @@ from panos.data.signals import (
     near_miss_events,
     roc_auc,
     steady_command,
+    trunk_dip_events,
+    trunk_height,
 )
 from panos.hazard.model import (
     HazardConfig,
@@ -46,8 +48,16 @@ from panos.hazard.model import (
     reliability_table,
     row_exposure,
 )
+from panos.hazard.prior import RobotPrior, load_robot_prior, prior_path
 from panos.hazard.rule import Price
-from panos.hazard.speeds import derive_fall_cost, expected_course_falls, mix_falls, rule_speeds
+from panos.hazard.speeds import (
+    derive_fall_cost,
+    expected_course_falls,
+    mix_falls,
+    price_at,
+    rule_speeds,
+    rule_speeds_priced,
+)
 from panos.model.payload import (
     PayloadEstimator,
     fit_payload_estimator,
@@ -70,6 +80,8 @@ class RunRows(Protocol):
     arrays: dict[str, np.ndarray]
     valid: np.ndarray
     proprio_features: list[str]
+    preset: str
+    robot: str
 
     @property
     def tokens(self) -> PooledTokens: ...
@@ -95,12 +107,61 @@ class PayloadHazard:
     prices: dict[str, Price] = field(default_factory=dict)
     """The price of a fall each mode's targets used (the setting, or derived from the budget)."""
     speed_range: tuple[float, float] = (0.0, 0.0)
+    inputs: HazardInputs | None = None
+    """The hazard fit's training rows (the configured mode's near-miss definitions)."""
+    prior: RobotPrior | None = None
+    """The robot prior behind the ``near-miss`` mode (None: the config's ratio)."""
+
+    price_tables: dict[str, list[tuple[float, Price]]] = field(default_factory=dict)
+    """Per mode, the price derived at each training payload (``price_by_payload``; empty: one price)."""
 
     @property
     def fall_cost_s(self) -> float | None:
-        """The price of a fall behind :attr:`target` (None before a hazard was fitted)."""
+        """The price of a fall behind :attr:`target` (with a price per payload, the one at the
+        training rows' mean payload; None before a hazard was fitted)."""
         price = self.prices.get(self.mode)
         return None if price is None else price.fall_cost_s
+
+    def table(self, mode: str | None = None) -> list[tuple[float, float]]:
+        """``(payload kg, price s)`` of ``mode`` (default: the targets'); empty with one price."""
+        return [(m, p.fall_cost_s) for m, p in self.price_tables.get(mode or self.mode, [])]
+
+    def price_for(self, mode: str, payload_kg: float) -> float:
+        """The price of ``mode`` at ``payload_kg`` (the table's, else the one price)."""
+        table = self.table(mode)
+        return price_at(table, payload_kg) if table else self.prices[mode].fall_cost_s
+
+    def derive_prices(self, mode: str, model: HazardModel, rows: np.ndarray, metres: np.ndarray) -> None:
+        """Fill ``prices[mode]`` (and ``price_tables[mode]`` with ``price_by_payload``)."""
+        cfg = self.config
+        if cfg.fall_cost_s is not None or not cfg.price_by_payload:
+            self.prices[mode] = self.price_of(mode, model, rows, metres)
+            return
+        payloads = sorted({round(float(m), 2) for m in self.bag_payload[rows]})
+        k = self.cluster[rows]
+        table = [
+            (m, derive_fall_cost(model, k, np.full(len(rows), m), metres, *self.speed_range, cfg))
+            for m in payloads
+        ]
+        self.price_tables[mode] = table
+        # the summary: the price at the rows' mean payload, the mix's expected falls at each row's own
+        # payload's price, the worst status and floor
+        w = np.maximum(np.asarray(metres, np.float64), 0.0)
+        mean_m = float(np.average(self.bag_payload[rows], weights=w)) if w.sum() > 0 else 0.0
+        falls = 0.0
+        own = np.round(self.bag_payload[rows], 2)
+        for m, price in table:
+            share = float(w[own == m].sum() / max(w.sum(), 1e-12))
+            falls += share * price.expected_falls
+        statuses = {p.status for _, p in table}
+        status = next(s for s in ("infeasible", "met", "not-binding") if s in statuses)
+        floors = [p.floor_falls for _, p in table if p.floor_falls is not None]
+        self.prices[mode] = Price(
+            price_at([(m, p.fall_cost_s) for m, p in table], mean_m),
+            falls,
+            status,
+            floor_falls=max(floors) if floors else None,
+        )
 
     def price_of(self, mode: str, model: HazardModel, rows: np.ndarray, metres: np.ndarray) -> Price:
         """The configured price, or the one derived from the budget on ``rows``' context mix."""
@@ -112,6 +173,72 @@ class PayloadHazard:
             return Price(c, expected_course_falls(*args, self.config.course_length_m, c), "set")
         return derive_fall_cost(
             model, self.cluster[rows], self.bag_payload[rows], metres, *self.speed_range, self.config
+        )
+
+    def price_source(self, mode: str | None = None) -> str | None:
+        """``set`` or ``derived from fall_budget`` (None: no hazard fitted)."""
+        price = self.prices.get(mode or self.mode)
+        if price is None:
+            return None
+        return "set" if price.status == "set" else "derived from fall_budget"
+
+    def price_note(self, mode: str | None = None) -> str | None:
+        """How the price of ``mode`` (default: the targets' mode) was set, in words."""
+        price = self.prices.get(mode or self.mode)
+        if price is None:
+            return None
+        table = self.price_tables.get(mode or self.mode, [])
+        if table:
+            budget = f"fall_budget {self.config.fall_budget:g} per {self.config.course_length_m:g} m course"
+            parts = []
+            for m, p in table:
+                part = f"{m:g} kg {p.fall_cost_s:.0f} s ({p.status}"
+                if p.status == "infeasible" and p.floor_probability is not None:
+                    part += f": the slowest speeds predict {p.floor_probability:.2%}"
+                parts.append(part + ")")
+            return f"derived from {budget} at each training payload: " + ", ".join(parts)
+        if price.status == "set":
+            return (
+                f"set: hazard.fall_cost_s = {price.fall_cost_s:g} s ({price.fall_probability:.2%} per course)"
+            )
+        budget = f"fall_budget {self.config.fall_budget:g} per {self.config.course_length_m:g} m course"
+        if price.status == "infeasible" and price.floor_probability is not None:
+            return (
+                f"derived from {budget}: infeasible, the slowest speeds driven predict "
+                f"{price.floor_probability:.2%} per course; the price keeps within "
+                f"{self.config.floor_slack:.0%} of the budget above that floor "
+                f"({price.fall_probability:.2%} per course)"
+            )
+        if price.status == "not-binding":
+            return f"derived from {budget}: not binding, even the fastest speeds driven keep it"
+        return (
+            f"derived from {budget}: met at {price.fall_cost_s:.0f} s "
+            f"({price.fall_probability:.2%} per course)"
+        )
+
+    def infeasible_line(self) -> str | None:
+        """One line for stderr when the targets' price could not meet the budget (else None)."""
+        price = self.prices.get(self.mode)
+        if price is None or price.status != "infeasible" or price.floor_probability is None:
+            return None
+        budget, course = self.config.fall_budget, self.config.course_length_m
+        table = [(m, p) for m, p in self.price_tables.get(self.mode, []) if p.status == "infeasible"]
+        if table:
+            where = ", ".join(f"{m:g} kg ({p.floor_probability or 0.0:.2%})" for m, p in table)
+            return (
+                f"panos: warning: fall budget {budget:.2%} per {course:g} m course is infeasible for the "
+                f"{self.mode} hazard at {len(table)} training payload(s), where even the slowest speeds "
+                f"driven predict more: {where}; targets there keep within {self.config.floor_slack:.0%} of "
+                f"the budget above that floor; a budget of at least {price.floor_probability:.2%} "
+                f"(hazard.fall_budget) would be met at every payload, or set --fall-cost-s"
+            )
+        return (
+            f"panos: warning: fall budget {budget:.2%} per {course:g} m "
+            f"course is infeasible for the {self.mode} hazard on the training mix: even the slowest speeds "
+            f"driven predict {price.floor_probability:.2%}; targets keep within "
+            f"{self.config.floor_slack:.0%} of the budget above that floor "
+            f"(price {price.fall_cost_s:.0f} s, {price.fall_probability:.2%} per course); a budget of at "
+            f"least {price.floor_probability:.2%} (hazard.fall_budget) would be met, or set --fall-cost-s"
         )
 
     @property
@@ -197,14 +324,20 @@ def fit_payload_hazard(
         steady[valid] = steady_command(command_speed(a)[valid], a["stamp_ns"][valid], runs)
     # thresholds from steady walking only: start-up transients are not the ground's doing
     steady_train = train_rows[steady[train_rows]] if steady[train_rows].any() else train_rows
+    height = trunk_height(a["proprio"], data.proprio_features)
     thresholds = fit_near_miss_thresholds(
-        {k: v[steady_train] for k, v in a.items()}, bag_payload[steady_train], config.near_miss_quantile
+        {k: v[steady_train] for k, v in a.items()},
+        bag_payload[steady_train],
+        config.near_miss_quantile,
+        height=height[train_rows],
+        trunk_quantile=config.trunk_dip_quantile,
     )
     out.thresholds = thresholds
     speed = command_speed(a)
     exposure = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, config.fall_window_s)
     near = near_miss_events(a, bag_payload, thresholds, steady)
+    dips = trunk_dip_events(height, thresholds)
     inputs = HazardInputs(
         cluster=cluster[train_rows],
         speed=speed[train_rows],
@@ -212,21 +345,53 @@ def fit_payload_hazard(
         exposure_m=exposure[train_rows],
         falls=falls[train_rows],
         near_miss=near[train_rows],
+        trunk_dip=dips[train_rows] if np.isfinite(thresholds.trunk) else None,
     )
+    out.inputs = inputs
     moving = speed[train_rows][exposure[train_rows] > 0]
     v_lo = float(np.percentile(moving, 2)) if len(moving) else 0.3
     v_hi = float(np.percentile(moving, 98)) if len(moving) else 1.0
     out.speed_range = (max(v_lo, 0.05), max(v_hi, v_lo + config.speed_step))
     modes = ["near-miss"] + (["falls+near-miss"] if falls[train_rows].sum() >= 1.0 else [])
+    prior = load_robot_prior(data.preset, data.robot) if config.robot_prior == "auto" else None
     for mode in modes:
-        model = fit_hazard(inputs, config.model_copy(update={"labels": mode}))
+        mode_config = config.model_copy(update={"labels": mode})
+        mode_inputs = inputs
+        if mode == "near-miss" and prior is not None:
+            # falls withheld: this robot's falls per near miss, near misses counted as it counts them
+            out.prior = prior
+            mode_config = mode_config.model_copy(
+                update={
+                    "near_miss_log_ratio": prior.log_falls_per_near_miss,
+                    "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
+                    "near_miss_speed_slope": prior.speed_slope,
+                }
+            )
+            th = prior.thresholds
+            mode_inputs = replace(
+                inputs,
+                near_miss=near_miss_events(a, bag_payload, th, steady)[train_rows],
+                trunk_dip=trunk_dip_events(height, th)[train_rows] if np.isfinite(th.trunk) else None,
+            )
+            if config.labels == "near-miss" or "falls+near-miss" not in modes:
+                out.thresholds, out.inputs = th, mode_inputs
+        model = fit_hazard(mode_inputs, mode_config)
         out.models[mode] = model
-        price = out.price_of(mode, model, train_rows, exposure[train_rows])
-        out.prices[mode] = price
+        out.derive_prices(mode, model, train_rows, exposure[train_rows])
         target = np.full(n, np.nan)
-        target[valid] = rule_speeds(
-            model, cluster[valid], bag_payload[valid], *out.speed_range, config, price.fall_cost_s
-        )
+        if out.table(mode):
+            target[valid] = rule_speeds_priced(
+                model, cluster[valid], bag_payload[valid], *out.speed_range, config, out.table(mode)
+            )
+        else:
+            target[valid] = rule_speeds(
+                model,
+                cluster[valid],
+                bag_payload[valid],
+                *out.speed_range,
+                config,
+                out.prices[mode].fall_cost_s,
+            )
         out.targets[mode] = target
     return out
 
@@ -243,13 +408,31 @@ def hazard_report(
         "budget_per_m": fit.config.budget_per_m,
         "ucb_z": fit.config.ucb_z,
         "fall_cost_s": fit.fall_cost_s,
-        "fall_cost_source": "set" if fit.config.fall_cost_s is not None else "derived from fall_budget",
+        "fall_cost_status": None if fit.mode not in fit.prices else fit.prices[fit.mode].status,
+        "fall_cost_source": fit.price_source()
+        or ("set" if fit.config.fall_cost_s is not None else "derived from fall_budget"),
+        "fall_cost_note": fit.price_note(),
+        "fall_budget_needed": None if fit.mode not in fit.prices else fit.prices[fit.mode].floor_probability,
         "clusters": fit.config.clusters,
         "speed_range_mps": list(fit.speed_range),
     }
     if not fit.models:
         report["note"] = "too few training rows for a hazard model"
         return report
+    if fit.prior is not None:
+        p = fit.prior
+        report["falls_per_near_miss_from"] = (
+            f"robot prior {prior_path(p.preset, p.robot).name} (refit: {p.command}), fitted on "
+            f"{len(p.fitted_on.get('bags', []))} bags with {p.fitted_on.get('falls', 0):.0f} falls"
+        )
+        report["robot_prior"] = p.model_dump(mode="json", exclude={"thresholds"})
+    else:
+        report["falls_per_near_miss_from"] = (
+            f"config near_miss_log_ratio {fit.config.near_miss_log_ratio:g} ± "
+            f"{fit.config.near_miss_log_ratio_sd:g} (no robot prior for this preset and robot)"
+            if fit.config.robot_prior == "auto"
+            else f"config near_miss_log_ratio {fit.config.near_miss_log_ratio:g} (robot prior off)"
+        )
     ttf = np.asarray(a["time_to_fall_s"], np.float64)[val_rows]
     recorded = ~np.isnan(ttf)
     speed = command_speed(a)[val_rows]
@@ -289,7 +472,7 @@ def hazard_report(
                         np.asarray([p]),
                         *fit.speed_range,
                         fit.config,
-                        price.fall_cost_s,
+                        fit.price_for(mode, p),
                     )[0]
                 )
                 for p in payload_grid
@@ -309,6 +492,19 @@ def hazard_report(
             "val_target_mean_mps": float(np.nanmean(target)) if len(target) else None,
             "fall_cost_s": price.fall_cost_s,
             "fall_cost_status": price.status,
+            "fall_cost_by_payload": [
+                {
+                    "payload_kg": m,
+                    "fall_cost_s": p.fall_cost_s,
+                    "status": p.status,
+                    "predicted_course_fall_prob": p.fall_probability,
+                    "fall_budget_needed": p.floor_probability,
+                }
+                for m, p in fit.price_tables.get(mode, [])
+            ],
+            "fall_cost_source": fit.price_source(mode),
+            "fall_cost_note": fit.price_note(mode),
+            "fall_budget_needed": price.floor_probability,
             "predicted_course_fall_prob": price.fall_probability,
             "safe_speed_by_cluster_and_payload": grid,
             "params": {
@@ -319,6 +515,11 @@ def hazard_report(
                 "slope_m_k": model.slope_m_k,
                 "near_b": model.near_b,
                 "near_c": model.near_c,
+                "payload_from": model.payload_from,
+                "dip_b": model.dip_b,
+                "dip_c": model.dip_c,
+                "dip_prevalence": model.dip_prevalence,
+                "trunk_dips_fitted": model.trunk_dips_fitted,
                 "falls_fitted": model.falls_fitted,
                 "near_misses_fitted": model.near_misses_fitted,
                 "exposure_m": model.exposure_m,

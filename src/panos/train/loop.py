@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,7 +33,7 @@ from panos.hazard.fit import (
     write_reliability_plot,
 )
 from panos.model.base import SpeedModel, SpeedOutput
-from panos.model.losses import LossOutput, make_loss
+from panos.model.losses import DefaultLossConfig, LossOutput, make_loss
 from panos.model.modeling_pca import PcaVisionModel
 from panos.model.predictor import CONFIG_FILE, WEIGHTS_FILE, build_model
 from panos.model.spec import FittedData
@@ -228,7 +229,16 @@ def train(
     fitted = _fitted_data(
         config, data, backbone.key, split.train_bags, split.val_bags, split.train, payload_hazard
     )
-    config = config.model_copy(update={"data": fitted})
+    # The price of a fall behind the targets goes on the spec (config.json), for the run time.
+    hazard_targets = (
+        isinstance(config.loss, DefaultLossConfig)
+        and config.loss.targets == "hazard"
+        and payload_hazard.target is not None
+    )
+    price = payload_hazard.fall_cost_s if hazard_targets else None
+    config = config.model_copy(update={"data": fitted, "fall_cost_s": price})
+    if d.main and hazard_targets and (line := payload_hazard.infeasible_line()) is not None:
+        print(line, file=sys.stderr, flush=True)
     prepared = prepare_splits(
         data,
         {"train": split.train, "val": split.val},
@@ -340,6 +350,7 @@ def train(
                     if payload_hazard.thresholds is None
                     else payload_hazard.thresholds.model_dump(),
                     "models": {k: v.model_dump() for k, v in payload_hazard.models.items()},
+                    "prices": {k: payload_hazard.table(k) for k in payload_hazard.models},
                 },
             )
         report["ddp"] = {"world_size": d.world, "identical_weights": ddp}
