@@ -48,7 +48,7 @@ def test_a_prior_is_found_by_preset_and_robot(tmp_path: Path, monkeypatch: pytes
     prior_path("sim", "go2").write_text(prior.model_dump_json())
     assert load_robot_prior("sim", "go2") == prior
     assert load_robot_prior("sim", "spot") is None
-    assert "python -m panos.hazard.prior" in prior.command
+    assert "python -m panos.train.prior_fit" in prior.command
 
 
 def test_the_shipped_prior_loads() -> None:

@@ -276,6 +276,13 @@ class PricedHead:
             reset()
 
     @property
+    def payload_estimate_kg(self) -> float | None:
+        """The payload estimate (kg) behind the latest ``predict``: the wrapped head's (what the
+        controller reports), else the run mean the rule used (None before the first)."""
+        est = self._head_payload()
+        return est if est is not None else self.payload_run_mean_kg
+
+    @property
     def payload_run_mean_kg(self) -> float | None:
         """The run mean of the payload estimates seen so far (None before the first)."""
         return self._payload_sum / self._payload_n if self._payload_n else None

@@ -18,17 +18,13 @@ with what this robot's own teaching data measured:
 It is used only in the ``near-miss`` mode (falls withheld or none recorded), for datasets of the same
 preset and robot (``HazardConfig.robot_prior: auto``); the mode with falls stays on the data's own
 falls and thresholds. Shipped priors live in ``panos/hazard/priors/<preset>-<robot>.json``; refit one
-with ``python -m panos.hazard.prior DATASET [DATASET …] --out FILE`` (the datasets' tokens are
+with ``python -m panos.train.prior_fit DATASET [DATASET …] --out FILE`` (the datasets' tokens are
 extracted by ``panos features`` first; the command is recorded in the file).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
-import sys
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +35,7 @@ from panos.data.signals import NearMissThresholds
 from panos.hazard.model import HazardInputs, HazardModel
 
 PRIOR_DIR = Path(__file__).with_name("priors")
-REFIT_COMMAND = "python -m panos.hazard.prior DATASET [DATASET ...] --out FILE"
+REFIT_COMMAND = "python -m panos.train.prior_fit DATASET [DATASET ...] --out FILE"
 
 
 class RobotPrior(BaseModel):
@@ -123,71 +119,3 @@ def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float,
     # sd of r0: the Poisson curvature in r0 is the expected falls (= the recorded ones at the optimum)
     sd = 1.0 / math.sqrt(max(falls, 1.0))
     return float(r0.detach()), sd, rv
-
-
-def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior:
-    """Fit a robot prior on every row of ``datasets`` (teaching data with falls, tokens extracted).
-
-    The contexts, thresholds and near-miss stages are fitted exactly as in training
-    (:func:`panos.hazard.fit.fit_payload_hazard` with the default settings, prior off), on all rows.
-    """
-    from panos.features.backbones import backbone_from_config
-    from panos.hazard.fit import fit_payload_hazard
-    from panos.train.config import TrainConfig
-    from panos.train.data import load_sequences
-
-    config = TrainConfig()
-    hazard_config = config.hazard.model_copy(update={"robot_prior": "off", "labels": "near-miss"})
-    data = load_sequences(
-        datasets, backbone_from_config(config.backbone, device="cpu"), config.max_ram_tokens_gb, extract=False
-    )
-    rows = np.flatnonzero(data.valid)
-    fit = fit_payload_hazard(data, rows, hazard_config, ridge=config.payload_ridge, seed=seed)
-    model = fit.models.get("near-miss")
-    if model is None or fit.thresholds is None or fit.inputs is None:
-        raise ValueError("too few rows to fit the contexts and near misses of a robot prior")
-    r0, sd, rv = fit_fall_ratio(fit.inputs, model)
-    bags = sorted({str(b) for b in data.arrays["bag"][rows]})
-    return RobotPrior(
-        preset=data.preset,
-        robot=data.robot,
-        thresholds=fit.thresholds,
-        log_falls_per_near_miss=r0,
-        log_falls_per_near_miss_sd=sd,
-        speed_slope=rv,
-        fitted_on={
-            "datasets": [str(d) for d in data.datasets],
-            "bags": bags,
-            "rows": len(rows),
-            "falls": float(fit.inputs.falls.sum()),
-            "near_misses": float(fit.inputs.near_miss.sum()),
-            "trunk_dips": None if fit.inputs.trunk_dip is None else float(fit.inputs.trunk_dip.sum()),
-            "metres": float(fit.inputs.exposure_m.sum()),
-        },
-    )
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m panos.hazard.prior DATASET … --out FILE``: refit a robot prior."""
-    ap = argparse.ArgumentParser(description="Fit a robot prior (falls per near miss) on teaching datasets.")
-    ap.add_argument("datasets", nargs="+", type=Path, help="datasets with falls (`panos features` done)")
-    ap.add_argument("--out", type=Path, help="file to write (default: the shipped prior of the data's robot)")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    prior = fit_robot_prior(args.datasets, seed=args.seed)
-    out = args.out or prior_path(prior.preset, prior.robot)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(prior.model_dump(mode="json"), indent=1)
-    out.write_text(text + "\n", encoding="utf-8")
-    f = prior.fitted_on
-    print(
-        f"{out}: log falls per near miss {prior.log_falls_per_near_miss:.2f} ± "
-        f"{prior.log_falls_per_near_miss_sd:.2f} + {prior.speed_slope:.2f}·v, from {f['falls']:.0f} falls, "
-        f"{f['near_misses']:.0f} near misses in {f['metres']:.0f} m ({len(f['bags'])} bags)",
-        file=sys.stderr,
-    )
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -59,6 +59,13 @@ def run_cmd(
     link_timeout: float = typer.Option(
         3.0, "--link-timeout", min=0.5, max=15.0, help="End the run when the robot is silent this long (s)."
     ),
+    fall_cost_s: float | None = typer.Option(
+        None,
+        "--fall-cost-s",
+        min=0.0,
+        help="The price of a fall in seconds: follow the rule 1/v + C·λ on the live hazard curve at this "
+        "price instead of the head trained at the training price (a run directory with hazard.json).",
+    ),
 ) -> None:
     """Drive a robot with a trained run (same regulator and safety guard as the simulator)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
@@ -86,13 +93,20 @@ def run_cmd(
 
     try:
         # The guard's slew limit and the filters count control periods: give them this rate's.
+        if is_bundle(run_dir) and fall_cost_s is not None:
+            _fail(f"{run_dir}: --fall-cost-s needs a run directory (the bundle carries no hazard model yet)")
         if is_bundle(run_dir):  # the robot's install: onnxruntime and numpy, no torch
             controller = make_bundle_controller(
                 run_dir, caution=caution, async_encode=True, control_period_s=1.0 / rate
             )
         else:
             controller = make_model_controller(
-                run_dir, caution=caution, head=head, async_encode=True, control_period_s=1.0 / rate
+                run_dir,
+                caution=caution,
+                head=head,
+                async_encode=True,
+                fall_cost_s=fall_cost_s,
+                control_period_s=1.0 / rate,
             )
     except (FileNotFoundError, ValueError) as exc:
         _fail(f"{run_dir}: {exc}")

@@ -227,6 +227,9 @@ class ModelController:
         if self.fall_odometer is not None:
             self.fall_odometer.reset()
         self._hazard_frame_ns = None
+        head_reset = getattr(self.head, "reset", None)  # a head with a run state (the priced rule)
+        if callable(head_reset):
+            head_reset()
         self.regulator.reset()
         if self.async_encode and self._worker is None:
             self._worker = TokenWorker(self.encoder)

@@ -107,6 +107,7 @@ def make_model_controller(
     async_encode: bool = False,
     device: str = "cpu",
     freeze_payload_after_s: float | None = None,
+    fall_cost_s: float | None = None,
     **regulator_overrides: Any,
 ) -> ModelController:
     """The controller behind ``sim run --controller model:RUN_DIR``.
@@ -122,6 +123,9 @@ def make_model_controller(
         device: torch device of backbone and head.
         freeze_payload_after_s: hold the payload estimate at its value after this many seconds of
             the run (``panos.model.payload.FrozenPayloadTracker``: the ``panos-frozen`` ablation).
+        fall_cost_s: a price of a fall (s) given at run time: the regulator then follows the decision
+            rule on the live hazard curve at this price (``panos.hazard.online.PricedHead``), not
+            the head trained at the training price. None: the head.
         **regulator_overrides: fields of :class:`RegulatorConfig` or :class:`SafetyLimits`.
 
     Returns:
@@ -147,7 +151,16 @@ def make_model_controller(
         run_head = OnnxHead(onnx_path or Path(run_dir) / "model.onnx")
     elif head != "torch":
         raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
-    run_hazard = RunHazard.from_run(run_dir)
+    run_hazard = RunHazard.from_run(run_dir, fall_cost_s=fall_cost_s)
+    if fall_cost_s is not None:
+        if run_hazard is None:
+            raise ValueError(
+                "a price given at run time needs the run's hazard model (hazard.json), which this run "
+                "has not (trained without hazard targets): leave --fall-cost-s out"
+            )
+        from panos.hazard.online import PricedHead
+
+        run_head = PricedHead(run_hazard, fall_cost_s, head=run_head)  # type: ignore[assignment]
     tracker: PayloadWindow | None = predictor.payload_tracker()
     if tracker is not None and freeze_payload_after_s is not None:
         from panos.model.payload import FrozenPayloadTracker
@@ -164,7 +177,7 @@ def make_model_controller(
         async_encode=async_encode,
         payload_tracker=tracker,
         fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
-        fall_cost_s=run_fall_cost(run_dir),
+        fall_cost_s=run_fall_cost(run_dir) if fall_cost_s is None else float(fall_cost_s),
     )
 
 

@@ -309,6 +309,13 @@ def run_cmd(
         help="X_M:KG: the load becomes KG once the trunk passes x = X_M (repeatable: 9:3 picks up 3 kg "
         "at 9 m, 9:0 drops it; ramped over 0.5 s).",
     ),
+    fall_cost_s: float | None = typer.Option(
+        None,
+        "--fall-cost-s",
+        min=0.0,
+        help="model: the price of a fall in seconds: follow the rule 1/v + C·λ on the live hazard curve at "
+        "this price instead of the head trained at the training price.",
+    ),
 ) -> None:
     """Walk a course under a speed controller and score it."""
     check_out_dir(out)  # before the simulation: its results must have somewhere to go
@@ -326,7 +333,7 @@ def run_cmd(
     from panos.runtime.controller import SensorMismatchError
 
     try:
-        ctrl = parse_controller(controller)
+        ctrl = parse_controller(controller, fall_cost_s=fall_cost_s)
     except PanosError:
         raise
     except SensorMismatchError as exc:  # a model for another robot: a refusal, not a usage error

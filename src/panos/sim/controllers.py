@@ -129,7 +129,7 @@ def single_thread() -> None:
         pass
 
 
-def _model_controller(run_dir: str) -> SpeedController:
+def _model_controller(run_dir: str, fall_cost_s: float | None = None) -> SpeedController:
     try:
         from panos.runtime import make_model_controller
     except ImportError as exc:
@@ -141,11 +141,11 @@ def _model_controller(run_dir: str) -> SpeedController:
         raise FileNotFoundError(f"model run directory not found: {run_dir}")
     single_thread()
     # The runtime's controller reads only a structural subset of ControlObservation.
-    controller: SpeedController = make_model_controller(run_dir)  # type: ignore[assignment]
+    controller: SpeedController = make_model_controller(run_dir, fall_cost_s=fall_cost_s)  # type: ignore[assignment]
     return controller
 
 
-def parse_controller(spec: str) -> SpeedController:
+def parse_controller(spec: str, fall_cost_s: float | None = None) -> SpeedController:
     """Build a controller from ``constant:V``, ``schedule:V1,V2,...`` or ``model:RUN_DIR``.
 
     Raises:
@@ -165,5 +165,7 @@ def parse_controller(spec: str) -> SpeedController:
     except ValueError as exc:
         raise ValueError(f"bad controller spec {spec!r}: {exc}") from exc
     if kind == "model":
-        return _model_controller(arg)
+        return _model_controller(arg, fall_cost_s)
+    if fall_cost_s is not None:
+        raise ValueError("a price of a fall (--fall-cost-s) applies to model:RUN_DIR controllers only")
     raise ValueError(f"unknown controller kind {kind!r} in {spec!r}; use constant, schedule or model")
