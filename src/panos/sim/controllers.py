@@ -157,6 +157,8 @@ def parse_controller(spec: str, fall_cost_s: float | None = None) -> SpeedContro
         raise ValueError(
             f"controller spec must be KIND:ARG (constant:V, schedule:V1,..., model:DIR), got {spec!r}"
         )
+    if fall_cost_s is not None and kind != "model":
+        raise ValueError("a price of a fall (--fall-cost-s) applies to model:RUN_DIR controllers only")
     try:
         if kind == "constant":
             return ConstantController(float(arg))
@@ -166,6 +168,4 @@ def parse_controller(spec: str, fall_cost_s: float | None = None) -> SpeedContro
         raise ValueError(f"bad controller spec {spec!r}: {exc}") from exc
     if kind == "model":
         return _model_controller(arg, fall_cost_s)
-    if fall_cost_s is not None:
-        raise ValueError("a price of a fall (--fall-cost-s) applies to model:RUN_DIR controllers only")
     raise ValueError(f"unknown controller kind {kind!r} in {spec!r}; use constant, schedule or model")
