@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from panos.eval import report as rp
-from panos.eval import scenario_report as sr
+from panos.eval import scenario_checks as sr
+from panos.eval import scenario_plots as plots
 from panos.eval.config import EvaluateConfig
 from panos.eval.records import RunRecord, record_from_row
 from panos.eval.references import References
@@ -304,13 +305,13 @@ def test_the_report_files_show_the_scenarios(tmp_path: Path) -> None:
     assert "### Scenario checks" in section and "n/a (underpowered: 6 pairs, needs 32)" in section
     targets = (tmp_path / "targets.md").read_text()
     assert "## Scenario checks" in targets and "pickup: time to follow" in targets
-    series = sr.load_series(tmp_path, scen)
+    series = plots.load_series(tmp_path, scen)
     assert len(series[("pickup", "panos")]) == 6
     s0 = series[("pickup", "panos")][0]
     assert np.isfinite(s0["payload_estimate_kg"]).all() and s0["payload_kg"].max() == 3.0
     assert not np.isfinite(series[("pickup", "extero-only")][0]["payload_estimate_kg"]).any()
-    mean, lo, hi = sr.band(
+    mean, lo, hi = plots.band(
         [(s["x_m"], s["payload_estimate_kg"]) for s in series[("pickup", "panos")]], np.linspace(-2, 30, 129)
     )
     assert mean[0] == pytest.approx(0.2) and mean[-1] == pytest.approx(3.0) and (lo <= hi).all()
-    assert sr.read_series(tmp_path / "absent.csv") is None
+    assert plots.read_series(tmp_path / "absent.csv") is None

@@ -11,12 +11,11 @@ from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
     HazardModel,
-    brier_score,
     fall_shares,
     fit_hazard,
-    reliability_table,
     row_exposure,
 )
+from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import derive_fall_cost, rule_speeds
 
 #: Per-context truth: log λ (falls per metre) = a + b·v + c·m; contexts 0 (easy) … 2 (rough).

@@ -36,7 +36,7 @@ from panos.eval.methods import REFERENCES, Method, constant_method, schedule_spe
 from panos.eval.methods import parse_method as _parse
 from panos.eval.records import RunRecord, record_from_row, sort_records
 from panos.eval.references import References, derive_references
-from panos.eval.scenario_report import sort_scenario_records
+from panos.eval.scenario_checks import sort_scenario_records
 from panos.eval.scenarios import is_scenario_row, planned_runs, scenario_jobs, scenario_methods
 from panos.eval.statistics import group_by
 from panos.eval.training import ensure_models, trained_payloads

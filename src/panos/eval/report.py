@@ -44,15 +44,14 @@ from panos.eval.methods import (
 )
 from panos.eval.records import RunRecord
 from panos.eval.references import References
-from panos.eval.scenario_report import (
+from panos.eval.scenario_checks import scenario_checks, sort_scenario_records
+from panos.eval.scenario_plots import (
     load_scenario_profiles,
     load_series,
     plot_scenario_commands,
     plot_scenario_payload,
-    scenario_checks,
-    scenario_checks_markdown,
-    sort_scenario_records,
 )
+from panos.eval.scenario_report import scenario_checks_markdown
 from panos.eval.statistics import Comparison, Stats, aggregate, group_by
 from panos.eval.targets import TargetResult, evaluate_targets
 from panos.hazard.crossings import HazardTable, hazard_json, hazard_table

@@ -25,13 +25,8 @@ from torch.utils.data import Dataset, DistributedSampler
 from panos.config import atomic_write_json, save_config
 from panos.data.signals import fall_auc, fit_risk_scales, normalised_slip, sensed_risk, tracking_error
 from panos.features.backbones import backbone_from_config
-from panos.hazard.fit import (
-    PayloadHazard,
-    fit_payload_hazard,
-    hazard_report,
-    payload_report,
-    write_reliability_plot,
-)
+from panos.hazard.fit import PayloadHazard, fit_payload_hazard
+from panos.hazard.report import hazard_report, payload_report, write_reliability_plot
 from panos.model.base import SpeedModel, SpeedOutput
 from panos.model.losses import DefaultLossConfig, LossOutput, make_loss
 from panos.model.modeling_pca import PcaVisionModel
