@@ -31,7 +31,7 @@ from panos.eval import report as rp
 from panos.eval.config import EvaluateConfig
 from panos.eval.environment import environment
 from panos.eval.executors import Executor, Progress, make_executor
-from panos.eval.jobs import RunJob, execute_run, finished_row, run_dir_for
+from panos.eval.jobs import RunJob, execute_run, finished_row, model_job, run_dir_for
 from panos.eval.methods import REFERENCES, Method, constant_method, schedule_spec
 from panos.eval.methods import parse_method as _parse
 from panos.eval.records import RunRecord, record_from_row, sort_records
@@ -39,7 +39,7 @@ from panos.eval.references import References, derive_references
 from panos.eval.scenario_checks import sort_scenario_records
 from panos.eval.scenarios import is_scenario_row, planned_runs, scenario_jobs, scenario_methods
 from panos.eval.statistics import group_by
-from panos.eval.training import ensure_models, trained_payloads
+from panos.eval.training import ensure_models
 from panos.hazard.crossings import hazard_table
 from panos.metrics.stability import mean_of
 
@@ -112,21 +112,8 @@ def plan_runs(
                         )
                         jobs.append(RunJob(m.name, spec, root=str(root), sim=config.sim, **base))
                     else:
-                        assert m.training is not None
-                        run = model_runs[m.training]
                         jobs.append(
-                            RunJob(
-                                m.name,
-                                "model",
-                                root=str(root),
-                                model_run=str(run),
-                                caution=m.caution,
-                                regulator=config.regulator,
-                                sim=config.sim,
-                                trained_payloads_kg=trained_payloads(run),
-                                freeze_payload_after_s=m.freeze_payload_after_s,
-                                **base,
-                            )
+                            model_job(m, model_runs, config.regulator, root=str(root), sim=config.sim, **base)
                         )
     if references is None:
         jobs += calibration_jobs(config, root)

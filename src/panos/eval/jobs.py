@@ -14,12 +14,13 @@ import json
 import math
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from panos.config import atomic_write_json, json_safe
-from panos.eval.methods import TRAINING_HAZARD, TRAININGS
+from panos.eval.methods import TRAINING_HAZARD, TRAININGS, Method
 from panos.sim.controllers import single_thread
 
 
@@ -99,6 +100,27 @@ class RunJob:
             # only model runs carry, so the other runs' stored identities stay valid)
             identity["model_sha256"] = weights_digest(self.model_run)
         return identity
+
+
+def model_job(
+    method: Method, model_runs: Mapping[str, Path], regulator: dict[str, Any], **base: Any
+) -> RunJob:
+    """The run of a trained method: its model run, caution, regulator settings and freeze option
+    (``base``: course, payload, seed, out_dir and the other :class:`RunJob` fields)."""
+    from panos.eval.training import trained_payloads
+
+    assert method.training is not None
+    run = model_runs[method.training]
+    return RunJob(
+        method.name,
+        "model",
+        model_run=str(run),
+        caution=method.caution,
+        regulator=regulator,
+        trained_payloads_kg=trained_payloads(run),
+        freeze_payload_after_s=method.freeze_payload_after_s,
+        **base,
+    )
 
 
 def weights_digest(model_run: str) -> str | None:

@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from panos.eval.jobs import RunJob
+from panos.eval.jobs import RunJob, model_job
 from panos.eval.methods import (
     ORACLE,
     ORACLE_BLIND,
@@ -147,7 +147,6 @@ def scenario_jobs(
 ) -> list[RunJob]:
     """The scenario runs of every method but the references, or (``references`` given) of the
     references (those with a plan for every mass)."""
-    from panos.eval.training import trained_payloads
 
     jobs = []
     for sc in config.scenarios:
@@ -177,20 +176,7 @@ def scenario_jobs(
                 if m.kind != "model":
                     jobs.append(RunJob(m.name, controller, **base))
                     continue
-                assert m.training is not None
-                run = model_runs[m.training]
-                jobs.append(
-                    RunJob(
-                        m.name,
-                        "model",
-                        model_run=str(run),
-                        caution=m.caution,
-                        regulator=config.regulator,
-                        trained_payloads_kg=trained_payloads(run),
-                        freeze_payload_after_s=m.freeze_payload_after_s,
-                        **base,
-                    )
-                )
+                jobs.append(model_job(m, model_runs, config.regulator, **base))
     return jobs
 
 
