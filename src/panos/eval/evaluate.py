@@ -190,8 +190,9 @@ class CostModel:
         model_rtf: real-time factor of a model run (camera, tokens, head, ONNX): 4.7–5.2× per
             process with two on two cores in the session benchmark of 2026-12-16 (2.0–2.8× before
             the ONNX head and the cheaper camera).
-        model_speed_mps: assumed mean speed of a model run: 0.28–0.30 m/s measured there, since the
-            hazard targets that 83 min of teleop certify at a 2 % budget are slow (docs/model.md).
+        model_speed_mps: assumed mean speed of a model run: 0.33–0.49 m/s in the demo of 2026-12-22
+            (`benchmarks/results/demo`: panos 0.44, extero-only 0.46, pca-vision 0.46, panos-careful
+            0.33), since the decision rule left the 0.3 m/s floor (0.28–0.30 before).
         collect_rtf: real-time factor of teleop collection with camera (6–8× per core measured with
             the cap-mesh camera, ``benchmarks/results/sim.md``).
         train_s_per_variant: training wall time of one variant (30 epochs, patchstats).
@@ -200,7 +201,7 @@ class CostModel:
 
     constant_rtf: float = 13.0
     model_rtf: float = 4.5
-    model_speed_mps: float = 0.3
+    model_speed_mps: float = 0.42
     collect_rtf: float = 6.0
     train_s_per_variant: float = 120.0
     overhead_s: float = 1.5
