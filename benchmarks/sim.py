@@ -184,17 +184,12 @@ def _command_cpu(src: Path, argv: list[str], sim_seconds: float | None, work: Pa
 def _end_to_end(baseline: str, model: str | None, repeats: int) -> dict[str, Any]:
     """Old and new code, whole commands, alternated; the best of ``repeats`` per figure."""
     import shutil
-    import subprocess
     import tempfile
 
-    repo = Path(__file__).resolve().parent.parent
+    from benchmarks.sim_identity import REPO, source_tree
+
     tmp = Path(tempfile.mkdtemp(prefix="panos-simbench-"))
-    archive = subprocess.run(
-        ["git", "-C", str(repo), "archive", baseline, "src"], check=True, capture_output=True
-    )
-    (tmp / "old").mkdir()
-    subprocess.run(["tar", "-x", "-C", str(tmp / "old")], input=archive.stdout, check=True)
-    trees = {"old": tmp / "old" / "src", "new": repo / "src"}
+    trees = {"old": source_tree(baseline, tmp), "new": REPO / "src"}
     collect = ["sim", "collect", "--course", "teleop", "--payload-kg", "2", "--duration", "60", "--seed", "3"]
     collect += ["--operator", "per-patch"]
     cases: dict[str, tuple[list[str], float | None]] = {

@@ -85,13 +85,14 @@ def fingerprint(n_runs: int, bag_seconds: float, work: Path) -> dict[str, Any]:
     return {"runs": runs, "bag": _message_digests(bag)}
 
 
-def _tree_of(baseline: str) -> Path:
-    tmp = Path(tempfile.mkdtemp(prefix="panos-baseline-"))
+def source_tree(baseline: str, into: Path) -> Path:
+    """The ``src/`` folder of git revision ``baseline``, extracted under ``into`` (the old code a
+    benchmark runs beside the working tree's)."""
     archive = subprocess.run(
         ["git", "-C", str(REPO), "archive", baseline, "src"], check=True, capture_output=True
     )
-    subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive.stdout, check=True)
-    return tmp / "src"
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into / "src"
 
 
 def _fingerprint_in(src: Path, n_runs: int, bag_seconds: float) -> dict[str, Any]:
@@ -152,7 +153,9 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--bag-seconds", type=float, default=60.0)
     args = ap.parse_args()
-    old_src = args.baseline_src or _tree_of(args.baseline)
+    old_src = args.baseline_src or source_tree(
+        args.baseline, Path(tempfile.mkdtemp(prefix="panos-baseline-"))
+    )
     old = _fingerprint_in(old_src, args.runs, args.bag_seconds)
     new = _fingerprint_in(REPO / "src", args.runs, args.bag_seconds)
     verdict = compare(old, new)
