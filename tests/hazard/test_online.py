@@ -123,13 +123,18 @@ def test_priced_head_chooses_the_rule_speed_at_a_run_time_price() -> None:
     assert s_dear[0] == pytest.approx(h.best_speed(0, 0.0, 1e5))
     assert s_dear[0] < s_cheap[0] and conf[0] == 1.0
     assert cheap.last_head_speed == pytest.approx(0.4 + 0.5, abs=1e-6)  # the head still reports
-    # the payload is the run mean of the estimates it was given (the hazard's covariate)
+    # the payload is the level it was given (the tracker's mean since the load last changed: a
+    # pick-up counts at once); the run mean of what it was given is still reported
     trained = PricedHead(h)  # the training price
     assert trained.fall_cost_s == 1234.0
     trained.predict(tokens, proprio, payload_kg=0.0)
-    heavy, _ = trained.predict(tokens, proprio, payload_kg=8.0)
-    assert trained.payload_run_mean_kg == pytest.approx(4.0)
+    heavy, _ = trained.predict(tokens, proprio, payload_kg=4.0)
+    assert trained.payload_run_mean_kg == pytest.approx(2.0)
     assert heavy[0] == pytest.approx(h.best_speed(0, 4.0)) and heavy[0] < h.best_speed(0, 0.0)
+    # without a given level, the run mean of the head's own per-frame estimates
+    blind = PricedHead(h, head=model)
+    blind.predict(tokens, proprio)
+    assert blind.payload_run_mean_kg == model.payload_estimate_kg
     trained.reset()
     assert trained.payload_run_mean_kg is None
     with pytest.raises(ValueError, match="positive"):

@@ -56,16 +56,27 @@ def payload_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_run(tmp_path_factory.mktemp("payload-run"), "sim", payload_estimator=estimator)
 
 
-def _in_process_trace(run: Path, bag: Path) -> tuple[list[list[float]], np.ndarray]:
+def _in_process_trace(run: Path, bag: Path) -> tuple[list[list[float]], np.ndarray, list[float]]:
     """The bag's messages into the run's controller at their stamps, 50 Hz ticks: its per-second
-    trace, and every estimate it made (stamp s, kg)."""
+    trace, every frame's (stamp s, 1-s window kg, level kg), and the changes it found (stamps s)."""
     ctrl = make_model_controller(run, caution=0.0, head="torch")
     ctrl.reset(None)
+    tracker = ctrl.payload_tracker
+    assert tracker is not None
+    frames: list[tuple[float, float, float]] = []
+    update = tracker.update
+
+    def recording(stamp_ns: int, proprio: np.ndarray) -> float:
+        level = update(stamp_ns, proprio)
+        if not frames or frames[-1][0] != stamp_ns / 1e9:
+            frames.append((stamp_ns / 1e9, tracker.window_kg, level))
+        return level
+
+    tracker.update = recording  # type: ignore[method-assign]
     with BagSource(bag) as source:
         msgs = list(source.messages(list(source.topics)))
     t0 = msgs[0][1]
     tick, pending, i = 20_000_000, [], 0
-    every: list[tuple[float, float]] = []
     now = t0
     while i < len(msgs):
         now += tick
@@ -75,15 +86,15 @@ def _in_process_trace(run: Path, bag: Path) -> tuple[list[list[float]], np.ndarr
             i += 1
         ctrl.command(LiveObservation((now - t0) / 1e9, now, pending))
         pending = []
-        if ctrl.payload_estimate_kg is not None and (not every or every[-1][1] != ctrl.payload_estimate_kg):
-            every.append((now / 1e9, ctrl.payload_estimate_kg))
-    return [[t, kg] for t, kg in ctrl.summary()["payload_estimate_trace"]], np.array(every)
+    changes = [ns / 1e9 for ns in tracker.level.changes_ns]
+    return [[t, kg] for t, kg in ctrl.summary()["payload_estimate_trace"]], np.array(frames), changes
 
 
 def test_estimate_trace_is_the_same_in_process_and_over_dds(
     payload_run: Path, pickup_bag: Path, domain_id: int, loopback_env: dict[str, str], tmp_path: Path
 ) -> None:
-    local, every = _in_process_trace(payload_run, pickup_bag)
+    local, frames, changes = _in_process_trace(payload_run, pickup_bag)
+    assert len(changes) == 1  # the pick-up, found once
     assert len(local) >= 7
     kg = np.array([k for _, k in local])
     assert kg[-3:].mean() > kg[:2].mean() + 1.5  # the estimate follows the pick-up
@@ -114,11 +125,27 @@ def test_estimate_trace_is_the_same_in_process_and_over_dds(
     assert "payload estimate" in err  # logged once a second
     true = played["payload_trace"]
     assert true[0][1] == 0.0 and true[-1][1] == 3.0  # replay logs the load the bag says it carried
-    remote = np.array(json.loads(log.read_text())["payload_estimate_trace"])
-    assert len(remote) >= len(local) - 2
+    logged = json.loads(log.read_text())
+    remote = np.array(logged["payload_estimate_trace"])
+    remote_window = np.array(logged["payload_window_trace"])
+    assert len(remote) >= len(local) - 2 and len(remote_window) == len(remote)
     # the same seconds of sensor time: replayed stamps minus the replay's shift are bag stamps
-    t_bag = remote[:, 0] - played["stamp_shift_ns"] / 1e9
-    settled = t_bag > every[0, 0] + 1.5  # past the first window after the robot was set down
-    expected = np.interp(t_bag[settled], every[:, 0], every[:, 1])
+    shift_s = played["stamp_shift_ns"] / 1e9
+    t_bag = remote[:, 0] - shift_s
+    settled = t_bag > frames[0, 0] + 1.5  # past the first window after the robot was set down
     assert settled.sum() >= 5
-    assert np.abs(remote[settled, 1] - expected).max() < 0.3, (remote[settled, 1], expected)
+    # each logged second is a camera frame: the in-process frame with the same bag stamp
+    nearest = np.abs(t_bag[:, None] - frames[None, :, 0]).argmin(axis=1)
+    assert np.abs(frames[nearest, 0] - t_bag).max() < 0.005
+    # the 1-s windows the robot computed are the in-process ones, within the transport's noise
+    window_diff = np.abs(remote_window[settled, 1] - frames[nearest[settled], 1])
+    assert window_diff.max() < 0.3, (remote_window[settled, 1], frames[nearest[settled], 1])
+    # the level built from them finds the same change at the same time, and the same loads either
+    # side of it (a frame's difference in when a change is found moves the new level's first
+    # samples, so levels are compared before the change and at the end)
+    remote_changes = [t - shift_s for t in logged["payload_changes_s"]]
+    assert len(remote_changes) == 1 and abs(remote_changes[0] - changes[0]) < 1.0
+    level = frames[nearest, 2]
+    before = settled & (t_bag < min(changes[0], remote_changes[0]) - 0.5)
+    assert before.any() and np.abs(remote[before, 1] - level[before]).max() < 0.3
+    assert abs(remote[-1, 1] - level[-1]) < 0.3

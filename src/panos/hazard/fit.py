@@ -53,6 +53,7 @@ from panos.hazard.speeds import (
 )
 from panos.model.payload import (
     PayloadEstimator,
+    causal_level,
     fit_payload_estimator,
     full_window,
     group_runs,
@@ -87,6 +88,9 @@ class PayloadHazard:
     estimator: PayloadEstimator | None
     payload_est: np.ndarray
     """(N,) 1-s payload estimate per row, kg (NaN without an estimator)."""
+    payload_level: np.ndarray
+    """(N,) the level the robot would have believed at the row (:func:`causal_level` along its
+    sequence): the head's payload input, as at run time (NaN without an estimator)."""
     bag_payload: np.ndarray
     """(N,) the hazard's payload covariate: the bag's mean estimate (its tag without an estimator)."""
     kmeans: KMeans | None
@@ -281,8 +285,10 @@ def fit_payload_hazard(
         data.proprio_features, mean_p[fit_rows], mean_abs[fit_rows], tags[fit_rows], ridge=ridge
     )
     payload_est = np.full(n, np.nan)
+    payload_level = np.full(n, np.nan)
     if estimator is not None:
         payload_est[valid] = estimator.estimate(mean_p[valid], mean_abs[valid])
+        payload_level[valid] = causal_level(payload_est[valid], a["stamp_ns"][valid], group[valid], estimator)
     bags = np.asarray([str(b) for b in a["bag"]])
     source = payload_est if estimator is not None else tags
     bag_payload = np.full(n, np.nan)
@@ -296,6 +302,7 @@ def fit_payload_hazard(
         config=config,
         estimator=estimator,
         payload_est=payload_est,
+        payload_level=payload_level,
         bag_payload=bag_payload,
         kmeans=None,
         cluster=np.zeros(n, np.int64),

@@ -6,8 +6,9 @@ run's price of a fall (the spec's ``fall_cost_s`` in ``config.json``; for runs t
 spec carried it, ``report.json: hazard.fall_cost_s``) are all it reads; nothing from the run
 directory is executed, and nothing here imports torch. Contexts come from the pooled tokens exactly
 as in training (:func:`panos.data.contexts.pool_tokens`), the payload is the robot's own estimate
-(the run mean of the payload window, the covariate the hazard was fitted on: the bag's mean
-estimate).
+(the level of :class:`panos.model.payload.PayloadTracker`: the mean of the 1-s estimates since the
+load last changed, which for a constant load is the covariate the hazard was fitted on, the bag's
+mean estimate).
 
 :meth:`RunHazard.best_speed` is the decision rule on the live curve at any price, and
 :class:`PricedHead` is that rule in the shape of a head (``predict(tokens, proprio, payload_kg)``):
@@ -228,8 +229,9 @@ class PricedHead:
     when the price of a fall is given at run time (no retraining).
 
     ``predict(tokens, proprio, payload_kg)`` returns, per frame, the speed of least ``1/v + C·λ`` in
-    the context of the frame's tokens at the run mean of the payload estimates it was given (the
-    covariate the hazard was fitted on: a bag's mean estimate), and the wrapped head's confidence
+    the context of the frame's tokens at the payload level it was given (the tracker's mean since
+    the load last changed: for a constant load, the bag's mean estimate the hazard was fitted on;
+    without one, the run mean of the wrapped head's per-frame estimates), and the wrapped head's confidence
     (1 without a head). The wrapped head is still called on every frame, so that what it reports
     (its own speed, kept in :attr:`last_head_speed`, and its payload estimate) stays available; its
     per-frame estimate is used when no ``payload_kg`` is given.
@@ -311,13 +313,16 @@ class PricedHead:
             confidence = np.asarray(c, np.float64).reshape(-1)
             self.last_head_speed = float(np.asarray(s, np.float64).reshape(-1)[-1])
         given = None if payload_kg is None else np.asarray(payload_kg, np.float64).reshape(-1)
+        level: float | None = None  # the tracker's level follows a change; a run mean would lag it
+        if given is not None and np.isfinite(given).any():
+            level = float(given[np.isfinite(given)].mean())
         if given is None and (est := self._head_payload()) is not None:
             given = np.asarray([est])
         if given is not None:
             finite = given[np.isfinite(given)]
             self._payload_sum += float(finite.mean()) if len(finite) else 0.0
             self._payload_n += 1 if len(finite) else 0
-        m = self.payload_run_mean_kg or 0.0
+        m = level if level is not None else (self.payload_run_mean_kg or 0.0)
         clusters = self.hazard.kmeans.assign(pool_tokens(tokens))
         price = self.fall_cost_s if self._given else None  # None: the run's own, per payload
         speed = np.asarray([self.hazard.best_speed(int(k), m, price) for k in clusters])

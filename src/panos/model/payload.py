@@ -1,33 +1,54 @@
-"""Payload as an explicit estimate: a ridge regression on 1-s means of the leg proprioception.
+"""Payload as an explicit estimate: the load read back from 1-s means of the leg proprioception.
 
-Measured in the simulator (docs/model.md, "Payload as an explicit estimate"): on flat ground the
-mean |knee effort| rises ~0.4 N·m per kg, and a ridge regression on 1-s means of |joint effort|,
-joint positions and speed put run means within 0.0–0.6 kg of the truth (0.95 kg off at an unseen 5
-kg); effort alone, without speed, is far worse because speed changes effort as much as a few kg do.
-So the estimate is *linear* in
+Measured in the simulator (docs/model.md, "Payload as an explicit estimate"): the load shows in the
+signed means of the joint efforts over a gait cycle (what holds the trunk up), in the joint angles
+and in the feet's positions in the body frame (the trunk sags under it); |joint effort| and
+|joint velocity| carry the speed, which changes effort as much as a few kg do. So the estimate is
+*linear* in
 
-    φ(P) = [ |joint_effort_j|, joint_pos_j, |joint_vel_j| ]       (|joint_vel| is the speed proxy)
+    φ(P) = [ P_j, |P_k| ]   (j: joint angles, velocities, efforts, foot positions; k: efforts, velocities)
 
 averaged over :data:`PAYLOAD_WINDOW_S`, with the weights fitted on the training bags' payload tags.
-Linear in the efforts, it extrapolates past the heaviest training payload instead of saturating.
+
+The weights come from a *calibration* fit, not a regression of the tag on φ: each feature is
+regressed on the load, ``φ = a + b·kg + e``, and the load is read back by generalised least squares,
+``kg = bᵀΣ⁻¹(φ − a) / bᵀΣ⁻¹b`` with Σ the covariance of ``e``. A regression of the tag on noisy 1-s
+means shrinks towards the training mean (on the teaching bags its run means were 0.5 kg high at
+0 kg and 1.2 kg low at 4 kg); the calibration estimate is unbiased in the load at every payload, so
+its run means land on the truth and it extrapolates past the heaviest training payload.
 
 The estimate is a linear function of φ, so the 1-s mean of per-frame estimates equals the estimate of
 the 1-s mean of φ: training (:func:`trailing_mean` over the rows of a bag segment, which are the
 camera frames) and run time (:class:`PayloadTracker`, updated once per camera frame with the
 proprio vector ingest would have stored for it) average the same frames.
+
+A 1-s estimate still swings by ~0.6 kg (gait, stones, speed changes). What the robot *believes* is
+:class:`PayloadLevel`: the mean of the 1-s estimates since the load last changed, a change found by
+a two-sided CUSUM on the estimates (a pick-up or a drop of ≥ 1.5 kg is found within ~1 s of its
+first full window). Training feeds the head the same level, computed causally along each sequence
+(:func:`causal_level`), so the head's payload input is as clean in training as at run time.
 """
 
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Literal, Protocol
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict
 
 #: Averaging window of the payload estimate, s (the 1-s means it was measured with: docs/model.md).
 PAYLOAD_WINDOW_S = 1.0
+#: CUSUM threshold of :class:`PayloadLevel`, kg·s: on 1-s estimates that swing by 0.6 kg (sd, the
+#: teaching bags' figure) a 3-kg step is found ~1.2 s after it and a 1.5-kg step ~2.2 s after, with
+#: ~1 false change per hour of constant load (0.8 kg·s: 30 per hour; docs/model.md).
+CHANGE_THRESHOLD_KG_S = 1.5
+#: CUSUM drift, kg: deviations from the level below it never add up (half the smallest change that
+#: matters for the speed, 1.5 kg).
+CHANGE_DRIFT_KG = 0.75
+#: A level is not tested for a change before it has averaged this long, s.
+MIN_SEGMENT_S = 0.5
 
 _NS = 1_000_000_000
 
@@ -42,14 +63,23 @@ class PayloadEstimator(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     w_lin: list[float]
-    """Weight of each proprio entry (joint positions), per kg."""
+    """Weight of each proprio entry's window mean (joint angles, velocities, efforts, foot positions)."""
     w_abs: list[float]
     """Weight of each proprio entry's magnitude (joint efforts and velocities)."""
     bias: float
     window_s: float = PAYLOAD_WINDOW_S
     ridge: float = 0.0
+    method: Literal["ridge", "calibration"] = "ridge"
+    """How the weights were fitted: ``calibration`` (:func:`fit_payload_estimator`); ``ridge``, a
+    regression of the tag on the features (the runs trained before the calibration fit)."""
     train_mae_kg: float | None = None
     """Mean absolute error of the 1-s estimate on the rows it was fitted on."""
+    change_threshold_kg_s: float = CHANGE_THRESHOLD_KG_S
+    """CUSUM threshold of the run-time level (:class:`PayloadLevel`)."""
+    change_drift_kg: float = CHANGE_DRIFT_KG
+    """CUSUM drift of the run-time level."""
+    min_segment_s: float = MIN_SEGMENT_S
+    """Averaging time of a level before it is tested for a change."""
 
     def estimate(self, mean_p: np.ndarray, mean_abs_p: np.ndarray) -> np.ndarray:
         """kg (N,) from the window means of ``P`` and ``|P|`` (each (N, d_P) or (d_P,))."""
@@ -62,7 +92,14 @@ def feature_masks(proprio_features: Sequence[str]) -> tuple[np.ndarray, np.ndarr
     """Bool masks over the proprio vector: entries used linearly, entries used by magnitude."""
     names = list(proprio_features)
     # Both naming styles: the presets' ``joint_pos/<joint>`` and ``<joint>.position`` (URDF-style).
-    lin = np.array([n.startswith("joint_pos/") or n.endswith("_joint.position") for n in names], bool)
+    lin = np.array(
+        [
+            n.startswith(("joint_pos/", "joint_vel/", "joint_effort/", "foot_pos/"))
+            or n.endswith(("_joint.position", "_joint.velocity", "_joint.effort"))
+            for n in names
+        ],
+        bool,
+    )
     mag = np.array(
         [
             n.startswith(("joint_effort/", "joint_vel/")) or n.endswith(("_joint.effort", "_joint.velocity"))
@@ -138,16 +175,18 @@ def fit_payload_estimator(
     ridge: float = 1e-3,
     window_s: float = PAYLOAD_WINDOW_S,
 ) -> PayloadEstimator | None:
-    """Ridge regression of the payload tag on the window means (standardised features).
+    """Calibration fit of the estimator on the window means (module doc): each standardised feature
+    regressed on the tag, the tag read back by generalised least squares.
 
-    Returns None when fewer than two distinct payloads are tagged (no payload direction to learn)
-    or no leg feature is present.
+    Returns None when fewer than two distinct payloads are tagged (no payload direction to learn),
+    no leg feature is present, or no feature moves with the load.
 
     Args:
         proprio_features: names of the proprio entries.
         mean_p, mean_abs_p: (N, d_P) window means of ``P`` and ``|P|``.
         payload_kg: (N,) tags (NaN rows are left out).
-        ridge: penalty on the standardised weights, relative to the number of rows.
+        ridge: loading of the residual covariance's diagonal (standardised features): it keeps Σ
+            invertible where features are collinear or constant.
         window_s: the window the means were taken over (saved with the estimator).
     """
     lin, mag = feature_masks(proprio_features)
@@ -160,16 +199,29 @@ def fit_payload_estimator(
     mu, sd = x.mean(axis=0), x.std(axis=0)
     sd = np.where(sd > 1e-9, sd, 1.0)
     z = (x - mu) / sd
-    gram = z.T @ z + ridge * len(z) * np.eye(z.shape[1])
-    beta = np.linalg.solve(gram, z.T @ (y - y.mean()))
-    w = beta / sd
-    bias = float(y.mean() - mu @ w)
+    y_mean = float(y.mean())
+    design = np.stack([np.ones(len(y)), y - y_mean], axis=1)
+    (offset, per_kg), *_ = np.linalg.lstsq(design, z, rcond=None)
+    resid = z - design @ np.stack([offset, per_kg])
+    cov = resid.T @ resid / max(len(z) - 2, 1) + ridge * np.eye(z.shape[1])
+    read = np.linalg.solve(cov, per_kg)
+    gain = float(per_kg @ read)
+    if not gain > 1e-12:
+        return None
+    w_z = read / gain  # kg = y_mean + w_z · (z − offset)
+    w = w_z / sd
+    bias = y_mean - float(w_z @ (offset + mu / sd))
     w_lin = np.zeros(len(lin))
     w_abs = np.zeros(len(mag))
     w_lin[lin] = w[: int(lin.sum())]
     w_abs[mag] = w[int(lin.sum()) :]
     est = PayloadEstimator(
-        w_lin=w_lin.tolist(), w_abs=w_abs.tolist(), bias=bias, window_s=window_s, ridge=ridge
+        w_lin=w_lin.tolist(),
+        w_abs=w_abs.tolist(),
+        bias=bias,
+        window_s=window_s,
+        ridge=ridge,
+        method="calibration",
     )
     pred = est.estimate(np.asarray(mean_p)[keep], np.asarray(mean_abs_p)[keep])
     est.train_mae_kg = float(np.abs(pred - y).mean())
@@ -184,11 +236,146 @@ def mae_by_payload(estimate: np.ndarray, payload_kg: np.ndarray) -> dict[str, fl
     return {f"{p:g}": float(np.abs(est[ok & (tag == p)] - p).mean()) for p in sorted(set(tag[ok].tolist()))}
 
 
+class PayloadLevel:
+    """The load as the robot believes it: the mean of the 1-s estimates since the load last changed.
+
+    A two-sided CUSUM on the estimates' deviation from the level, ``g ← max(0, g + (|e − L| −
+    drift)·dt)`` in each direction, finds a change when ``g`` passes ``threshold``. The new level
+    then starts from the estimates whose windows lie wholly after the change began (where ``g`` last
+    left 0), or from the newest estimate alone; a level is not tested before it has averaged
+    ``min_segment_s``. Between changes the level is a growing mean, so it settles on the run mean of
+    a constant load and does not swing with the 1-s window. The estimates of a run's first window
+    (its first 0.9 ``window_s``, which average only a few gait phases: :func:`full_window`) are
+    passed through and kept out of the level, so that where a run starts reading matters little.
+
+    Args:
+        threshold_kg_s: CUSUM threshold (kg·s).
+        drift_kg: deviations below this never add up (kg).
+        min_segment_s: averaging time of a level before it is tested (s).
+        window_s: the window of the estimates (s): an estimate sees a change fully this long after it.
+        history_s: how far back a restart may reach (s).
+    """
+
+    def __init__(
+        self,
+        threshold_kg_s: float = CHANGE_THRESHOLD_KG_S,
+        drift_kg: float = CHANGE_DRIFT_KG,
+        min_segment_s: float = MIN_SEGMENT_S,
+        window_s: float = PAYLOAD_WINDOW_S,
+        history_s: float = 30.0,
+    ) -> None:
+        if not (threshold_kg_s > 0 and drift_kg >= 0 and min_segment_s >= 0 and window_s > 0):
+            raise ValueError(
+                f"PayloadLevel needs threshold > 0, drift ≥ 0, min_segment ≥ 0 and window > 0, got "
+                f"{threshold_kg_s}, {drift_kg}, {min_segment_s}, {window_s}"
+            )
+        self.threshold = float(threshold_kg_s)
+        self.drift = float(drift_kg)
+        self._min_segment_ns = int(min_segment_s * _NS)
+        self._window_ns = int(window_s * _NS)
+        self._history_ns = int(history_s * _NS)
+        self.changes_ns: list[int] = []
+        """Stamps at which a change of the load was found, since :meth:`reset`."""
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the level, its history and the changes found."""
+        self._recent: deque[tuple[int, float]] = deque()
+        self._sum = 0.0
+        self._count = 0
+        self._segment_ns = 0
+        self._up = self._down = 0.0
+        self._up_from_ns = self._down_from_ns = 0
+        self.level_kg = float("nan")
+        self.changes_ns = []
+        self._first_ns: int | None = None
+
+    def update(self, stamp_ns: int, estimate_kg: float) -> float:
+        """Add one 1-s estimate (stamps increasing); returns the level (kg)."""
+        stamp = int(stamp_ns)
+        e = float(estimate_kg)
+        if not np.isfinite(e):
+            return self.level_kg
+        if self._first_ns is None:
+            self._first_ns = stamp
+        if stamp - self._first_ns < 0.9 * self._window_ns:
+            self.level_kg = e  # not a full window yet
+            return e
+        if self._count == 0:
+            self._restart([(stamp, e)], stamp)
+            return self.level_kg
+        prev_ns = self._recent[-1][0]
+        self._recent.append((stamp, e))
+        while self._recent and self._recent[0][0] < stamp - self._history_ns:
+            self._recent.popleft()
+        if stamp - self._segment_ns < self._min_segment_ns:
+            self._add(e)
+            return self.level_kg
+        dt = min(max(stamp - prev_ns, 0), _NS // 2) / _NS  # a gap does not count as evidence
+        level = self.level_kg
+        if self._up == 0.0:
+            self._up_from_ns = prev_ns
+        if self._down == 0.0:
+            self._down_from_ns = prev_ns
+        self._up = max(0.0, self._up + (e - level - self.drift) * dt)
+        self._down = max(0.0, self._down + (level - e - self.drift) * dt)
+        if self._up > self.threshold or self._down > self.threshold:
+            onset = self._up_from_ns if self._up > self.threshold else self._down_from_ns
+            after = [(t, v) for t, v in self._recent if t >= onset + self._window_ns]
+            self._restart(after or [(stamp, e)], stamp)
+            self.changes_ns.append(stamp)
+        else:
+            self._add(e)
+        return self.level_kg
+
+    def _add(self, e: float) -> None:
+        self._sum += e
+        self._count += 1
+        self.level_kg = self._sum / self._count
+
+    def _restart(self, samples: list[tuple[int, float]], stamp_ns: int) -> None:
+        self._sum = float(sum(v for _, v in samples))
+        self._count = len(samples)
+        self.level_kg = self._sum / self._count
+        self._segment_ns = samples[0][0] if len(samples) > 1 else stamp_ns
+        self._up = self._down = 0.0
+        if not self._recent or self._recent[-1][0] != stamp_ns:
+            self._recent.append(samples[-1])
+
+    @classmethod
+    def of(cls, estimator: PayloadEstimator) -> PayloadLevel:
+        """The level with the settings saved with ``estimator``."""
+        return cls(
+            estimator.change_threshold_kg_s,
+            estimator.change_drift_kg,
+            estimator.min_segment_s,
+            estimator.window_s,
+        )
+
+
+def causal_level(
+    estimate_kg: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, estimator: PayloadEstimator
+) -> np.ndarray:
+    """(N,) :class:`PayloadLevel` of each row along its group in stamp order, as the robot would have
+    believed it at that frame (NaN estimates are passed over and keep the level)."""
+    est = np.asarray(estimate_kg, np.float64)
+    out = np.full(len(est), np.nan)
+    level = PayloadLevel.of(estimator)
+    stamps = np.asarray(stamp_ns, np.int64)
+    for rows in group_runs(group, stamps):
+        level.reset()
+        for r in rows:
+            out[r] = level.update(int(stamps[r]), float(est[r]))
+    return out
+
+
 class PayloadTracker:
-    """Run-time payload estimate: the estimator on the trailing window of per-frame proprio vectors.
+    """Run-time payload estimate: the estimator on the trailing window of per-frame proprio vectors,
+    and the level the robot believes (:class:`PayloadLevel`) over those window estimates.
 
     Call :meth:`update` once per camera frame with the proprio vector at the frame's stamp (what a
-    dataset row stores); :attr:`estimate_kg` is then the same number training saw for that row.
+    dataset row stores); :attr:`window_kg` is then the same number training saw for that row, and
+    :attr:`estimate_kg` the level :func:`causal_level` gave it.
 
     Args:
         estimator: the fitted estimator.
@@ -198,18 +385,23 @@ class PayloadTracker:
         self.estimator = estimator
         self._window_ns = int(estimator.window_s * _NS)
         self._samples: deque[tuple[int, np.ndarray]] = deque()
+        self.level = PayloadLevel.of(estimator)
+        self.window_kg = float("nan")
+        """The 1-s window estimate of the latest frame."""
         self.estimate_kg = float("nan")
+        """The level: the load as the robot believes it."""
         self._sum = 0.0
         self._count = 0
 
     def reset(self) -> None:
-        """Forget the window and the run mean."""
+        """Forget the window, the level and the run mean."""
         self._samples.clear()
-        self.estimate_kg = float("nan")
+        self.level.reset()
+        self.window_kg = self.estimate_kg = float("nan")
         self._sum, self._count = 0.0, 0
 
     def update(self, stamp_ns: int, proprio: np.ndarray) -> float:
-        """Add one frame's proprio vector; returns the new estimate (kg)."""
+        """Add one frame's proprio vector; returns the new level (kg)."""
         p = np.nan_to_num(np.asarray(proprio, np.float64), nan=0.0)
         if self._samples and stamp_ns <= self._samples[-1][0]:
             return self.estimate_kg  # the same (or an older) frame again
@@ -217,14 +409,15 @@ class PayloadTracker:
         while self._samples and self._samples[0][0] <= stamp_ns - self._window_ns:
             self._samples.popleft()
         stacked = np.stack([s for _, s in self._samples])
-        self.estimate_kg = float(self.estimator.estimate(stacked.mean(axis=0), np.abs(stacked).mean(axis=0)))
-        self._sum += self.estimate_kg
+        self.window_kg = float(self.estimator.estimate(stacked.mean(axis=0), np.abs(stacked).mean(axis=0)))
+        self.estimate_kg = self.level.update(int(stamp_ns), self.window_kg)
+        self._sum += self.window_kg
         self._count += 1
         return self.estimate_kg
 
     @property
     def run_mean_kg(self) -> float | None:
-        """Mean of the estimates since :meth:`reset` (None before the first frame)."""
+        """Mean of the 1-s window estimates since :meth:`reset` (None before the first frame)."""
         return self._sum / self._count if self._count else None
 
 

@@ -111,16 +111,16 @@ class ModelController:
         async_encode: encode on a worker thread (robots) instead of in the control call (sim).
         name: label for logs.
         payload_tracker: the run-time payload window (``SpeedPredictor.payload_tracker()``): updated
-            once per camera frame with the proprio vector at the frame's stamp, its 1-s estimate is
-            passed to a head whose ``predict`` takes ``payload_kg`` (an ONNX head computes its own
-            per-frame estimate in the graph).
+            once per camera frame with the proprio vector at the frame's stamp, its level (the
+            mean of the 1-s estimates since the load last changed, as in training) is passed to a
+            head whose ``predict`` takes ``payload_kg`` and to the fall odometer.
         fall_odometer: the run's own hazard along what it drives (``panos.hazard.online``); None:
             the run has no hazard model (``predicted_fall_prob`` is then None).
         fall_cost_s: the price of a fall (s) the head's targets were trained at (None: unknown).
 
     Attributes:
-        payload_estimate_kg: the latest payload estimate, kg (None before the first frame or
-            without an estimator).
+        payload_estimate_kg: the latest payload level, kg (None before the first frame or
+            without an estimator); it is what ``payload_trace`` logs once per second.
 
     Raises:
         ValueError: the sensors do not provide every feature the head was trained on.
@@ -176,7 +176,9 @@ class ModelController:
         self.payload_tracker = payload_tracker
         self.payload_estimate_kg: float | None = None
         self.payload_trace: list[tuple[float, float]] = []
-        """The payload estimate once per second of sensor time: (frame stamp s, kg)."""
+        """The payload estimate (the level) once per second of sensor time: (frame stamp s, kg)."""
+        self.payload_window_trace: list[tuple[float, float]] = []
+        """The 1-s window estimate the level is built from, at the same frames."""
         self.fall_odometer = fall_odometer
         self.fall_cost_s = fall_cost_s
         """The price of a fall (s) behind the head's targets (a run's ``metrics.json`` key)."""
@@ -222,6 +224,7 @@ class ModelController:
         self.last_decision = None
         self.payload_estimate_kg = None
         self.payload_trace = []
+        self.payload_window_trace = []
         if self.payload_tracker is not None:
             self.payload_tracker.reset()
         if self.fall_odometer is not None:
@@ -274,8 +277,8 @@ class ModelController:
             self._tokens = (frame_ns, self.encoder.encode_images(image)[0])
 
     def _update_payload(self, frame_ns: int) -> None:
-        """One step of the 1-s payload window, with the proprio vector at the frame's stamp (the
-        one ingest stores for that frame), once per camera frame."""
+        """One step of the payload tracker (1-s window, then level), with the proprio vector at the
+        frame's stamp (the one ingest stores for that frame), once per camera frame."""
         if self.payload_tracker is None:
             return
         at_frame, _ = self.sensors.proprio(frame_ns)
@@ -288,6 +291,9 @@ class ModelController:
                     not self.payload_trace or t - self.payload_trace[-1][0] >= 1.0 - 1e-6
                 ):
                     self.payload_trace.append((t, float(self.payload_estimate_kg)))
+                    self.payload_window_trace.append(
+                        (t, float(getattr(self.payload_tracker, "window_kg", math.nan)))
+                    )
 
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
@@ -453,6 +459,8 @@ class ModelController:
             "frames_encoded": self.frames_encoded,
             "payload_estimate_kg": self.payload_estimate_run_mean_kg,
             "payload_estimate_trace": [[round(t, 3), kg] for t, kg in self.payload_trace],
+            "payload_window_trace": [[round(t, 3), kg] for t, kg in self.payload_window_trace],
+            "payload_changes_s": self.payload_changes_s,
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }
 
@@ -470,13 +478,21 @@ class ModelController:
             v_applied = float(getattr(got, "v_applied", math.nan))
         if not math.isfinite(v_applied):
             v_applied = command
-        self.fall_odometer.frame(frame_ns, tokens, command, v_applied, self.payload_estimate_run_mean_kg)
+        # the level, not the run mean: after a pick-up the odometer prices the new load
+        self.fall_odometer.frame(frame_ns, tokens, command, v_applied, self.payload_estimate_kg)
 
     @property
     def predicted_fall_prob(self) -> float | None:
         """Probability of a fall over the current/last run from the run's own hazard model, along
         the path and speeds it drove (None without a hazard model)."""
         return None if self.fall_odometer is None else self.fall_odometer.fall_probability
+
+    @property
+    def payload_changes_s(self) -> list[float]:
+        """Sensor-time stamps (s) at which the tracker found a change of the load (its level
+        restarted) in the current/last run."""
+        level = getattr(self.payload_tracker, "level", None)
+        return [round(ns / _NS, 3) for ns in getattr(level, "changes_ns", [])]
 
     @property
     def payload_estimate_run_mean_kg(self) -> float | None:

@@ -248,7 +248,7 @@ def train(
     model.set_normalisation(fit_norm_stats(data, split.train, fitted.risk_scales))
     if payload_hazard.estimator is not None:
         est = payload_hazard.estimator
-        train_est = payload_hazard.payload_est[split.train]
+        train_est = payload_hazard.payload_level[split.train]  # what the head reads
         model.set_payload_estimator(
             np.asarray(est.w_lin),
             np.asarray(est.w_abs),

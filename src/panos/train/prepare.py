@@ -92,8 +92,9 @@ def prepare_splits(
     With ``targets: hazard`` (default) the targets are ``payload_hazard``'s (fitted on the training
     bags, see :mod:`panos.hazard.fit`). With ``risk-curve``, the context embedding is fitted on
     all given rows together (it is unsupervised) and safe-speed neighbours are searched within each
-    split, so validation targets never borrow training labels. ``payload_est`` (the 1-s payload
-    estimate a payload-aware head reads) is a column whenever an estimator was fitted.
+    split, so validation targets never borrow training labels. ``payload_est`` (the payload level a
+    payload-aware head reads: :func:`panos.model.payload.causal_level` of the 1-s estimates along
+    each sequence, as the run-time tracker gives it) is a column whenever an estimator was fitted.
     """
     arrays = data.arrays
     risk_all = stability_risk(arrays, scales, use_falls=True, horizon_s=horizon_s)
@@ -147,6 +148,6 @@ def prepare_splits(
             "confidence_target": f32(confidence_target),
         }
         if payload_hazard is not None and payload_hazard.estimator is not None:
-            columns["payload_est"] = f32(np.nan_to_num(payload_hazard.payload_est[rows]))
+            columns["payload_est"] = f32(np.nan_to_num(payload_hazard.payload_level[rows]))
         out[name] = PreparedSplit(rows=rows, columns=columns)
     return out
