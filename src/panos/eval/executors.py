@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from functools import partial
 from multiprocessing import get_context
 from typing import Any, Protocol
 
@@ -42,10 +43,54 @@ class Executor(Protocol):
         ...
 
 
-def _finish(errors: list[str], total: int, label: str, strict: bool, failures: list[str]) -> None:
-    if errors and strict:
-        raise RuntimeError(f"{len(errors)} of {total} {label} failed:\n" + "\n".join(errors[:10]))
-    failures += errors
+class _Tally:
+    """One :meth:`Executor.map` call's results, error lines and progress.
+
+    Every executor hands each finished job to :meth:`take`, so that a result, a failure's line and
+    the progress count are kept the same way wherever the job ran.
+
+    Args:
+        label: the stage's label (progress and the failure message).
+        total: how many jobs.
+        progress: told ``(label, 0, total)`` now and ``(label, done, total)`` after each job.
+        unwrap: describe a failure by its ``cause`` where it has one (Ray's task errors wrap the
+            job's exception).
+    """
+
+    def __init__(self, label: str, total: int, progress: Progress | None, unwrap: bool = False) -> None:
+        self.label = label
+        self.total = total
+        self.progress = progress
+        self.unwrap = unwrap
+        self.results: list[Any] = []
+        self.errors: list[str] = []
+        self.done = 0
+        if progress:
+            progress(label, 0, total)
+
+    def take(self, item: Any, result: Callable[[], Any]) -> None:
+        """Count ``item``'s job: keep what ``result()`` returns, or a line naming what it raised."""
+        self.done += 1
+        try:
+            self.results.append(result())
+        except Exception as exc:
+            cause = (getattr(exc, "cause", None) or exc) if self.unwrap else exc
+            self.errors.append(f"{item}: {type(cause).__name__}: {cause}")
+        if self.progress:
+            self.progress(self.label, self.done, self.total)
+
+    def finish(self, strict: bool, failures: list[str]) -> list[Any]:
+        """The results; with ``strict`` the failures raised, else added to ``failures``.
+
+        Raises:
+            RuntimeError: ``strict`` and a job failed (the first ten failures listed).
+        """
+        if self.errors and strict:
+            raise RuntimeError(
+                f"{len(self.errors)} of {self.total} {self.label} failed:\n" + "\n".join(self.errors[:10])
+            )
+        failures += self.errors
+        return self.results
 
 
 class LocalExecutor:
@@ -74,35 +119,18 @@ class LocalExecutor:
         strict: bool = True,
     ) -> list[Any]:
         """See :class:`Executor`."""
-        results: list[Any] = []
-        errors: list[str] = []
-        total = len(items)
-        if progress:
-            progress(label, 0, total)
+        tally = _Tally(label, len(items), progress)
         if self._ex is None:
-            for k, item in enumerate(items):
-                try:
-                    results.append(fn(item))
-                except Exception as exc:
-                    errors.append(f"{item}: {type(exc).__name__}: {exc}")
-                if progress:
-                    progress(label, k + 1, total)
+            for item in items:
+                tally.take(item, partial(fn, item))
         else:
             owner: dict[Future[Any], Any] = {self._ex.submit(fn, it): it for it in items}
             pending: set[Future[Any]] = set(owner)
-            done = 0
             while pending:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
-                    done += 1
-                    try:
-                        results.append(f.result())
-                    except Exception as exc:
-                        errors.append(f"{owner.get(f)}: {type(exc).__name__}: {exc}")
-                    if progress:
-                        progress(label, done, total)
-        _finish(errors, total, label, strict, self.failures)
-        return results
+                    tally.take(owner.get(f), f.result)
+        return tally.finish(strict, self.failures)
 
 
 def _probe(address: str, timeout_s: float = 5.0) -> None:
@@ -178,28 +206,15 @@ class RayExecutor:
         """See :class:`Executor`."""
         import ray
 
-        total = len(items)
-        if progress:
-            progress(label, 0, total)
+        tally = _Tally(label, len(items), progress, unwrap=True)
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)
         owner = {remote.remote(it): it for it in items}
         pending = list(owner)
-        results: list[Any] = []
-        errors: list[str] = []
-        done = 0
         while pending:
             finished, pending = ray.wait(pending, num_returns=1)
             for ref in finished:
-                done += 1
-                try:
-                    results.append(ray.get(ref))
-                except Exception as exc:
-                    cause = getattr(exc, "cause", None) or exc
-                    errors.append(f"{owner[ref]}: {type(cause).__name__}: {cause}")
-                if progress:
-                    progress(label, done, total)
-        _finish(errors, total, label, strict, self.failures)
-        return results
+                tally.take(owner[ref], partial(ray.get, ref))
+        return tally.finish(strict, self.failures)
 
 
 def make_executor(kind: str, jobs: int, address: str | None = None) -> Executor:
