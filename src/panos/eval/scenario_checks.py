@@ -192,30 +192,58 @@ def _result(
     return TargetResult(label, kind, method, req, measured, ok, note if ok is None else "")
 
 
+def _paired_mean(
+    label: str,
+    kind: str,
+    method: str,
+    req: str,
+    diffs: Sequence[float],
+    samples: int,
+    seed: int,
+    verdict: Callable[[float, float], bool | None],
+    says: Callable[[float, float, float], str],
+) -> TargetResult:
+    """The mean of paired differences, judged by ``verdict(lo, hi)`` on its 95 % bootstrap interval
+    and told by ``says(mean, lo, hi)``.
+
+    The one home of what every paired-difference check shares: at least two pairs, the bootstrap,
+    the count of paired seeds and the note of an undecided (underpowered) interval.
+    """
+    if len(diffs) < 2:
+        return _na(label, kind, method, req, f"too few paired runs ({len(diffs)})")
+    m, lo, hi = bootstrap_mean_ci(diffs, samples, seed)
+    measured = f"{says(m, lo, hi)} on {len(diffs)} paired seeds"
+    return _result(label, kind, method, req, measured, verdict(lo, hi), _UNDERPOWERED)
+
+
 def _within(
     label: str, kind: str, method: str, req: str, diffs: Sequence[float], samples: int, seed: int, what: str
 ) -> TargetResult:
     """``|mean difference| ≤ tolerance`` judged by its bootstrap interval."""
-    if len(diffs) < 2:
-        return _result(label, kind, method, req, "—", None, f"too few paired runs ({len(diffs)})")
-    m, lo, hi = bootstrap_mean_ci(diffs, samples, seed)
     tol = COMMAND_TOLERANCE_MPS
-    ok = True if (-tol <= lo and hi <= tol) else (False if (lo > tol or hi < -tol) else None)
-    measured = f"{what} {m:+.3f} m/s{_ci(lo, hi)} on {len(diffs)} paired seeds"
-    return _result(label, kind, method, req, measured, ok, _UNDERPOWERED)
+
+    def inside(lo: float, hi: float) -> bool | None:
+        return True if (-tol <= lo and hi <= tol) else (False if (lo > tol or hi < -tol) else None)
+
+    def says(m: float, lo: float, hi: float) -> str:
+        return f"{what} {m:+.3f} m/s{_ci(lo, hi)}"
+
+    return _paired_mean(label, kind, method, req, diffs, samples, seed, inside, says)
 
 
 def _below_zero(
     label: str, kind: str, method: str, req: str, diffs: Sequence[float], samples: int, seed: int, unit: str
 ) -> TargetResult:
     """The mean paired difference's 95 % interval below 0 (PASS), wholly at or above 0 (FAIL)."""
-    if len(diffs) < 2:
-        return _result(label, kind, method, req, "—", None, f"too few paired runs ({len(diffs)})")
-    m, lo, hi = bootstrap_mean_ci(diffs, samples, seed)
-    ok = True if hi < 0 else (False if lo >= 0 else None)
     digits = 3 if unit == "m/s" else 2
-    measured = f"{m:+.{digits}f} {unit}{_ci(lo, hi, digits)} on {len(diffs)} paired seeds"
-    return _result(label, kind, method, req, measured, ok, _UNDERPOWERED)
+
+    def below(lo: float, hi: float) -> bool | None:
+        return True if hi < 0 else (False if lo >= 0 else None)
+
+    def says(m: float, lo: float, hi: float) -> str:
+        return f"{m:+.{digits}f} {unit}{_ci(lo, hi, digits)}"
+
+    return _paired_mean(label, kind, method, req, diffs, samples, seed, below, says)
 
 
 def _falls_not_above(
