@@ -201,3 +201,48 @@ def test_level_passes_over_nan_and_refuses_bad_settings() -> None:
     assert level.update(200_000_000, float("nan")) == pytest.approx(1.0)
     with pytest.raises(ValueError, match="threshold"):
         PayloadLevel(threshold_kg_s=0.0)
+
+
+def test_tracker_feeds_a_ridge_run_the_window_and_starts_afresh_after_a_gap() -> None:
+    ms = 1_000_000
+    old = PayloadEstimator(w_lin=[1.0], w_abs=[0.0], bias=0.0, window_s=0.5)  # a run from before the level
+    new = old.model_copy(update={"method": "calibration"})
+    old_tracker, new_tracker = PayloadTracker(old), PayloadTracker(new)
+    values = np.r_[np.full(20, 1.0), np.full(20, 1.4)]  # a step too small to be a change of the load
+    for k, v in enumerate(values):
+        got_old = old_tracker.update(k * 100 * ms, np.array([v]))
+        got_new = new_tracker.update(k * 100 * ms, np.array([v]))
+    assert got_old == pytest.approx(1.4) and got_old == old_tracker.window_kg  # what its head read
+    assert 1.0 < got_new < 1.3  # the level: a growing mean
+    # a 2-s gap (ingest cuts a segment there): the window and the level start again
+    before = new_tracker.run_mean_kg
+    assert before is not None
+    after_gap = new_tracker.update(len(values) * 100 * ms + 2_000 * ms, np.array([3.0]))
+    assert after_gap == pytest.approx(3.0) and new_tracker.window_kg == pytest.approx(3.0)
+    assert new_tracker.run_mean_kg == pytest.approx((before * 40 + 3.0) / 41)  # the run mean goes on
+
+
+def test_level_ignores_a_repeated_frame() -> None:
+    level = PayloadLevel(window_s=0.1)
+    level.update(0, 1.0)
+    level.update(100_000_000, 1.0)
+    assert level.update(100_000_000, 9.0) == pytest.approx(1.0)
+
+
+def test_payload_ridge_must_load_the_covariance() -> None:
+    from pydantic import ValidationError
+
+    from panos.train.config import TrainConfig
+
+    with pytest.raises(ValidationError):
+        TrainConfig(payload_ridge=0.0)
+
+
+def test_calibration_fit_on_few_rows_stays_finite() -> None:
+    rng = np.random.default_rng(6)
+    names = [f"joint_effort/j{k}" for k in range(12)] + ["foot_pos/FR/z"]
+    tags = np.repeat([0.0, 3.0], 5)
+    feats = rng.normal(size=(10, 13)) + tags[:, None] * 0.3
+    feats[:, -1] = 0.2  # a constant column
+    est = fit_payload_estimator(names, feats, np.abs(feats), tags)
+    assert est is not None and np.isfinite(est.w_lin).all() and np.isfinite(est.bias)

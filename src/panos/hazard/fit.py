@@ -261,6 +261,16 @@ def command_speed(arrays: dict[str, np.ndarray]) -> np.ndarray:
     return np.where(np.isfinite(held), held, applied)
 
 
+def segment_gap_s(preset: str) -> float:
+    """The frame gap at which ingest starts a new segment for ``preset`` (0.5 s when unknown)."""
+    from panos.data.presets import get_preset
+
+    try:
+        return float(get_preset(preset).gap_s)
+    except (KeyError, ValueError):
+        return 0.5
+
+
 def fit_payload_hazard(
     data: RunRows, train_rows: np.ndarray, config: HazardConfig, ridge: float = 1e-3, seed: int = 0
 ) -> PayloadHazard:
@@ -272,12 +282,15 @@ def fit_payload_hazard(
     tags = np.asarray(a["payload_kg"], np.float64)
     mean_p = np.zeros((n, a["proprio"].shape[1]))
     mean_abs = np.zeros_like(mean_p)
-    if len(valid):
-        mp, ma = window_features(a["proprio"][valid], a["stamp_ns"][valid], group[valid])
-        mean_p[valid], mean_abs[valid] = mp, ma
+    # Windows and levels run over every frame with a finite proprio vector, as the run-time
+    # tracker is fed (a row invalid for other reasons, e.g. no odometry, still moved the robot's
+    # window); the estimator is fitted and evaluated on valid rows.
+    seen = np.flatnonzero(np.isfinite(np.asarray(a["proprio"], np.float64)).all(axis=1))
     full = np.zeros(n, bool)
-    if len(valid):
-        full[valid] = full_window(a["stamp_ns"][valid], group[valid])
+    if len(seen):
+        mp, ma = window_features(a["proprio"][seen], a["stamp_ns"][seen], group[seen])
+        mean_p[seen], mean_abs[seen] = mp, ma
+        full[seen] = full_window(a["stamp_ns"][seen], group[seen])
     fit_rows = train_rows[full[train_rows]]
     if len(np.unique(tags[fit_rows][np.isfinite(tags[fit_rows])])) < 2:
         fit_rows = train_rows  # short bags: every row (their windows are what there is)
@@ -287,8 +300,10 @@ def fit_payload_hazard(
     payload_est = np.full(n, np.nan)
     payload_level = np.full(n, np.nan)
     if estimator is not None:
-        payload_est[valid] = estimator.estimate(mean_p[valid], mean_abs[valid])
-        payload_level[valid] = causal_level(payload_est[valid], a["stamp_ns"][valid], group[valid], estimator)
+        estimator.gap_s = segment_gap_s(data.preset)
+        payload_est[seen] = estimator.estimate(mean_p[seen], mean_abs[seen])
+        payload_level[seen] = causal_level(payload_est[seen], a["stamp_ns"][seen], group[seen], estimator)
+        payload_est[~data.valid] = np.nan  # reported and used on valid rows only, as before
     bags = np.asarray([str(b) for b in a["bag"]])
     source = payload_est if estimator is not None else tags
     bag_payload = np.full(n, np.nan)

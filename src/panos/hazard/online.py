@@ -260,6 +260,7 @@ class PricedHead:
         self.last_head_speed = math.nan
         self._payload_sum = 0.0
         self._payload_n = 0
+        self._payload_used: float | None = None
         self._head_takes_payload = False
         if head is not None:
             import inspect
@@ -272,6 +273,7 @@ class PricedHead:
     def reset(self) -> None:
         """Start a run (the payload run mean restarts)."""
         self._payload_sum, self._payload_n = 0.0, 0
+        self._payload_used = None
         self.last_head_speed = math.nan
         reset = getattr(self.head, "reset", None)
         if callable(reset):
@@ -280,9 +282,9 @@ class PricedHead:
     @property
     def payload_estimate_kg(self) -> float | None:
         """The payload estimate (kg) behind the latest ``predict``: the wrapped head's (what the
-        controller reports), else the run mean the rule used (None before the first)."""
+        controller reports), else the payload the rule used (None before the first)."""
         est = self._head_payload()
-        return est if est is not None else self.payload_run_mean_kg
+        return est if est is not None else self._payload_used
 
     @property
     def payload_run_mean_kg(self) -> float | None:
@@ -323,6 +325,7 @@ class PricedHead:
             self._payload_sum += float(finite.mean()) if len(finite) else 0.0
             self._payload_n += 1 if len(finite) else 0
         m = level if level is not None else (self.payload_run_mean_kg or 0.0)
+        self._payload_used = m
         clusters = self.hazard.kmeans.assign(pool_tokens(tokens))
         price = self.fall_cost_s if self._given else None  # None: the run's own, per payload
         speed = np.asarray([self.hazard.best_speed(int(k), m, price) for k in clusters])

@@ -80,6 +80,9 @@ class PayloadEstimator(BaseModel):
     """CUSUM drift of the run-time level."""
     min_segment_s: float = MIN_SEGMENT_S
     """Averaging time of a level before it is tested for a change."""
+    gap_s: float = 0.5
+    """Frames further apart than this start the window and the level afresh at run time, as ingest
+    starts a new segment there (the preset's ``gap_s``)."""
 
     def estimate(self, mean_p: np.ndarray, mean_abs_p: np.ndarray) -> np.ndarray:
         """kg (N,) from the window means of ``P`` and ``|P|`` (each (N, d_P) or (d_P,))."""
@@ -186,7 +189,8 @@ def fit_payload_estimator(
         mean_p, mean_abs_p: (N, d_P) window means of ``P`` and ``|P|``.
         payload_kg: (N,) tags (NaN rows are left out).
         ridge: loading of the residual covariance's diagonal (standardised features): it keeps Σ
-            invertible where features are collinear or constant.
+            invertible where features are collinear or constant; ``d/N`` more is added for ``d``
+            features on ``N`` rows, so that a few rows do not fit their own noise.
         window_s: the window the means were taken over (saved with the estimator).
     """
     lin, mag = feature_masks(proprio_features)
@@ -203,7 +207,8 @@ def fit_payload_estimator(
     design = np.stack([np.ones(len(y)), y - y_mean], axis=1)
     (offset, per_kg), *_ = np.linalg.lstsq(design, z, rcond=None)
     resid = z - design @ np.stack([offset, per_kg])
-    cov = resid.T @ resid / max(len(z) - 2, 1) + ridge * np.eye(z.shape[1])
+    loading = ridge + z.shape[1] / len(z)
+    cov = resid.T @ resid / max(len(z) - 2, 1) + loading * np.eye(z.shape[1])
     read = np.linalg.solve(cov, per_kg)
     gain = float(per_kg @ read)
     if not gain > 1e-12:
@@ -278,8 +283,9 @@ class PayloadLevel:
         """Stamps at which a change of the load was found, since :meth:`reset`."""
         self.reset()
 
-    def reset(self) -> None:
-        """Forget the level, its history and the changes found."""
+    def reset(self, forget_changes: bool = True) -> None:
+        """Forget the level and its history (and the changes found, unless told not to: a gap in
+        the frames starts a new level within the same run)."""
         self._recent: deque[tuple[int, float]] = deque()
         self._sum = 0.0
         self._count = 0
@@ -287,15 +293,16 @@ class PayloadLevel:
         self._up = self._down = 0.0
         self._up_from_ns = self._down_from_ns = 0
         self.level_kg = float("nan")
-        self.changes_ns = []
+        if forget_changes:
+            self.changes_ns = []
         self._first_ns: int | None = None
 
     def update(self, stamp_ns: int, estimate_kg: float) -> float:
         """Add one 1-s estimate (stamps increasing); returns the level (kg)."""
         stamp = int(stamp_ns)
         e = float(estimate_kg)
-        if not np.isfinite(e):
-            return self.level_kg
+        if not np.isfinite(e) or (self._recent and stamp <= self._recent[-1][0]):
+            return self.level_kg  # no estimate, or the same (or an older) frame again
         if self._first_ns is None:
             self._first_ns = stamp
         if stamp - self._first_ns < 0.9 * self._window_ns:
@@ -311,7 +318,7 @@ class PayloadLevel:
         if stamp - self._segment_ns < self._min_segment_ns:
             self._add(e)
             return self.level_kg
-        dt = min(max(stamp - prev_ns, 0), _NS // 2) / _NS  # a gap does not count as evidence
+        dt = min(stamp - prev_ns, _NS // 2) / _NS  # a long gap counts as half a second at most
         level = self.level_kg
         if self._up == 0.0:
             self._up_from_ns = prev_ns
@@ -377,6 +384,11 @@ class PayloadTracker:
     dataset row stores); :attr:`window_kg` is then the same number training saw for that row, and
     :attr:`estimate_kg` the level :func:`causal_level` gave it.
 
+    A run trained before the level existed (``method`` ``ridge``: its head read the 1-s window)
+    gets the window from :meth:`update`, as it was trained. Frames further apart than the
+    estimator's ``gap_s`` start the window and the level afresh, as ingest starts a new segment
+    there (the run mean goes on).
+
     Args:
         estimator: the fitted estimator.
     """
@@ -384,12 +396,14 @@ class PayloadTracker:
     def __init__(self, estimator: PayloadEstimator) -> None:
         self.estimator = estimator
         self._window_ns = int(estimator.window_s * _NS)
+        self._gap_ns = int(estimator.gap_s * _NS)
+        self._level_fed = estimator.method != "ridge"
         self._samples: deque[tuple[int, np.ndarray]] = deque()
         self.level = PayloadLevel.of(estimator)
         self.window_kg = float("nan")
         """The 1-s window estimate of the latest frame."""
         self.estimate_kg = float("nan")
-        """The level: the load as the robot believes it."""
+        """The level: the load as the robot believes it (the window for a ``ridge`` run)."""
         self._sum = 0.0
         self._count = 0
 
@@ -405,12 +419,16 @@ class PayloadTracker:
         p = np.nan_to_num(np.asarray(proprio, np.float64), nan=0.0)
         if self._samples and stamp_ns <= self._samples[-1][0]:
             return self.estimate_kg  # the same (or an older) frame again
+        if self._samples and stamp_ns - self._samples[-1][0] > self._gap_ns:
+            self._samples.clear()  # a new segment, as ingest cuts one here
+            self.level.reset(forget_changes=False)
         self._samples.append((int(stamp_ns), p))
         while self._samples and self._samples[0][0] <= stamp_ns - self._window_ns:
             self._samples.popleft()
         stacked = np.stack([s for _, s in self._samples])
         self.window_kg = float(self.estimator.estimate(stacked.mean(axis=0), np.abs(stacked).mean(axis=0)))
-        self.estimate_kg = self.level.update(int(stamp_ns), self.window_kg)
+        level = self.level.update(int(stamp_ns), self.window_kg)
+        self.estimate_kg = level if self._level_fed else self.window_kg
         self._sum += self.window_kg
         self._count += 1
         return self.estimate_kg
@@ -475,6 +493,16 @@ class FrozenPayloadTracker:
         self._sum += self.estimate_kg
         self._count += 1
         return self.estimate_kg
+
+    @property
+    def window_kg(self) -> float:
+        """The inner tracker's latest 1-s window estimate (NaN when it has none)."""
+        return float(getattr(self.inner, "window_kg", float("nan")))
+
+    @property
+    def level(self) -> PayloadLevel | None:
+        """The inner tracker's level (its changes are found, though not followed)."""
+        return getattr(self.inner, "level", None)
 
     @property
     def run_mean_kg(self) -> float | None:

@@ -496,7 +496,7 @@ class ModelController:
 
     @property
     def payload_estimate_run_mean_kg(self) -> float | None:
-        """Mean of the payload estimates of the current/last run (None without an estimator)."""
+        """Mean of the 1-s window estimates of the current/last run (None without an estimator)."""
         return None if self.payload_tracker is None else self.payload_tracker.run_mean_kg
 
     def __repr__(self) -> str:  # the simulator records repr(controller) as the run's spec

@@ -272,10 +272,12 @@ def predict_command(
 def _payload_estimates(
     predictor: SpeedPredictor, arrays: dict[str, np.ndarray], finite: np.ndarray
 ) -> np.ndarray | None:
-    """The 1-s payload estimate of each row (the window training used), NaN where proprio is not finite."""
+    """The payload level of each row (what the head was trained on and reads at run time: the 1-s
+    window estimates' :func:`~panos.model.payload.causal_level` along the row's sequence), NaN where
+    proprio is not finite."""
     import numpy as np
 
-    from panos.model.payload import window_features
+    from panos.model.payload import causal_level, window_features
 
     est = predictor.data.payload_estimator
     if est is None:
@@ -289,7 +291,7 @@ def _payload_estimates(
         mean_p, mean_abs = window_features(
             arrays["proprio"][rows], arrays["stamp_ns"][rows], group, est.window_s
         )
-        out[rows] = est.estimate(mean_p, mean_abs)
+        out[rows] = causal_level(est.estimate(mean_p, mean_abs), arrays["stamp_ns"][rows], group, est)
     return out
 
 

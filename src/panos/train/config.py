@@ -38,7 +38,8 @@ class TrainConfig(ModelSpec):
     """Sequences this close before a recorded fall count as falling (risk and AUC)."""
     hazard: HazardConfig = Field(default_factory=HazardConfig)
     """Fall hazard per metre (near misses + recorded falls) behind the safe-speed targets."""
-    payload_ridge: float = Field(default=1e-3, ge=0.0)
-    """Ridge penalty of the payload estimator (standardised features, relative to the row count)."""
+    payload_ridge: float = Field(default=1e-3, gt=0.0)
+    """Diagonal loading of the payload estimator's residual covariance (standardised features;
+    > 0: a constant feature would make it singular)."""
     max_ram_tokens_gb: float = Field(default=8.0, ge=0.0)
     """Token caches up to this size are loaded into memory; larger ones are read from the memmap."""
