@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from pydantic import ValidationError
 from typer.testing import CliRunner
@@ -197,3 +198,46 @@ def test_config_seed_shorthand_and_defaults() -> None:
     assert cfg.reference_quantile is None  # the Jeffreys posterior mean (docs/evaluation.md)
     assert load_evaluate_config().reference_quantile is None
     assert cfg.collect.operator == "random" and cfg.collect.operator_options == {}
+
+
+def _patches(pebble: float, concrete: float) -> list[dict[str, Any]]:
+    return [
+        {"name": "concrete", "terrain": "concrete", "mean_command_mps": concrete},
+        {"name": "pebble", "terrain": "pebble", "mean_command_mps": pebble},
+    ]
+
+
+def test_command_drop_and_ratio_follow_the_load_and_the_reference() -> None:
+    rng = np.random.default_rng(0)
+    runs = {
+        "a": [
+            _run(
+                "a", p, s, False, 10.0, per_patch=_patches(0.5 - 0.03 * p + 0.01 * rng.standard_normal(), 0.9)
+            )
+            for p in (0.0, 4.5)
+            for s in range(8)
+        ],
+        "blind": [
+            _run("blind", p, s, False, 10.0, per_patch=_patches(0.45, 0.9))
+            for p in (0.0, 4.5)
+            for s in range(8)
+        ],
+        "ref": [
+            _run("ref", p, s, False, 10.0, per_patch=_patches(0.4, 1.0)) for p in (0.0, 4.5) for s in range(8)
+        ],
+    }
+    drop = TargetSpec(
+        kind="command_drop", method="a", terrain="pebble", payloads=[0.0, 4.5], pooled=True, threshold=0.1
+    )
+    (aware,) = evaluate_target(drop, runs, [0.0, 4.5], [0.0])
+    assert aware.passed is True and aware.measured.startswith("+0.14") and "8 paired seeds" in aware.measured
+    (blind,) = evaluate_target(drop.model_copy(update={"method": "blind"}), runs, [0.0, 4.5], [0.0])
+    assert blind.passed is False  # its command does not move with the load
+    ratio = TargetSpec(kind="command_ratio", method="a", reference="ref", terrain="concrete", threshold=0.9)
+    assert [r.passed for r in evaluate_target(ratio, runs, [0.0, 4.5], [0.0])] == [True, True]
+    strict = ratio.model_copy(update={"threshold": 0.95})
+    assert [r.passed for r in evaluate_target(strict, runs, [0.0, 4.5], [0.0])] == [False, False]
+    with pytest.raises(ValueError, match="two payloads"):
+        TargetSpec(kind="command_drop", method="a", terrain="pebble", payloads=[0.0], pooled=True)
+    with pytest.raises(ValueError, match="needs a reference"):
+        TargetSpec(kind="command_ratio", method="a", terrain="pebble")

@@ -30,6 +30,16 @@ def test_a_changed_setting_or_default_is_detected(tmp_path: Path) -> None:
     assert not stored_settings_differ(tmp_path / "never-trained", wanted)
 
 
+def test_what_training_fills_in_is_not_a_changed_setting(tmp_path: Path) -> None:
+    """A finished run records the price it derived from the budget (and its fitted data): resuming
+    the benchmark must not set it aside for that (it did, and retrained every hazard head)."""
+    wanted = {"epochs": 3}
+    run = _trained_run(tmp_path / "panos", {**wanted, "fall_cost_s": 650.0})
+    assert not stored_settings_differ(run, wanted)
+    # a price that was *asked for* is a setting
+    assert stored_settings_differ(run, {**wanted, "hazard": {"fall_cost_s": 650.0}})
+
+
 def test_set_aside_keeps_the_old_run(tmp_path: Path) -> None:
     run = _trained_run(tmp_path / "panos", {"epochs": 1})
     moved = set_aside(run)

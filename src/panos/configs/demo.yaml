@@ -46,5 +46,7 @@ targets:
   - {name: "payload-awareness gap closed", kind: gap_closed, method: panos, reference: oracle-terrain, baseline: oracle-terrain-blind, pooled: true, threshold: 0.6}
   - {name: "payload MAE, unseen 4.5 kg", kind: payload_mae, method: panos, payloads: unseen, threshold: 0.8}
   - {name: "pebble command at 0 kg", kind: per_patch_command, method: panos, terrain: pebble, payloads: [0.0], op: ge, threshold: 0.6}
+  - {name: "pebble command falls with the load", kind: command_drop, method: panos, terrain: pebble, payloads: [0.0, 4.5], pooled: true, threshold: 0.1}
+  - {name: "faster than constant:0.45", kind: paired_time_faster, method: panos, reference: "constant:0.45"}
   - {name: "safe floor", kind: fall_rate_max, method: "constant:0.3", threshold: 0.005}
   - {name: "careful jerk vs constant:1.0, payload", kind: jerk_reduction, method: panos-careful, reference: "constant:1.0", payloads: [4.5], threshold: 0.55}

@@ -84,6 +84,10 @@ targets:
   - {name: "pebble command at 0 kg", kind: per_patch_command, method: panos, terrain: pebble, payloads: [0.0], op: ge, threshold: 0.6}
   - {name: "pebble command at 4.5 kg", kind: per_patch_command, method: panos, terrain: pebble, payloads: [4.5], op: le, threshold: 0.5}
   - {name: "concrete command", kind: per_patch_command, method: panos, terrain: concrete, op: ge, threshold: 0.95}
+  # Issue 23: the load's effect survives to the command; terrain-blind speed where it is safe.
+  - {name: "pebble command falls with the load", kind: command_drop, method: panos, terrain: pebble, payloads: [0.0, 4.5], pooled: true, threshold: 0.1}
+  - {name: "concrete command vs oracle-terrain", kind: command_ratio, method: panos, reference: oracle-terrain, terrain: concrete, threshold: 0.9}
+  - {name: "faster than constant:0.45", kind: paired_time_faster, method: panos, reference: "constant:0.45", pooled: true}
   - {name: "payload MAE, training payloads", kind: payload_mae, method: panos, payloads: seen, pooled: true, threshold: 0.4}
   - {name: "payload MAE, unseen 4.5 kg", kind: payload_mae, method: panos, payloads: unseen, threshold: 0.8}
   - {name: "falls not above constant:0.45", kind: fall_not_worse, method: panos, reference: "constant:0.45", pooled: true, min_pairs: 96}

@@ -19,6 +19,11 @@ Kinds (``a`` = ``method``, ``b`` = ``reference``, runs paired on course × paylo
   than ``baseline`` beyond noise (the gap is closed at equal or lower fall rate).
 - ``per_patch_command``: mean commanded speed (``per_patch`` ``mean_command_mps``) of ``a`` on ``terrain``
   ``op`` (``ge``/``le``) threshold.
+- ``command_drop``: ``a``'s mean command on ``terrain`` at the first of two ``payloads`` exceeds
+  that at the second by ≥ threshold (runs paired on course × seed; bootstrap interval of the mean
+  difference): the command follows the load.
+- ``command_ratio``: ``a``'s mean command on ``terrain`` / ``b``'s ≥ threshold (runs paired on
+  course × payload × seed; paired bootstrap interval).
 - ``payload_mae``: mean |``payload_estimate_kg`` − payload| of ``a`` ≤ threshold.
 - ``jerk_reduction``: ``1 − J̄_a / J̄_b`` ≥ threshold (paired bootstrap interval).
 - ``fall_calibrated`` ("calibrated in closed loop"): the mean ``predicted_fall_prob`` of ``a``'s runs
@@ -56,12 +61,22 @@ TargetKind = Literal[
     "paired_time_faster",
     "gap_closed",
     "per_patch_command",
+    "command_drop",
+    "command_ratio",
     "payload_mae",
     "jerk_reduction",
     "fall_calibrated",
 ]
 
-_NEEDS_REFERENCE = {"fall_not_worse", "time_ratio", "paired_time_faster", "gap_closed", "jerk_reduction"}
+_NEEDS_REFERENCE = {
+    "fall_not_worse",
+    "time_ratio",
+    "paired_time_faster",
+    "gap_closed",
+    "jerk_reduction",
+    "command_ratio",
+}
+_NEEDS_TERRAIN = {"per_patch_command", "command_drop", "command_ratio"}
 
 
 class TargetSpec(BaseModel):
@@ -76,7 +91,7 @@ class TargetSpec(BaseModel):
         payloads: ``all``, ``seen``, ``unseen`` or a list of payloads.
         pooled: one check over the payloads instead of one per payload.
         threshold: the number the measurement is held to.
-        terrain: for ``per_patch_command``.
+        terrain: for ``per_patch_command``, ``command_drop`` and ``command_ratio``.
         op: for ``per_patch_command``: ``ge`` (at least) or ``le`` (at most).
         bound: for ``fall_rate_max``: ``point`` estimate or ``upper`` end of the interval.
         alpha: significance level of the exact tests.
@@ -105,8 +120,12 @@ class TargetSpec(BaseModel):
             raise ValueError(f"a {self.kind} target needs a reference")
         if self.kind == "gap_closed" and self.baseline is None:
             raise ValueError("a gap_closed target needs a baseline")
-        if self.kind == "per_patch_command" and self.terrain is None:
-            raise ValueError("a per_patch_command target needs a terrain")
+        if self.kind in _NEEDS_TERRAIN and self.terrain is None:
+            raise ValueError(f"a {self.kind} target needs a terrain")
+        if self.kind == "command_drop" and not (
+            isinstance(self.payloads, list) and len(self.payloads) == 2 and self.pooled
+        ):
+            raise ValueError("a command_drop target needs two payloads (from, to) and pooled: true")
         return self
 
     @property
@@ -360,6 +379,8 @@ def _check(
         return _held(
             spec, scope, req, f"{m:.3f} m/s{_ci(lo, hi)} over {len(values)} patches", lo, hi, spec.op
         )
+    if kind in ("command_drop", "command_ratio"):
+        return _command_check(spec, a, b, scope, samples, seed)
     if kind == "payload_mae":
         req = f"payload estimate MAE ≤ {t:g} kg"
         errors = [
@@ -393,6 +414,45 @@ def _check(
     return _held(
         spec, scope, req, f"{100 * (1 - r):.1f}%{_ci(1 - hi, 1 - lo, 1, 100)} lower", 1 - hi, 1 - lo, "ge"
     )
+
+
+def _terrain_command(record: RunRecord, terrain: str) -> float:
+    """Mean commanded speed of one run on the ``terrain`` patches it drove (NaN: none)."""
+    values = [p.command_mps for p in record.patches if p.terrain == terrain and math.isfinite(p.command_mps)]
+    return sum(values) / len(values) if values else math.nan
+
+
+def _command_check(
+    spec: TargetSpec, a: Sequence[RunRecord], b: Sequence[RunRecord], scope: str, samples: int, seed: int
+) -> TargetResult:
+    """``command_drop`` (between two payloads of ``a``) and ``command_ratio`` (``a`` against ``b``)."""
+    terrain, t = spec.terrain or "", spec.threshold
+    if spec.kind == "command_drop":
+        assert isinstance(spec.payloads, list)
+        hi_kg, lo_kg = spec.payloads
+        req = f"mean {terrain} command at {hi_kg:g} kg − at {lo_kg:g} kg ≥ {t:g} m/s"
+        at = {
+            kg: {(r.course, r.seed): _terrain_command(r, terrain) for r in a if r.payload_kg == kg}
+            for kg in (hi_kg, lo_kg)
+        }
+        keys = sorted(k for k in at[hi_kg] if k in at[lo_kg])
+        diffs = [at[hi_kg][k] - at[lo_kg][k] for k in keys]
+        diffs = [d for d in diffs if math.isfinite(d)]
+        if not diffs:
+            return TargetResult(
+                spec.label, spec.kind, scope, req, "—", None, f"no seed drove {terrain} at both"
+            )
+        m, lo, hi = bootstrap_mean_ci(diffs, samples, seed)
+        return _held(
+            spec, scope, req, f"{m:+.3f} m/s{_ci(lo, hi)} on {len(diffs)} paired seeds", lo, hi, "ge"
+        )
+    req = f"mean {terrain} command ≥ {t:g} × {spec.reference}'s"
+    pairs = [(_terrain_command(x, terrain), _terrain_command(y, terrain)) for x, y in paired(a, b)]
+    pairs = [(x, y) for x, y in pairs if math.isfinite(x) and math.isfinite(y)]
+    if not pairs:
+        return TargetResult(spec.label, spec.kind, scope, req, "—", None, f"no pair drove {terrain}")
+    r, lo, hi = bootstrap_ratio_ci([x for x, _ in pairs], [y for _, y in pairs], samples, seed)
+    return _held(spec, scope, req, f"{_f(r)}×{_ci(lo, hi)} on {len(pairs)} pairs", lo, hi, "ge")
 
 
 def evaluate_targets(

@@ -32,11 +32,12 @@ def is_trained(run: Path) -> bool:
 def stored_settings_differ(run: Path, wanted: dict[str, Any]) -> bool:
     """The run's saved config was made with other training settings than ``wanted``.
 
-    Both sides are validated by today's ``TrainConfig`` (defaults resolved) and compared without the
-    fitted ``data`` section, so a changed default (say the hazard's ``clusters``) counts as a change,
+    Both sides are validated by today's ``TrainConfig`` (defaults resolved) and compared without what
+    training fills in (``FILLED_BY_TRAINING``: the fitted ``data``, a derived ``fall_cost_s``), so a
+    changed default (say the hazard's ``clusters``) counts as a change,
     and a run without a saved config does not (a checkpointed run checks its own settings on resume).
     """
-    from panos.train.config import TrainConfig
+    from panos.train.config import FILLED_BY_TRAINING, TrainConfig
 
     path = run / "config.json"
     if not path.is_file():
@@ -46,9 +47,10 @@ def stored_settings_differ(run: Path, wanted: dict[str, Any]) -> bool:
     except ValueError:
         return True
     want = TrainConfig.model_validate(wanted)
-    return bool(
-        stored.model_dump(mode="json", exclude={"data"}) != want.model_dump(mode="json", exclude={"data"})
-    )
+    # what training filled in (the fitted data, a price derived from the budget) is not a setting:
+    # comparing it set every finished run with a derived price aside on the next resume
+    skip = set(FILLED_BY_TRAINING)
+    return bool(stored.model_dump(mode="json", exclude=skip) != want.model_dump(mode="json", exclude=skip))
 
 
 def set_aside(run: Path) -> Path:

@@ -25,6 +25,7 @@ from torch import nn
 
 from panos.config import atomic_write_bytes
 from panos.errors import OutputExistsError, PanosError, UsageError, check_out_dir
+from panos.train.config import FILLED_BY_TRAINING
 
 CHECKPOINT_DIR = "checkpoints"
 FORMAT = "panos-checkpoint-1"
@@ -151,9 +152,9 @@ RUN_FILES = (
     "hazard_reliability.png",
 )
 RUN_DIRS = (CHECKPOINT_DIR, "tb")
-#: Settings that may change when a run is resumed: they do not change what is learned (``data`` and
-#: ``fall_cost_s`` are not settings: training fills them in from the data).
-RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", "data", "fall_cost_s")
+#: Settings that may change when a run is resumed: they do not change what is learned (and what
+#: training fills in itself, :data:`~panos.train.config.FILLED_BY_TRAINING`).
+RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", *sorted(FILLED_BY_TRAINING))
 #: Settings an older run's ``config.json`` may still hold that no longer exist (they changed nothing).
 RETIRED_SETTINGS = ("hazard.slow_factor",)
 

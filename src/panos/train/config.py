@@ -8,6 +8,10 @@ from panos.hazard.model import HazardConfig
 from panos.model.losses import DefaultLossConfig, LossConfig
 from panos.model.spec import ModelSpec
 
+#: Fields of a run's saved config that training fills in from the data (the fitted normalisation and
+#: estimators, the price of a fall derived from the budget): not settings, so never compared as such.
+FILLED_BY_TRAINING = frozenset({"data", "fall_cost_s"})
+
 
 class TrainConfig(ModelSpec):
     """Training settings on top of the model spec (variant, backbone, fitted data).
