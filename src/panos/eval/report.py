@@ -53,6 +53,13 @@ from panos.eval.scenario_plots import (
 )
 from panos.eval.scenario_report import scenario_checks_markdown
 from panos.eval.statistics import Comparison, Stats, aggregate, group_by
+from panos.eval.sweep_calibration import (
+    plot_sweep_calibration,
+    sweep_calibration,
+    sweep_calibration_json,
+    sweep_calibration_markdown,
+    sweep_calibration_summary,
+)
 from panos.eval.targets import TargetResult, evaluate_targets
 from panos.hazard.crossings import HazardTable, hazard_json, hazard_table
 
@@ -274,6 +281,8 @@ def write_report(
         name -> path of every file written.
     """
     out_dir = Path(out_dir)
+    # each trained hazard against the constant sweep, where the trained runs lie under out_dir
+    cells = sweep_calibration(out_dir, data.records)
     rows = [r.to_json() for r in data.records]
     scenario_rows = [r.to_json() for r in data.scenario_records]
     results = {
@@ -282,16 +291,24 @@ def write_report(
         "comparisons": [c.to_json() for c in data.comparisons],
         "references": references_json(data.references),
         "versions": data.versions,
+        "sweep_calibration": sweep_calibration_json(cells),
     }
     paths = {
         "results.json": atomic_write_json(out_dir / "results.json", results),
         "results.csv": atomic_write_text(out_dir / "results.csv", rows_to_csv(rows)),
-        "report.md": atomic_write_text(out_dir / "report.md", tables.render_markdown(data, title)),
+        "report.md": atomic_write_text(
+            out_dir / "report.md", tables.render_markdown(data, title) + sweep_calibration_markdown(cells)
+        ),
         "targets.md": atomic_write_text(
             out_dir / "targets.md",
             "# PANOS targets\n\n"
             + tables.targets_markdown(data)
-            + ("\n## Scenario checks\n\n" + scenario_checks_markdown(data) if data.config.scenarios else ""),
+            + ("\n## Scenario checks\n\n" + scenario_checks_markdown(data) if data.config.scenarios else "")
+            + (
+                "\n## Each model's hazard against the constant sweep\n\n" + sweep_calibration_summary(cells)
+                if cells
+                else ""
+            ),
         ),
     }
     if profiles is None:
@@ -303,6 +320,8 @@ def write_report(
         ("pareto.png", lambda p: plots.plot_pareto(data, p)),
         ("speed_profiles.png", lambda p: plots.plot_speed_profiles(data, profiles, patches, p)),
     ]
+    if cells:
+        drawings.append(("sweep_calibration.png", lambda p: plot_sweep_calibration(cells, p)))
     if data.config.scenarios:
         if scenario_rows:
             paths["scenarios.csv"] = atomic_write_text(out_dir / "scenarios.csv", rows_to_csv(scenario_rows))
