@@ -296,6 +296,16 @@ class OnlineSensors:
         vector = np.concatenate(parts).astype(np.float32) if parts else np.zeros(0, np.float32)
         return vector, age, None, slip
 
+    def proprio_complete(self, t_ns: int) -> bool:
+        """Every proprio stream holds a sample stamped at or after ``t_ns``: on a transport that
+        delivers each topic in order, nothing stamped up to ``t_ns`` is still on its way, so the
+        proprio vector at ``t_ns`` is the one ingest computes from the bag."""
+        for s in self._proprio_streams:
+            buf = s.buffer
+            if not len(buf) or buf.stamps[-1] < t_ns:
+                return False
+        return True
+
     def proprio(self, now_ns: int) -> tuple[np.ndarray | None, float]:
         """The proprio vector at ``now_ns`` and the age (s) of its oldest part.
 

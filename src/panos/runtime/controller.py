@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from panos.runtime.payload_feed import PayloadFeed
 from panos.runtime.protocols import Encoder, Head, Observation, PayloadWindow, Sensors
 from panos.runtime.regulator import Regulator
 from panos.runtime.tokens import FrameDecode, TokenWorker
@@ -174,11 +175,8 @@ class ModelController:
         self._checked = False
 
         self.payload_tracker = payload_tracker
-        self.payload_estimate_kg: float | None = None
-        self.payload_trace: list[tuple[float, float]] = []
-        """The payload estimate (the level) once per second of sensor time: (frame stamp s, kg)."""
-        self.payload_window_trace: list[tuple[float, float]] = []
-        """The 1-s window estimate the level is built from, at the same frames."""
+        self.payload = PayloadFeed(payload_tracker, self._index)
+        """The tracker fed at camera frames: the level, its log (:mod:`panos.runtime.payload_feed`)."""
         self.fall_odometer = fall_odometer
         self.fall_cost_s = fall_cost_s
         """The price of a fall (s) behind the head's targets (a run's ``metrics.json`` key)."""
@@ -222,11 +220,7 @@ class ModelController:
         self._warned = False
         self._checked = False
         self.last_decision = None
-        self.payload_estimate_kg = None
-        self.payload_trace = []
-        self.payload_window_trace = []
-        if self.payload_tracker is not None:
-            self.payload_tracker.reset()
+        self.payload.reset()
         if self.fall_odometer is not None:
             self.fall_odometer.reset()
         self._hazard_frame_ns = None
@@ -277,23 +271,7 @@ class ModelController:
             self._tokens = (frame_ns, self.encoder.encode_images(image)[0])
 
     def _update_payload(self, frame_ns: int) -> None:
-        """One step of the payload tracker (1-s window, then level), with the proprio vector at the
-        frame's stamp (the one ingest stores for that frame), once per camera frame."""
-        if self.payload_tracker is None:
-            return
-        at_frame, _ = self.sensors.proprio(frame_ns)
-        if at_frame is not None:
-            x = np.asarray(at_frame, dtype=np.float64)[self._index]
-            if np.isfinite(x).all():
-                self.payload_estimate_kg = self.payload_tracker.update(frame_ns, x)
-                t = frame_ns / _NS
-                if self.payload_estimate_kg is not None and (
-                    not self.payload_trace or t - self.payload_trace[-1][0] >= 1.0 - 1e-6
-                ):
-                    self.payload_trace.append((t, float(self.payload_estimate_kg)))
-                    self.payload_window_trace.append(
-                        (t, float(getattr(self.payload_tracker, "window_kg", math.nan)))
-                    )
+        self.payload.queue(frame_ns)
 
     def command(self, obs: Observation) -> float:
         """Forward-speed command for this control step (m/s)."""
@@ -316,6 +294,7 @@ class ModelController:
             self._checked = True
             self.check_sensors(now)
         self._update_tokens(now)
+        self.payload.drain(self.sensors, now)
         if self._worker is not None:
             self._tokens = self._worker.latest()
             if self._worker.last_image is not None:
@@ -457,10 +436,7 @@ class ModelController:
             "mean_confidence": float(self._pred_sums[1] / n) if self._pred_sums[3] else None,
             "mean_request_mps": float(self._pred_sums[2] / n) if self._pred_sums[3] else None,
             "frames_encoded": self.frames_encoded,
-            "payload_estimate_kg": self.payload_estimate_run_mean_kg,
-            "payload_estimate_trace": [[round(t, 3), kg] for t, kg in self.payload_trace],
-            "payload_window_trace": [[round(t, 3), kg] for t, kg in self.payload_window_trace],
-            "payload_changes_s": self.payload_changes_s,
+            **self.payload.summary(),
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }
 
@@ -488,16 +464,24 @@ class ModelController:
         return None if self.fall_odometer is None else self.fall_odometer.fall_probability
 
     @property
+    def payload_estimate_kg(self) -> float | None:
+        """The latest payload level, kg (None before the first frame or without an estimator)."""
+        return self.payload.estimate_kg
+
+    @property
+    def payload_trace(self) -> list[tuple[float, float]]:
+        """The level once per second of sensor time: (frame stamp s, kg)."""
+        return self.payload.trace
+
+    @property
     def payload_changes_s(self) -> list[float]:
-        """Sensor-time stamps (s) at which the tracker found a change of the load (its level
-        restarted) in the current/last run."""
-        level = getattr(self.payload_tracker, "level", None)
-        return [round(ns / _NS, 3) for ns in getattr(level, "changes_ns", [])]
+        """Sensor-time stamps (s) at which the tracker found a change of the load this run."""
+        return self.payload.changes_s
 
     @property
     def payload_estimate_run_mean_kg(self) -> float | None:
         """Mean of the 1-s window estimates of the current/last run (None without an estimator)."""
-        return None if self.payload_tracker is None else self.payload_tracker.run_mean_kg
+        return self.payload.run_mean_kg
 
     def __repr__(self) -> str:  # the simulator records repr(controller) as the run's spec
         return self.name
