@@ -9,7 +9,6 @@ import pytest
 from panos.model.payload import (
     FrozenPayloadTracker,
     PayloadEstimator,
-    PayloadLevel,
     PayloadTracker,
     causal_level,
     feature_masks,
@@ -19,6 +18,7 @@ from panos.model.payload import (
     trailing_mean,
     window_features,
 )
+from panos.model.payload_level import PayloadLevel
 
 NAMES = [
     *(f"joint_pos/j{k}" for k in range(3)),
