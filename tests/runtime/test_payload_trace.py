@@ -139,11 +139,12 @@ def test_estimate_trace_is_the_same_in_process_and_over_dds(
     assert np.abs(frames[nearest, 0] - t_bag).max() < 0.005
     # the 1-s windows the robot computed are the in-process ones, within the transport's noise: a
     # frame waits for its joint samples (over DDS on a busy machine they arrive after the image), so
-    # the seconds agree to the digit; one camera frame lost on the way (its window then spans two
-    # frame intervals) may set one second apart on a loaded machine
+    # the seconds agree to the digit; a camera frame lost or late on the way (its window then spans
+    # two frame intervals) sets a second apart: up to two of them on a machine running other jobs
+    # (a wrong joint order or estimator would set every second apart)
     window_diff = np.abs(remote_window[settled, 1] - frames[nearest[settled], 1])
     detail = (remote_window[settled, 1], frames[nearest[settled], 1])
-    assert np.median(window_diff) < 0.01 and (window_diff < 0.3).mean() >= 0.8, detail
+    assert np.median(window_diff) < 0.01 and int((window_diff >= 0.3).sum()) <= 2, detail
     # the level built from them finds the same change at the same time, and the same loads either
     # side of it (a frame's difference in when a change is found moves the new level's first
     # samples, so levels are compared before the change and at the end)
