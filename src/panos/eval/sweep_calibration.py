@@ -179,6 +179,16 @@ def sweep_calibration(root: Path, records: Sequence[RunRecord]) -> list[SweepCel
     return out
 
 
+def _by_hazard(cells: Sequence[SweepCell]) -> list[tuple[str, list[SweepCell], int, str]]:
+    """Per hazard: its cells, how many are inside, and PASS/FAIL at :data:`CALIBRATED_SHARE`."""
+    out = []
+    for training in sorted({c.training for c in cells}):
+        own = [c for c in cells if c.training == training]
+        inside = sum(c.inside for c in own)
+        out.append((training, own, inside, "PASS" if inside >= CALIBRATED_SHARE * len(own) else "FAIL"))
+    return out
+
+
 def sweep_calibration_markdown(cells: Sequence[SweepCell]) -> str:
     """The section of ``report.md``: per model, each cell and the share inside."""
     if not cells:
@@ -189,10 +199,7 @@ def sweep_calibration_markdown(cells: Sequence[SweepCell]) -> str:
         "(its training rows' visual contexts per terrain), against the sweep's falls with their Wilson "
         f"95 % interval. Calibrated: ≥ {100 * CALIBRATED_SHARE:.0f} % of cells inside.\n",
     ]
-    for training in sorted({c.training for c in cells}):
-        own = [c for c in cells if c.training == training]
-        inside = sum(c.inside for c in own)
-        verdict = "PASS" if inside >= CALIBRATED_SHARE * len(own) else "FAIL"
+    for training, own, inside, verdict in _by_hazard(cells):
         lines += [
             f"\n### {training}: {inside}/{len(own)} cells inside ({verdict})\n",
             "| course | payload kg | speed m/s | predicted | measured [95 % CI] | inside |",
@@ -242,10 +249,7 @@ def plot_sweep_calibration(cells: Sequence[SweepCell], path: Path) -> None:
 def sweep_calibration_summary(cells: Sequence[SweepCell]) -> str:
     """One line per hazard for ``targets.md``: the share of sweep cells inside, PASS at ≥ 80 %."""
     lines = ["| trained run(s) | cells inside | result |", "|---|---|---|"]
-    for training in sorted({c.training for c in cells}):
-        own = [c for c in cells if c.training == training]
-        inside = sum(c.inside for c in own)
-        verdict = "PASS" if inside >= CALIBRATED_SHARE * len(own) else "FAIL"
+    for training, own, inside, verdict in _by_hazard(cells):
         lines.append(
             f"| {training} | {inside}/{len(own)} (needs {100 * CALIBRATED_SHARE:.0f} %) | {verdict} |"
         )
