@@ -10,37 +10,15 @@ call redoes them (finished runs are found on disk).
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from functools import partial
 from multiprocessing import get_context
-from typing import Any, Protocol
+from typing import Any
 
 #: ``(stage label, done, total)``.
 Progress = Callable[[str, int, int], None]
-
-
-class Executor(Protocol):
-    """Runs a function over jobs; a context manager that owns its workers."""
-
-    jobs: int
-    failures: list[str]
-
-    def __enter__(self) -> Executor: ...
-
-    def __exit__(self, *exc: object) -> None: ...
-
-    def map(
-        self,
-        fn: Callable[[Any], Any],
-        items: Sequence[Any],
-        label: str,
-        progress: Progress | None,
-        strict: bool = True,
-    ) -> list[Any]:
-        """``fn`` over ``items``; with ``strict`` failures are raised once every item finished, else
-        kept in :attr:`failures` and the successful results returned."""
-        ...
 
 
 class _Tally:
@@ -93,7 +71,49 @@ class _Tally:
         return self.results
 
 
-class LocalExecutor:
+class Executor(ABC):
+    """Runs a function over jobs; a context manager that owns its workers.
+
+    :meth:`map` is the one place a call's results, failures and progress are kept (a
+    :class:`_Tally`); an executor only says how the jobs run and hands each finished one to the
+    tally (:meth:`_feed`).
+    """
+
+    jobs: int
+    failures: list[str]
+    #: describe a failure by its ``cause`` (see :class:`_Tally`).
+    _unwrap: bool = False
+
+    @abstractmethod
+    def __enter__(self) -> Executor: ...
+
+    @abstractmethod
+    def __exit__(self, *exc: object) -> None: ...
+
+    def map(
+        self,
+        fn: Callable[[Any], Any],
+        items: Sequence[Any],
+        label: str,
+        progress: Progress | None,
+        strict: bool = True,
+    ) -> list[Any]:
+        """``fn`` over ``items``; with ``strict`` failures are raised once every item finished, else
+        kept in :attr:`failures` and the successful results returned.
+
+        Raises:
+            RuntimeError: ``strict`` and a job failed.
+        """
+        tally = _Tally(label, len(items), progress, unwrap=self._unwrap)
+        self._feed(fn, items, tally)
+        return tally.finish(strict, self.failures)
+
+    @abstractmethod
+    def _feed(self, fn: Callable[[Any], Any], items: Sequence[Any], tally: _Tally) -> None:
+        """Run ``fn`` on every item and hand each finished job to ``tally.take``."""
+
+
+class LocalExecutor(Executor):
     """A spawn-context process pool (or inline execution for ``jobs == 1``)."""
 
     def __init__(self, jobs: int) -> None:
@@ -110,16 +130,7 @@ class LocalExecutor:
         if self._ex is not None:
             self._ex.shutdown(wait=True, cancel_futures=True)
 
-    def map(
-        self,
-        fn: Callable[[Any], Any],
-        items: Sequence[Any],
-        label: str,
-        progress: Progress | None,
-        strict: bool = True,
-    ) -> list[Any]:
-        """See :class:`Executor`."""
-        tally = _Tally(label, len(items), progress)
+    def _feed(self, fn: Callable[[Any], Any], items: Sequence[Any], tally: _Tally) -> None:
         if self._ex is None:
             for item in items:
                 tally.take(item, partial(fn, item))
@@ -130,7 +141,6 @@ class LocalExecutor:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
                     tally.take(owner.get(f), f.result)
-        return tally.finish(strict, self.failures)
 
 
 def _probe(address: str, timeout_s: float = 5.0) -> None:
@@ -155,7 +165,7 @@ def _probe(address: str, timeout_s: float = 5.0) -> None:
         ) from None
 
 
-class RayExecutor:
+class RayExecutor(Executor):
     """Each job a Ray task of one CPU, on the cluster at ``address`` (a local instance when None).
 
     Args:
@@ -163,6 +173,8 @@ class RayExecutor:
         address: a Ray cluster address (``ray://host:10001`` or ``host:6379``), or None.
         shutdown: shut Ray down on exit when this executor started it.
     """
+
+    _unwrap = True  # Ray's task errors wrap the job's exception
 
     def __init__(self, jobs: int | None = None, address: str | None = None, shutdown: bool = True) -> None:
         self.jobs = jobs or 1
@@ -195,18 +207,9 @@ class RayExecutor:
 
             ray.shutdown()
 
-    def map(
-        self,
-        fn: Callable[[Any], Any],
-        items: Sequence[Any],
-        label: str,
-        progress: Progress | None,
-        strict: bool = True,
-    ) -> list[Any]:
-        """See :class:`Executor`."""
+    def _feed(self, fn: Callable[[Any], Any], items: Sequence[Any], tally: _Tally) -> None:
         import ray
 
-        tally = _Tally(label, len(items), progress, unwrap=True)
         remote = ray.remote(num_cpus=1, max_retries=0)(fn)
         owner = {remote.remote(it): it for it in items}
         pending = list(owner)
@@ -214,7 +217,6 @@ class RayExecutor:
             finished, pending = ray.wait(pending, num_returns=1)
             for ref in finished:
                 tally.take(owner[ref], partial(ray.get, ref))
-        return tally.finish(strict, self.failures)
 
 
 def make_executor(kind: str, jobs: int, address: str | None = None) -> Executor:
