@@ -24,7 +24,7 @@ def _teaching_rows(r_m: float, n: int = 400_000) -> tuple[HazardInputs, np.ndarr
     d = v * 0.1
     log_mu = np.where(k == 1, -1.0, -3.0) + 2.0 * v
     near = (rng.random(n) < -np.expm1(-np.exp(log_mu) * d)).astype(float)
-    log_fall = log_mu - 5.0 + 1.5 * v + r_m * m * v  # the load matters more the faster
+    log_fall = log_mu - 5.0 + 1.5 * v + r_m * m
     falls = (rng.random(n) < -np.expm1(-np.exp(log_fall) * d)).astype(float)
     return HazardInputs(cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near), near
 

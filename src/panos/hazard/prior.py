@@ -7,7 +7,7 @@ fall stage of :mod:`panos.hazard.model` cannot be fitted, and a flat guess of fa
 price goes to the top of its range and every target to the floor. A robot prior replaces that guess
 with what this robot's own teaching data measured:
 
-* ``log λ = log μ(context, v, m) + r0 + r_v·v + r_m·shape_k·m·v`` — falls per metre are the near-miss
+* ``log λ = log μ(context, v, m) + r0 + r_v·v + r_m·shape_k·m`` — falls per metre are the near-miss
   rate ``μ`` (of the data at hand, counted with the prior's *absolute* thresholds, so that a near
   miss means the same event on every dataset of this robot) times falls per near miss
   ``exp(r0 + r_v·v)``, raised by the load where the trunk dips: ``shape_k`` is each context's
@@ -55,14 +55,10 @@ class RobotPrior(BaseModel):
     speed_slope: float = Field(ge=0.0)
     """``r_v``: per m/s, log scale."""
     payload_slope: float | None = Field(default=None, ge=0.0)
-    """``r_m``: how falls per metre rise with the load, per kg at 1 m/s (log scale, the load's term
-    ``r_m·shape_k·m·v`` of the hazard's ``payload_speed_scaled`` form; the metres-weighted mean
+    """``r_m``: how falls per metre rise with the load, per kg (log scale; the metres-weighted mean
     over contexts, spread over them as the trunk dips, :func:`panos.hazard.model.payload_shape`),
     measured on the falls. None (a prior fitted before it): the data's own dips set the load's
     effect (``dip_payload_weight`` × their slope)."""
-    payload_speed_scaled: bool = False
-    """The form ``r_m`` was fitted in: the load's term ``∝ m·v`` (True) or ``∝ m``; a hazard
-    trained on this prior takes the same form."""
     fitted_on: dict[str, Any] = Field(default_factory=dict)
     """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
     command: str = REFIT_COMMAND
@@ -107,7 +103,7 @@ def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float,
     if falls < 1.0:
         raise ValueError("the teaching data holds no fall: a prior of falls per near miss needs some")
     share = np.bincount(k, weights=d, minlength=near_only.clusters) / max(float(d.sum()), 1e-300)
-    load = payload_shape(near_only.slope_m_k, share)[k] * near_only.load_term(v, m)
+    load = payload_shape(near_only.slope_m_k, share)[k] * m
     offset = near_only.log_near(k, v, m)
     base = math.log(falls / max(float((np.exp(offset) * d).sum()), 1e-300))
     o = torch.as_tensor(offset + np.log(d + 1e-12))
