@@ -1,9 +1,7 @@
-"""The robot prior: falls per near miss by speed and the load's effect, fitted on teaching data with
-falls, shipped per robot."""
+"""The robot prior: falls per near miss by speed, fitted on teaching data with falls, shipped per robot."""
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,50 +13,25 @@ from panos.hazard.model import HazardConfig, HazardInputs, fit_hazard
 from panos.hazard.prior import RobotPrior, fit_fall_ratio, load_robot_prior, prior_path
 
 
-def _teaching_rows(r_m: float, n: int = 400_000) -> tuple[HazardInputs, np.ndarray]:
-    """Two contexts; near misses rise with speed, falls per near miss with speed and with the load."""
+def test_fit_fall_ratio_recovers_falls_per_near_miss_by_speed() -> None:
     rng = np.random.default_rng(3)
+    n = 400_000
     k = rng.integers(0, 2, n)
     v = rng.uniform(0.3, 1.2, n)
     m = rng.choice([0.0, 2.0, 4.0], n)
     d = v * 0.1
     log_mu = np.where(k == 1, -1.0, -3.0) + 2.0 * v
     near = (rng.random(n) < -np.expm1(-np.exp(log_mu) * d)).astype(float)
-    log_fall = log_mu - 5.0 + 1.5 * v + r_m * m
-    falls = (rng.random(n) < -np.expm1(-np.exp(log_fall) * d)).astype(float)
-    return HazardInputs(cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near), near
-
-
-@pytest.mark.parametrize("r_m", [0.0, 0.2])
-def test_fit_fall_ratio_recovers_falls_per_near_miss_by_speed_and_load(r_m: float) -> None:
-    data, near = _teaching_rows(r_m)
+    r0, rv = -5.0, 1.5
+    falls = (rng.random(n) < -np.expm1(-np.exp(log_mu + r0 + rv * v) * d)).astype(float)
+    data = HazardInputs(cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near)
     near_only = fit_hazard(data, HazardConfig(clusters=2, labels="near-miss"))
-    got_r0, sd, got_rv, got_rm = fit_fall_ratio(data, near_only)
-    assert data.falls.sum() > 300
-    assert got_rv == pytest.approx(1.5, abs=0.5)
-    assert got_r0 == pytest.approx(-5.0, abs=0.5) and 0 < sd < 0.1
-    assert got_rm == pytest.approx(r_m, abs=0.05)
+    got_r0, sd, got_rv = fit_fall_ratio(data, near_only)
+    assert falls.sum() > 300
+    assert got_rv == pytest.approx(rv, abs=0.5)
+    assert got_r0 == pytest.approx(r0, abs=0.5) and 0 < sd < 0.1
     with pytest.raises(ValueError, match="no fall"):
-        fit_fall_ratio(replace(data, falls=np.zeros(len(near))), near_only)
-
-
-def test_the_priors_payload_slope_sets_the_load_effect_where_falls_are_withheld() -> None:
-    data, _ = _teaching_rows(0.0, n=50_000)
-    dips = np.zeros(len(data.speed))
-    # trunk dips rise with the load in context 1 only: that is where the load acts
-    rng = np.random.default_rng(5)
-    dips[(data.cluster == 1) & (rng.random(len(dips)) < 0.002 * np.exp(0.5 * data.payload))] = 1.0
-    data = replace(data, trunk_dip=dips)
-    cfg = HazardConfig(clusters=2, labels="near-miss", shrinkage=0.0)
-    from_dips = fit_hazard(data, cfg)
-    from_prior = fit_hazard(data, cfg.model_copy(update={"near_miss_payload_slope": 0.1}))
-    share = np.bincount(data.cluster, weights=data.exposure_m) / data.exposure_m.sum()
-    slopes = np.asarray(from_prior.slope_m_k)
-    assert float(share @ slopes) == pytest.approx(0.1)  # the level is the prior's
-    # the shape is the dips': the context whose trunk dips under load takes the larger slope
-    assert slopes[1] > slopes[0]
-    assert slopes / slopes[1] == pytest.approx(np.asarray(from_dips.slope_m_k) / from_dips.slope_m_k[1])
-    assert from_prior.slope_m_k != from_dips.slope_m_k
+        fit_fall_ratio(HazardInputs(k, v, m, d, np.zeros(n), near), near_only)
 
 
 def test_a_prior_is_found_by_preset_and_robot(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -82,4 +55,3 @@ def test_the_shipped_prior_loads() -> None:
     prior = load_robot_prior("sim", "go2")
     assert prior is not None and prior.fitted_on["falls"] >= 1
     assert np.isfinite(prior.thresholds.trunk) and prior.speed_slope >= 0
-    assert prior.payload_slope is not None and prior.payload_slope >= 0

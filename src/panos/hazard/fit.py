@@ -379,7 +379,6 @@ def fit_payload_hazard(
                     "near_miss_log_ratio": prior.log_falls_per_near_miss,
                     "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
                     "near_miss_speed_slope": prior.speed_slope,
-                    "near_miss_payload_slope": prior.payload_slope,
                 }
             )
             th = prior.thresholds

@@ -99,12 +99,6 @@ class HazardConfig(BaseModel):
     """Its standard deviation: the price of not knowing it."""
     near_miss_speed_slope: float = Field(default=0.0, ge=0.0)
     """Prior speed slope of log(falls per near miss), per m/s (falls withheld)."""
-    near_miss_payload_slope: float | None = Field(default=None, ge=0.0)
-    """Falls withheld: the fall hazard's payload slope per kg (log scale), the metres-weighted mean
-    over contexts, spread over them as the trunk dips (:func:`payload_shape`) — the robot prior's
-    ``payload_slope``, measured on falls. None: ``dip_payload_weight`` × each context's dip slope of
-    the data at hand (a short bag set's dips can rise with the load twice as steeply as a robot's
-    hours of teaching data do, docs/model.md)."""
     robot_prior: Literal["auto", "off"] = "auto"
     """Falls withheld (or none recorded): ``auto`` takes falls per near miss (``near_miss_log_ratio``,
     its sd, ``near_miss_speed_slope``) and the near-miss thresholds from the robot prior shipped for
@@ -329,14 +323,6 @@ def _fit_rate(
     return a, b, c
 
 
-def payload_shape(slopes: np.ndarray | list[float], share: np.ndarray) -> np.ndarray:
-    """Each context's payload slope over their mean weighted by ``share`` (metres; ones where every
-    slope is 0): where the load acts, with its level set elsewhere (the robot prior's falls)."""
-    s = np.asarray(slopes, np.float64)
-    mean = float((np.asarray(share, np.float64) * s).sum())
-    return s / mean if mean > 0 else np.ones_like(s)
-
-
 def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     """Fit the two stages (see the module docstring) on one split's rows."""
     import torch
@@ -360,16 +346,16 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         dip_terms = _fit_rate(k, v, m, d, dips, k_n, config.shrinkage)
     dip_slope: np.ndarray | None = None
     prevalence: np.ndarray | None = None
-    w = d / max(total_d, 1e-12)
-    share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
     if dip_terms is not None:
         # The load acts where the trunk dips: each context's dip rate at the rows' mean speed and
         # payload relative to the average context's (metres-weighted), capped at 1 — the full slope
         # where the trunk dips at least as often as on average, ~0 on flat ground (where a context
         # without dips would otherwise inherit the pooled slope through the shrinkage).
+        w = d / max(total_d, 1e-12)
         v_ref, m_ref = float((w * v).sum()), float((w * m).sum())
         da_, db_, dc_ = (t.numpy() for t in dip_terms)
         level = np.exp(da_ + db_ * v_ref + dc_ * m_ref)
+        share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
         prevalence = np.minimum(level / max(float((share * level).sum()), 1e-300), 1.0)
         if config.payload_from == "trunk-dips":
             dip_slope = config.dip_payload_weight * dc_ * prevalence
@@ -387,10 +373,7 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         theta[0] = ell_mean + config.near_miss_log_ratio
         theta[1] = 1.0
         theta[2 + k_n] = config.near_miss_speed_slope
-        if config.near_miss_payload_slope is not None:
-            shape = np.ones(k_n) if dip_slope is None else payload_shape(dip_slope, share)
-            theta[3 + k_n :] = config.near_miss_payload_slope * shape
-        elif dip_slope is not None:
+        if dip_slope is not None:
             theta[3 + k_n :] = dip_slope
         cov = np.zeros((n_params, n_params))
         cov[0, 0] = config.near_miss_log_ratio_sd**2

@@ -1,5 +1,5 @@
-"""A robot's prior for training without falls: falls per near miss by speed, the load's effect on
-falls, and the near-miss thresholds it counts them by.
+"""A robot's prior for training without falls: falls per near miss by speed (and load, through the
+trunk dips), with the near-miss thresholds it counts them by.
 
 Where the teaching data holds no fall (a demo's short random-teleop bags, or falls withheld), the
 fall stage of :mod:`panos.hazard.model` cannot be fitted, and a flat guess of falls per near miss
@@ -7,15 +7,13 @@ fall stage of :mod:`panos.hazard.model` cannot be fitted, and a flat guess of fa
 price goes to the top of its range and every target to the floor. A robot prior replaces that guess
 with what this robot's own teaching data measured:
 
-* ``log λ = log μ(context, v, m) + r0 + r_v·v + r_m·shape_k·m`` — falls per metre are the near-miss
-  rate ``μ`` (of the data at hand, counted with the prior's *absolute* thresholds, so that a near
-  miss means the same event on every dataset of this robot) times falls per near miss
-  ``exp(r0 + r_v·v)``, raised by the load where the trunk dips: ``shape_k`` is each context's
-  trunk-dip payload slope over their metres-weighted mean (the data at hand's dips say *where* the
-  load acts), ``r_m`` is *how much*, measured on the prior's falls — a few bags' dips alone can
-  rise with the load twice as steeply as the falls of hours of teaching data do;
-* ``r0``, ``r_v ≥ 0`` and ``r_m ≥ 0`` are fitted on the falls of teaching data by Poisson
-  likelihood, ``r0``'s sd from its curvature (it is the prior's ``near_miss_log_ratio_sd``).
+* ``log λ = log μ(context, v, m) + r0 + r_v·v + s_m,k·m`` — falls per metre are the near-miss rate
+  ``μ`` (of the data at hand, counted with the prior's *absolute* thresholds, so that a near miss
+  means the same event on every dataset of this robot) times falls per near miss ``exp(r0 + r_v·v)``;
+  the load enters through the trunk dips (``s_m,k``: the dip rate's payload slope, as in the fit
+  with falls, ``payload_from: trunk-dips``);
+* ``r0`` and ``r_v ≥ 0`` are fitted on the falls of teaching data by Poisson likelihood, ``r0``'s sd
+  from its curvature (it is the prior's ``near_miss_log_ratio_sd``).
 
 It is used only in the ``near-miss`` mode (falls withheld or none recorded), for datasets of the same
 preset and robot (``HazardConfig.robot_prior: auto``); the mode with falls stays on the data's own
@@ -34,7 +32,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from panos.data.signals import NearMissThresholds
-from panos.hazard.model import HazardInputs, HazardModel, payload_shape
+from panos.hazard.model import HazardInputs, HazardModel
 
 PRIOR_DIR = Path(__file__).with_name("priors")
 REFIT_COMMAND = "python -m panos.train.prior_fit DATASET [DATASET ...] --out FILE"
@@ -54,11 +52,6 @@ class RobotPrior(BaseModel):
     log_falls_per_near_miss_sd: float = Field(ge=0.0)
     speed_slope: float = Field(ge=0.0)
     """``r_v``: per m/s, log scale."""
-    payload_slope: float | None = Field(default=None, ge=0.0)
-    """``r_m``: how falls per metre rise with the load, per kg (log scale; the metres-weighted mean
-    over contexts, spread over them as the trunk dips, :func:`panos.hazard.model.payload_shape`),
-    measured on the falls. None (a prior fitted before it): the data's own dips set the load's
-    effect (``dip_payload_weight`` × their slope)."""
     fitted_on: dict[str, Any] = Field(default_factory=dict)
     """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
     command: str = REFIT_COMMAND
@@ -81,45 +74,39 @@ def load_robot_prior(preset: str, robot: str) -> RobotPrior | None:
     return prior if (prior.preset, prior.robot) == (preset, robot) else None
 
 
-def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float, float, float, float]:
-    """``(r0, sd of r0, r_v, r_m)``: falls per near miss by speed and the load's effect, on ``inputs``.
+def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float, float, float]:
+    """``(r0, sd of r0, r_v)``: falls per near miss by speed, on ``inputs``' falls.
 
     Args:
         inputs: rows with falls (their near misses counted as ``near_only`` was fitted).
-        near_only: the ``near-miss`` mode hazard of the same rows (its near-miss stage gives the
-            offset ``log μ``, its dip-derived payload slopes the shape ``shape_k``).
-
-    Raises:
-        ValueError: ``inputs`` hold no fall.
+        near_only: the ``near-miss`` mode hazard of the same rows (its near-miss stage and payload
+            slopes give the offset ``log μ + s_m,k·m``).
     """
     import torch
 
     k = np.asarray(inputs.cluster, np.int64)
     v = np.asarray(inputs.speed, np.float64)
     m = np.nan_to_num(np.asarray(inputs.payload, np.float64), nan=0.0)
+    offset = near_only.log_near(k, v, m) + np.asarray(near_only.slope_m_k)[k] * m
     d = np.maximum(np.asarray(inputs.exposure_m, np.float64), 0.0)
     y = np.asarray(inputs.falls, np.float64)
     falls = float(y.sum())
     if falls < 1.0:
         raise ValueError("the teaching data holds no fall: a prior of falls per near miss needs some")
-    share = np.bincount(k, weights=d, minlength=near_only.clusters) / max(float(d.sum()), 1e-300)
-    load = payload_shape(near_only.slope_m_k, share)[k] * m
-    offset = near_only.log_near(k, v, m)
     base = math.log(falls / max(float((np.exp(offset) * d).sum()), 1e-300))
     o = torch.as_tensor(offset + np.log(d + 1e-12))
-    vt, lt, yt, dt = torch.as_tensor(v), torch.as_tensor(load), torch.as_tensor(y), torch.as_tensor(d)
+    vt, yt, dt = torch.as_tensor(v), torch.as_tensor(y), torch.as_tensor(d)
     r0 = torch.tensor(base, dtype=torch.float64, requires_grad=True)
     rv_raw = torch.tensor(-3.0, dtype=torch.float64, requires_grad=True)
-    rm_raw = torch.tensor(-3.0, dtype=torch.float64, requires_grad=True)
     moving = dt > 0
-    softplus = torch.nn.functional.softplus
 
     def nll() -> torch.Tensor:
-        log_rate = r0 + softplus(rv_raw) * vt + softplus(rm_raw) * lt + o
+        eta = r0 + torch.nn.functional.softplus(rv_raw) * vt
+        log_rate = eta + o
         loss = torch.exp(log_rate[moving]).sum() - (yt * log_rate)[moving].sum()
         return loss / falls
 
-    opt = torch.optim.LBFGS([r0, rv_raw, rm_raw], lr=1.0, max_iter=200, line_search_fn="strong_wolfe")
+    opt = torch.optim.LBFGS([r0, rv_raw], lr=1.0, max_iter=200, line_search_fn="strong_wolfe")
 
     def closure() -> torch.Tensor:
         opt.zero_grad()
@@ -128,8 +115,7 @@ def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float,
         return loss
 
     opt.step(closure)
-    rv = float(softplus(rv_raw).detach())
-    rm = float(softplus(rm_raw).detach())
+    rv = float(torch.nn.functional.softplus(rv_raw).detach())
     # sd of r0: the Poisson curvature in r0 is the expected falls (= the recorded ones at the optimum)
     sd = 1.0 / math.sqrt(max(falls, 1.0))
-    return float(r0.detach()), sd, rv, rm
+    return float(r0.detach()), sd, rv

@@ -1,6 +1,4 @@
-"""Refit a robot prior (falls per near miss by speed, the load's effect) on teaching data.
-
-Run: ``python -m panos.train.prior_fit DATASET [DATASET …] --out FILE``.
+"""Refit a robot prior (falls per near miss, by speed) on teaching data: ``python -m panos.train.prior_fit``.
 
 The prior itself, and how training reads it, live in :mod:`panos.hazard.prior`; fitting it loads
 datasets the way training does, hence its place here.
@@ -40,7 +38,7 @@ def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior
     model = fit.models.get("near-miss")
     if model is None or fit.thresholds is None or fit.inputs is None:
         raise ValueError("too few rows to fit the contexts and near misses of a robot prior")
-    r0, sd, rv, rm = fit_fall_ratio(fit.inputs, model)
+    r0, sd, rv = fit_fall_ratio(fit.inputs, model)
     bags = sorted({str(b) for b in data.arrays["bag"][rows]})
     return RobotPrior(
         preset=data.preset,
@@ -49,7 +47,6 @@ def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior
         log_falls_per_near_miss=r0,
         log_falls_per_near_miss_sd=sd,
         speed_slope=rv,
-        payload_slope=rm,
         fitted_on={
             "datasets": [str(d) for d in data.datasets],
             "bags": bags,
@@ -77,8 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     f = prior.fitted_on
     print(
         f"{out}: log falls per near miss {prior.log_falls_per_near_miss:.2f} ± "
-        f"{prior.log_falls_per_near_miss_sd:.2f} + {prior.speed_slope:.2f}·v, "
-        f"load {prior.payload_slope:.3f}/kg, from {f['falls']:.0f} falls, "
+        f"{prior.log_falls_per_near_miss_sd:.2f} + {prior.speed_slope:.2f}·v, from {f['falls']:.0f} falls, "
         f"{f['near_misses']:.0f} near misses in {f['metres']:.0f} m ({len(f['bags'])} bags)",
         file=sys.stderr,
     )
