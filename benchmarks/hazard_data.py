@@ -27,8 +27,7 @@ def main() -> None:
 
     from panos.data.signals import effort_residual, steady_command, tracking_error
     from panos.features.backbones import backbone_from_config
-    from panos.hazard.fit import command_speed, fit_payload_hazard, row_groups
-    from panos.hazard.model import fall_shares, row_exposure
+    from panos.hazard.fit import command_speed, fall_shares, fit_payload_hazard, row_exposure, row_groups
     from panos.model.payload import group_runs
     from panos.sim.plan import bag_crossings
     from panos.train.config import TrainConfig

@@ -7,13 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from panos.hazard.fit import fall_shares, row_exposure
 from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
     HazardModel,
-    fall_shares,
     fit_hazard,
-    row_exposure,
 )
 from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import derive_fall_cost, rule_speeds
@@ -196,7 +195,10 @@ def test_trunk_dips_carry_the_load_the_falls_are_too_few_to_show() -> None:
     # the dip stage finds the load's slope where the trunk dips, and the hazard takes it there only
     assert from_dips.dip_c[1] == pytest.approx(0.4, abs=0.1)
     assert from_dips.dip_prevalence[1] == pytest.approx(1.0) and from_dips.dip_prevalence[0] < 0.05
-    assert from_dips.slope_m_k[1] == pytest.approx(from_dips.dip_c[1])
+    # per kg at 1 m/s: at the rows' mean speed the load's term is the dips' own slope
+    v_mean = float((data.exposure_m * data.speed).sum() / data.exposure_m.sum())
+    assert from_dips.payload_speed_scaled
+    assert from_dips.slope_m_k[1] * v_mean == pytest.approx(from_dips.dip_c[1])
     assert from_dips.slope_m_k[0] < 0.05
     # monotone in speed and load
     v = np.linspace(0.3, 1.2, 10)
@@ -243,3 +245,29 @@ def test_an_infeasible_budget_never_lets_the_edge_of_the_range_decide() -> None:
         model, np.asarray([0, 1]), np.asarray([0.0, 0.0]), 0.3, 1.2, config, FALL_COST_RANGE_S[1]
     )
     assert np.all(edge == pytest.approx(0.3))
+
+
+def test_the_loads_effect_grows_with_speed_and_a_hazard_fitted_before_keeps_its_form() -> None:
+    data = _dip_world(200_000)
+    scaled = fit_hazard(data, HazardConfig(clusters=2))
+    flat = fit_hazard(data, HazardConfig(clusters=2, payload_speed_scaled=False))
+
+    def ratio(model: HazardModel, v: float) -> float:
+        return float((model.hazard(1, v, 4.0) / model.hazard(1, v, 0.0))[0])
+
+    # the same dips: equal at the rows' mean speed (to the refit of γ1, which carries the near-miss
+    # stage's own small load slope), smaller at a crawl and larger at a trot
+    v_mean = float((data.exposure_m * data.speed).sum() / data.exposure_m.sum())
+    assert np.asarray(scaled.slope_m_k) * v_mean == pytest.approx(flat.slope_m_k)
+    assert ratio(scaled, v_mean) == pytest.approx(ratio(flat, v_mean), rel=0.02)
+    assert ratio(scaled, 0.3) < ratio(flat, 0.3) and ratio(scaled, 1.2) > ratio(flat, 1.2)
+    assert ratio(flat, 0.3) == pytest.approx(ratio(flat, 1.2))
+    # monotone in the load at every speed, in speed at every load
+    v = np.linspace(0.3, 1.2, 10)
+    for m in (0.0, 2.0, 4.0):
+        assert np.all(np.diff(scaled.hazard(np.ones(10, int), v, np.full(10, m))) >= 0)
+    assert np.all(scaled.hazard(1, v, 4.0) >= scaled.hazard(1, v, 2.0))
+    # a hazard.json written before the form existed reads as the load's term m, as it was fitted
+    old = scaled.model_dump()
+    del old["payload_speed_scaled"]
+    assert not HazardModel.model_validate(old).payload_speed_scaled

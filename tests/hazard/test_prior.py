@@ -55,3 +55,4 @@ def test_the_shipped_prior_loads() -> None:
     prior = load_robot_prior("sim", "go2")
     assert prior is not None and prior.fitted_on["falls"] >= 1
     assert np.isfinite(prior.thresholds.trunk) and prior.speed_slope >= 0
+    assert prior.payload_speed_scaled  # fitted beside the load term of today's hazards

@@ -215,7 +215,15 @@ def test_training_without_falls_takes_the_robot_prior(
     params = report["modes"]["near-miss"]["params"]
     assert params["log_falls_per_near_miss"] == pytest.approx(-7.0)
     assert params["slope_v"] == pytest.approx(0.8)
+
+    def load_form(run: str) -> bool:
+        hazard = json.loads((tmp_path / run / "hazard.json").read_text())
+        return bool(hazard["models"]["near-miss"]["payload_speed_scaled"])
+
+    # a prior fitted beside the load term constant in speed keeps the hazard in that form
+    assert not prior.payload_speed_scaled and not load_form("run")
     off = make_config(epochs=1, hazard={"clusters": 4, "labels": "near-miss", "robot_prior": "off"})
     report = train(off, [small_dataset], tmp_path / "off", progress=False).report["hazard"]  # type: ignore[index]
     assert "robot prior off" in report["falls_per_near_miss_from"]
     assert report["modes"]["near-miss"]["params"]["log_falls_per_near_miss"] == pytest.approx(-4.0)
+    assert load_form("off")  # today's form: the load matters more the faster

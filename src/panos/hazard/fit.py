@@ -37,9 +37,7 @@ from panos.hazard.model import (
     HazardConfig,
     HazardInputs,
     HazardModel,
-    fall_shares,
     fit_hazard,
-    row_exposure,
 )
 from panos.hazard.prior import RobotPrior, load_robot_prior
 from panos.hazard.rule import Price
@@ -59,6 +57,8 @@ from panos.model.payload import (
     group_runs,
     window_features,
 )
+
+_NS = 1_000_000_000
 
 
 class PooledTokens(Protocol):
@@ -374,13 +374,14 @@ def fit_payload_hazard(
         if mode == "near-miss" and prior is not None:
             # falls withheld: this robot's falls per near miss, near misses counted as it counts them
             out.prior = prior
-            mode_config = mode_config.model_copy(
-                update={
-                    "near_miss_log_ratio": prior.log_falls_per_near_miss,
-                    "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
-                    "near_miss_speed_slope": prior.speed_slope,
-                }
-            )
+            update = {
+                "near_miss_log_ratio": prior.log_falls_per_near_miss,
+                "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
+                "near_miss_speed_slope": prior.speed_slope,
+            }
+            # its falls per near miss were fitted beside the dips' load term in this form
+            update["payload_speed_scaled"] = prior.payload_speed_scaled
+            mode_config = mode_config.model_copy(update=update)
             th = prior.thresholds
             mode_inputs = replace(
                 inputs,
@@ -407,4 +408,35 @@ def fit_payload_hazard(
                 out.prices[mode].fall_cost_s,
             )
         out.targets[mode] = target
+    return out
+
+
+def row_exposure(
+    stamp_ns: np.ndarray, group: np.ndarray, v_applied: np.ndarray, max_dt_s: float = 0.5
+) -> np.ndarray:
+    """Metres walked in each row's interval (to the next row of its group; the median dt for the last)."""
+    stamps = np.asarray(stamp_ns, np.int64)
+    dt = np.zeros(len(stamps))
+    for rows in group_runs(group, stamps):
+        gaps = np.diff(stamps[rows]) / _NS
+        fill = float(np.median(gaps)) if len(gaps) else 0.1
+        dt[rows] = np.minimum(np.append(gaps, fill), max_dt_s)
+    return np.maximum(np.nan_to_num(np.asarray(v_applied, np.float64), nan=0.0), 0.0) * dt
+
+
+def fall_shares(
+    time_to_fall_s: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float
+) -> np.ndarray:
+    """Each recorded fall spread evenly over its group's rows in the ``window_s`` before it."""
+    ttf = np.asarray(time_to_fall_s, np.float64)
+    stamps = np.asarray(stamp_ns, np.int64)
+    out = np.zeros(len(ttf))
+    near = np.flatnonzero(np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s))
+    if not len(near):
+        return out
+    fall_at = stamps[near] + ttf[near] * _NS
+    # one event per group and fall time (to 0.1 s: the rows of one fall agree on it to the ns)
+    event = np.asarray([f"{group[i]}@{round(f / 1e8)}" for i, f in zip(near, fall_at, strict=True)])
+    _, inverse, counts = np.unique(event, return_inverse=True, return_counts=True)
+    out[near] = 1.0 / counts[inverse]
     return out

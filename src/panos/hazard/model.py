@@ -21,14 +21,15 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   rows'. Their rate is a second Poisson regression of the same form, ``log μ_dip = a'_k + b'_k·v +
   c'_k·m``. Slip bursts and stumbles get *rarer* under load (a heavier trunk grips better), dips get
   more frequent, and falls are too few in hours of teleop to show the load by themselves.
-* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m`` with ``γ1, s_v,
-  s_m,k ≥ 0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each fall
-  spread over the rows of the ``fall_window_s`` before it). The payload slope ``s_m,k`` is the dip
-  rate's slope ``c'_k`` times the context's dip prevalence (its dip rate relative to the average
-  context's, capped at 1): falls per dip do not depend on the load, and the load acts where the
-  trunk dips, not on flat ground (``payload_from: trunk-dips``; ``falls`` fits ``s_m,k`` on the
-  falls, shrunk to their mean, as before). λ is monotone non-decreasing in speed and payload by
-  construction.
+* **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m·v`` with ``γ1,
+  s_v, s_m,k ≥ 0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each
+  fall spread over the rows of the ``fall_window_s`` before it). The load's effect grows with speed
+  (``payload_speed_scaled``; ``s_m,k`` per kg at 1 m/s): a crawl under load is about as safe as
+  without it, a trot is not. The payload slope ``s_m,k`` is the dip rate's slope ``c'_k`` times the
+  context's dip prevalence (its dip rate relative to the average context's, capped at 1), over the
+  rows' mean speed: falls per dip do not depend on the load, and the load acts where the trunk dips,
+  not on flat ground (``payload_from: trunk-dips``; ``falls`` fits ``s_m,k`` on the falls, shrunk to
+  their mean). λ is monotone non-decreasing in speed and payload by construction.
 * **Uncertainty**: a Laplace approximation of the fall stage's posterior (the inverse Hessian of the
   penalised likelihood) gives ``sd(log λ)``; targets use the posterior mean, or the upper bound
   ``log λ + z·sd`` when ``ucb_z > 0``.
@@ -50,12 +51,8 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from panos.model.payload import group_runs
-
 if TYPE_CHECKING:  # the fit needs torch; evaluating a fitted hazard (the run time) does not
     import torch
-
-_NS = 1_000_000_000
 
 
 class HazardConfig(BaseModel):
@@ -99,6 +96,11 @@ class HazardConfig(BaseModel):
     """Its standard deviation: the price of not knowing it."""
     near_miss_speed_slope: float = Field(default=0.0, ge=0.0)
     """Prior speed slope of log(falls per near miss), per m/s (falls withheld)."""
+    payload_speed_scaled: bool = True
+    """The payload term is ``s_m,k·m·v`` (the load matters more the faster the robot goes), not
+    ``s_m,k·m``. The full teaching collection's pebble crossings fell ×1.0 from 0 to 4 kg at
+    0.375–0.625 m/s, ×1.6 at 0.625–0.925 and ×2.4 above (teleop-plan.md, docs/model.md); a load
+    term constant in speed put every slow speed over the budget at 3–4 kg (``infeasible``)."""
     robot_prior: Literal["auto", "off"] = "auto"
     """Falls withheld (or none recorded): ``auto`` takes falls per near miss (``near_miss_log_ratio``,
     its sd, ``near_miss_speed_slope``) and the near-miss thresholds from the robot prior shipped for
@@ -211,6 +213,13 @@ class HazardModel(BaseModel):
     metres-weighted average cluster's, capped at 1."""
     payload_from: str = "falls"
     """Where ``slope_m_k`` came from: ``trunk-dips`` (``dip_payload_weight · dip_c``) or ``falls``."""
+    payload_speed_scaled: bool = False
+    """The payload term is ``s_m,k·m·v`` (False: ``s_m,k·m``, the form of hazards fitted before it)."""
+
+    def load_term(self, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """What ``s_m,k`` multiplies: ``m·v`` or ``m``."""
+        mm = np.asarray(m, np.float64)
+        return mm * np.asarray(v, np.float64) if self.payload_speed_scaled else mm
 
     def log_near(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
         """``log μ`` per metre."""
@@ -227,7 +236,7 @@ class HazardModel(BaseModel):
         g[:, 1] = self.log_near(k, v, m) - self.ell_mean
         g[np.arange(n), 2 + k] = 1.0
         g[:, 2 + kk] = np.asarray(v, np.float64)
-        g[np.arange(n), 3 + kk + k] = np.asarray(m, np.float64)
+        g[np.arange(n), 3 + kk + k] = self.load_term(v, m)
         return g
 
     def log_hazard(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -346,19 +355,23 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         dip_terms = _fit_rate(k, v, m, d, dips, k_n, config.shrinkage)
     dip_slope: np.ndarray | None = None
     prevalence: np.ndarray | None = None
+    w = d / max(total_d, 1e-12)
+    share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
+    v_mean = max(float((w * v).sum()), 1e-3)
+    scaled = config.payload_speed_scaled
+    load = m * v if scaled else m
     if dip_terms is not None:
         # The load acts where the trunk dips: each context's dip rate at the rows' mean speed and
         # payload relative to the average context's (metres-weighted), capped at 1 — the full slope
         # where the trunk dips at least as often as on average, ~0 on flat ground (where a context
         # without dips would otherwise inherit the pooled slope through the shrinkage).
-        w = d / max(total_d, 1e-12)
-        v_ref, m_ref = float((w * v).sum()), float((w * m).sum())
+        v_ref, m_ref = v_mean, float((w * m).sum())
         da_, db_, dc_ = (t.numpy() for t in dip_terms)
         level = np.exp(da_ + db_ * v_ref + dc_ * m_ref)
-        share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
         prevalence = np.minimum(level / max(float((share * level).sum()), 1e-300), 1.0)
         if config.payload_from == "trunk-dips":
-            dip_slope = config.dip_payload_weight * dc_ * prevalence
+            # per kg at the rows' mean speed, where the dips' speed-free slope was measured
+            dip_slope = config.dip_payload_weight * dc_ * prevalence / (v_mean if scaled else 1.0)
     with torch.no_grad():
         log_mu = a[k] + b[k] * v + c[k] * m
         moving = d > 0
@@ -393,7 +406,7 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         def fall_nll_of(theta_t: torch.Tensor) -> torch.Tensor:
             g0_, g1_, dl_ = theta_t[0], theta_t[1], theta_t[2 : 2 + k_n]
             sv_, sm_ = theta_t[2 + k_n], theta_t[3 + k_n :]
-            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_[k] * m
+            log_lam = g0_ + g1_ * ell + dl_[k] + sv_ * v + sm_[k] * load
             nll = (torch.exp(log_lam) * d).sum() - (y_fall * (log_lam + torch.log(d + tiny))).sum()
             # Priors: offsets and payload slopes shrunk like the near-miss deviations; γ1 near 1;
             # direct slopes small (unit sd).
@@ -447,35 +460,5 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         trunk_dips_fitted=0.0 if dips is None else float(dips.sum()),
         dip_prevalence=[] if prevalence is None else prevalence.tolist(),
         payload_from="trunk-dips" if dip_slope is not None else "falls",
+        payload_speed_scaled=scaled,
     )
-
-
-def row_exposure(
-    stamp_ns: np.ndarray, group: np.ndarray, v_applied: np.ndarray, max_dt_s: float = 0.5
-) -> np.ndarray:
-    """Metres walked in each row's interval (to the next row of its group; the median dt for the last)."""
-    stamps = np.asarray(stamp_ns, np.int64)
-    dt = np.zeros(len(stamps))
-    for rows in group_runs(group, stamps):
-        gaps = np.diff(stamps[rows]) / _NS
-        fill = float(np.median(gaps)) if len(gaps) else 0.1
-        dt[rows] = np.minimum(np.append(gaps, fill), max_dt_s)
-    return np.maximum(np.nan_to_num(np.asarray(v_applied, np.float64), nan=0.0), 0.0) * dt
-
-
-def fall_shares(
-    time_to_fall_s: np.ndarray, stamp_ns: np.ndarray, group: np.ndarray, window_s: float
-) -> np.ndarray:
-    """Each recorded fall spread evenly over its group's rows in the ``window_s`` before it."""
-    ttf = np.asarray(time_to_fall_s, np.float64)
-    stamps = np.asarray(stamp_ns, np.int64)
-    out = np.zeros(len(ttf))
-    near = np.flatnonzero(np.isfinite(ttf) & (ttf >= 0.0) & (ttf < window_s))
-    if not len(near):
-        return out
-    fall_at = stamps[near] + ttf[near] * _NS
-    # one event per group and fall time (to 0.1 s: the rows of one fall agree on it to the ns)
-    event = np.asarray([f"{group[i]}@{round(f / 1e8)}" for i, f in zip(near, fall_at, strict=True)])
-    _, inverse, counts = np.unique(event, return_inverse=True, return_counts=True)
-    out[near] = 1.0 / counts[inverse]
-    return out

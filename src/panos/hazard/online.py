@@ -336,7 +336,7 @@ class PricedHead:
 class FallOdometer:
     """``Σ λ·Δx`` along a run: the predicted probability of a fall over what was driven.
 
-    Counted per camera frame, as training counts its rows (:func:`panos.hazard.model.row_exposure`):
+    Counted per camera frame, as training counts its rows (:func:`panos.hazard.fit.row_exposure`):
     each frame's interval to the next (at most ``max_dt_s``) adds the hazard per metre at the frame's
     context, commanded speed and payload estimate times the metres walked in it (odometry speed ×
     interval). The run's fall probability is ``1 − exp(−Σ λ·Δx)``; the run-up before the first frame

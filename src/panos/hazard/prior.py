@@ -7,11 +7,12 @@ fall stage of :mod:`panos.hazard.model` cannot be fitted, and a flat guess of fa
 price goes to the top of its range and every target to the floor. A robot prior replaces that guess
 with what this robot's own teaching data measured:
 
-* ``log λ = log μ(context, v, m) + r0 + r_v·v + s_m,k·m`` — falls per metre are the near-miss rate
+* ``log λ = log μ(context, v, m) + r0 + r_v·v + s_m,k·m·v`` — falls per metre are the near-miss rate
   ``μ`` (of the data at hand, counted with the prior's *absolute* thresholds, so that a near miss
   means the same event on every dataset of this robot) times falls per near miss ``exp(r0 + r_v·v)``;
   the load enters through the trunk dips (``s_m,k``: the dip rate's payload slope, as in the fit
-  with falls, ``payload_from: trunk-dips``);
+  with falls, ``payload_from: trunk-dips``), growing with speed (``payload_speed_scaled``; a prior
+  fitted before it has the term ``s_m,k·m``, and a hazard trained on it takes that form);
 * ``r0`` and ``r_v ≥ 0`` are fitted on the falls of teaching data by Poisson likelihood, ``r0``'s sd
   from its curvature (it is the prior's ``near_miss_log_ratio_sd``).
 
@@ -52,6 +53,9 @@ class RobotPrior(BaseModel):
     log_falls_per_near_miss_sd: float = Field(ge=0.0)
     speed_slope: float = Field(ge=0.0)
     """``r_v``: per m/s, log scale."""
+    payload_speed_scaled: bool = False
+    """The form of the load's term ``r0`` and ``r_v`` were fitted beside: ``s_m,k·m·v`` (True) or
+    ``s_m,k·m`` (a prior fitted before the form existed); a hazard trained on it takes the same."""
     fitted_on: dict[str, Any] = Field(default_factory=dict)
     """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
     command: str = REFIT_COMMAND
@@ -87,7 +91,7 @@ def fit_fall_ratio(inputs: HazardInputs, near_only: HazardModel) -> tuple[float,
     k = np.asarray(inputs.cluster, np.int64)
     v = np.asarray(inputs.speed, np.float64)
     m = np.nan_to_num(np.asarray(inputs.payload, np.float64), nan=0.0)
-    offset = near_only.log_near(k, v, m) + np.asarray(near_only.slope_m_k)[k] * m
+    offset = near_only.log_near(k, v, m) + np.asarray(near_only.slope_m_k)[k] * near_only.load_term(v, m)
     d = np.maximum(np.asarray(inputs.exposure_m, np.float64), 0.0)
     y = np.asarray(inputs.falls, np.float64)
     falls = float(y.sum())

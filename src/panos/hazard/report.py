@@ -14,8 +14,7 @@ from panos.data.signals import (
     fell_within,
     roc_auc,
 )
-from panos.hazard.fit import PayloadHazard, RunRows, command_speed
-from panos.hazard.model import fall_shares, row_exposure
+from panos.hazard.fit import PayloadHazard, RunRows, command_speed, fall_shares, row_exposure
 from panos.hazard.prior import prior_path
 from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import (
