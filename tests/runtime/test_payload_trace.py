@@ -153,4 +153,8 @@ def test_estimate_trace_is_the_same_in_process_and_over_dds(
     level = frames[nearest, 2]
     before = settled & (t_bag < min(changes[0], remote_changes[0]) - 0.5)
     assert before.any() and np.abs(remote[before, 1] - level[before]).max() < 0.5
-    assert abs(remote[-1, 1] - level[-1]) < 0.5
+    # the end level is the mean of the windows since the change: a window lost on the way (allowed
+    # above) moves it by its own difference over their number, and no more
+    after = settled & (t_bag > max(changes[0], remote_changes[0]))
+    lost = float(np.abs(remote_window[after, 1] - frames[nearest[after], 1]).mean()) if after.any() else 0.0
+    assert abs(remote[-1, 1] - level[-1]) < 0.5 + lost, (remote[after, 1], level[after], lost)
