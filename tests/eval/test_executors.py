@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 
@@ -44,3 +48,48 @@ def test_tally_names_a_wrapped_failure_by_its_cause_only_when_asked() -> None:
     unwrapping.take("a", _raise_wrapped)
     assert plain.errors == ["a: _TaskError: wrapped"]
     assert unwrapping.errors == ["a: KeyError: 'k'"]
+
+
+_ORPHAN_SCRIPT = """
+import os, sys, time
+from pathlib import Path
+from panos.eval.executors import LocalExecutor
+
+def sleeper(path):
+    Path(path).write_text(str(os.getpid()))
+    time.sleep(120)
+
+if __name__ == "__main__":
+    with LocalExecutor(2) as ex:
+        ex.map(sleeper, [sys.argv[1] + "/a", sys.argv[1] + "/b"], "sleep", None)
+"""
+
+
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (an orphan's zombie waits for a reaper)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_pool_workers_end_when_the_evaluating_process_is_killed(tmp_path: Path) -> None:
+    script = tmp_path / "evaluate.py"
+    script.write_text(_ORPHAN_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    try:
+        deadline = time.monotonic() + 60
+        while not all((tmp_path / n).exists() for n in "ab") and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)  # the pid is written before the sleep starts
+        workers = [int((tmp_path / n).read_text()) for n in "ab"]
+        assert all(_alive(pid) for pid in workers)
+    finally:
+        parent.kill()  # SIGKILL: no cleanup of the pool, as when a session ends
+        parent.wait()
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in workers), "pool workers outlived the killed parent"

@@ -10,6 +10,9 @@ call redoes them (finished runs are found on disk).
 
 from __future__ import annotations
 
+import os
+import threading
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -113,6 +116,22 @@ class Executor(ABC):
         """Run ``fn`` on every item and hand each finished job to ``tally.take``."""
 
 
+def exit_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
+    """Pool-worker initializer: end this worker once ``parent_pid`` is gone.
+
+    A killed ``panos evaluate`` (SIGKILL, or a session that ends) leaves its spawn workers running
+    their simulations as orphans for as long as a job takes; a daemon thread that watches the
+    parent ends them within ``poll_s``.
+    """
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LocalExecutor(Executor):
     """A spawn-context process pool (or inline execution for ``jobs == 1``)."""
 
@@ -123,7 +142,12 @@ class LocalExecutor(Executor):
 
     def __enter__(self) -> LocalExecutor:
         if self.jobs > 1:
-            self._ex = ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"))
+            self._ex = ProcessPoolExecutor(
+                max_workers=self.jobs,
+                mp_context=get_context("spawn"),
+                initializer=exit_with_parent,
+                initargs=(os.getpid(),),
+            )
         return self
 
     def __exit__(self, *exc: object) -> None:
