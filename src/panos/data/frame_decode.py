@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import multiprocessing
 import multiprocessing.context
+import os
 import threading
 from collections import deque
 from collections.abc import Sequence
@@ -14,6 +15,7 @@ from multiprocessing import popen_forkserver, spawn
 from typing import Any
 
 from panos.data.images import ImageDecodeError, frame_payload, frame_to_jpeg, payloads_to_jpeg
+from panos.workers import exit_with_parent
 
 #: Decode workers of one bag at most: its reading and aligning (~0.6 ms a frame) keeps about four
 #: busy (~2.5 ms a frame each); more would only hold memory (~50 MB each).
@@ -193,7 +195,12 @@ def process_pool(workers: int) -> ProcessPoolExecutor:
     and safe with the threads pyarrow and Pillow may have started in this process)."""
     pool = _POOLS.get(workers)
     if pool is None:
-        pool = _POOLS[workers] = ProcessPoolExecutor(max_workers=workers, mp_context=mp_context())
+        pool = _POOLS[workers] = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=mp_context(),
+            initializer=exit_with_parent,
+            initargs=(os.getpid(),),
+        )
     return pool
 
 

@@ -37,6 +37,7 @@ from panos.data.online import OnlineSensors
 from panos.data.presets import Preset
 from panos.data.store import DatasetError, DatasetSchema
 from panos.data.writer import DatasetWriter
+from panos.workers import exit_with_parent
 
 #: Rows per Parquet shard: ~128 × (JPEG ~10–20 kB + proprio) keeps a shard a few MB, and what is
 #: held in memory while one is written small (and the same for a short bag as for a long one).
@@ -159,7 +160,9 @@ def ingest(
             procs, cores = core_layout(jobs, len(plans))
             # Bag processes run the worker module: imported once in the forkserver, not once per bag.
             context = mp_context(("panos.data.images", "panos.data.ingest_worker"))
-            with ProcessPoolExecutor(max_workers=procs, mp_context=context) as pool:
+            with ProcessPoolExecutor(
+                max_workers=procs, mp_context=context, initializer=exit_with_parent, initargs=(os.getpid(),)
+            ) as pool:
                 futures = [
                     pool.submit(
                         bag_worker,

@@ -11,14 +11,14 @@ call redoes them (finished runs are found on disk).
 from __future__ import annotations
 
 import os
-import threading
-import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from functools import partial
 from multiprocessing import get_context
 from typing import Any
+
+from panos.workers import exit_with_parent
 
 #: ``(stage label, done, total)``.
 Progress = Callable[[str, int, int], None]
@@ -114,22 +114,6 @@ class Executor(ABC):
     @abstractmethod
     def _feed(self, fn: Callable[[Any], Any], items: Sequence[Any], tally: _Tally) -> None:
         """Run ``fn`` on every item and hand each finished job to ``tally.take``."""
-
-
-def exit_with_parent(parent_pid: int, poll_s: float = 1.0) -> None:
-    """Pool-worker initializer: end this worker once ``parent_pid`` is gone.
-
-    A killed ``panos evaluate`` (SIGKILL, or a session that ends) leaves its spawn workers running
-    their simulations as orphans for as long as a job takes; a daemon thread that watches the
-    parent ends them within ``poll_s``.
-    """
-
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_s)
-        os._exit(1)
-
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 class LocalExecutor(Executor):

@@ -27,6 +27,7 @@ from panos.config import atomic_write_json, atomic_write_text, json_safe
 from panos.hazard.crossings import HazardTable, band_of
 from panos.hazard.intervals import wilson
 from panos.sim.falls import FallConfig
+from panos.workers import exit_with_parent
 
 
 class CollectPlan(BaseModel):
@@ -239,7 +240,9 @@ def run_plan(
                 progress(finished, len(specs), spec.name)
     elif todo:
         os.environ.setdefault("LP_NUM_THREADS", "1")  # llvmpipe: one render thread per process
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
+        with ProcessPoolExecutor(
+            max_workers=jobs, initializer=exit_with_parent, initargs=(os.getpid(),)
+        ) as pool:
             futures = {pool.submit(_record, (s.model_dump(), str(out))): s.name for s in todo}
             for fut in as_completed(futures):
                 fut.result()
