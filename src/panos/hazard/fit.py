@@ -374,14 +374,15 @@ def fit_payload_hazard(
         if mode == "near-miss" and prior is not None:
             # falls withheld: this robot's falls per near miss, near misses counted as it counts them
             out.prior = prior
-            update = {
-                "near_miss_log_ratio": prior.log_falls_per_near_miss,
-                "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
-                "near_miss_speed_slope": prior.speed_slope,
-            }
-            # its falls per near miss were fitted beside the dips' load term in this form
-            update["payload_speed_scaled"] = prior.payload_speed_scaled
-            mode_config = mode_config.model_copy(update=update)
+            mode_config = mode_config.model_copy(
+                update={
+                    "near_miss_log_ratio": prior.log_falls_per_near_miss,
+                    "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
+                    "near_miss_speed_slope": prior.speed_slope,
+                    # its falls per near miss were fitted beside the dips' load term in this form
+                    "payload_speed_scaled": prior.payload_speed_scaled,
+                }
+            )
             th = prior.thresholds
             mode_inputs = replace(
                 inputs,

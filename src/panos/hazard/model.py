@@ -356,7 +356,6 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     dip_slope: np.ndarray | None = None
     prevalence: np.ndarray | None = None
     w = d / max(total_d, 1e-12)
-    share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
     v_mean = max(float((w * v).sum()), 1e-3)
     scaled = config.payload_speed_scaled
     load = m * v if scaled else m
@@ -365,9 +364,10 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         # payload relative to the average context's (metres-weighted), capped at 1 — the full slope
         # where the trunk dips at least as often as on average, ~0 on flat ground (where a context
         # without dips would otherwise inherit the pooled slope through the shrinkage).
-        v_ref, m_ref = v_mean, float((w * m).sum())
+        m_mean = float((w * m).sum())
         da_, db_, dc_ = (t.numpy() for t in dip_terms)
-        level = np.exp(da_ + db_ * v_ref + dc_ * m_ref)
+        level = np.exp(da_ + db_ * v_mean + dc_ * m_mean)
+        share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
         prevalence = np.minimum(level / max(float((share * level).sum()), 1e-300), 1.0)
         if config.payload_from == "trunk-dips":
             # per kg at the rows' mean speed, where the dips' speed-free slope was measured
