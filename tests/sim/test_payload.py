@@ -12,7 +12,7 @@ import pytest
 from panos.sim.payload import PAYLOAD_BODY, parse_payload_change, schedule_of
 from panos.sim.report import RunTrace, payload_follow_s
 from panos.sim.session import SessionConfig, SimSession
-from panos.sim.world import WorldConfig
+from panos.sim.world import WorldConfig, world_for_run
 
 
 def test_parse_payload_change() -> None:
@@ -23,6 +23,17 @@ def test_parse_payload_change() -> None:
         with pytest.raises(ValueError, match="payload change"):
             parse_payload_change(bad)
     assert schedule_of([(9.0, 0.0), (3.0, 2.0)]) == ((3.0, 2.0), (9.0, 0.0))
+
+
+def test_world_for_run_takes_the_walks_schedule_or_keeps_the_worlds() -> None:
+    base = WorldConfig(course="mixed", payload_kg=1.0, seed=3, payload_schedule=((5.0, 2.0),), visual=True)
+    walk = world_for_run(base, "test", 4.5, 7, [(9.0, 0.0), (2.0, 3.0)])
+    assert (walk.course, walk.payload_kg, walk.seed, walk.visual) == ("test", 4.5, 7, True)
+    assert walk.payload_schedule == ((2.0, 3.0), (9.0, 0.0))
+    assert world_for_run(base, "test", 0.0, 1).payload_schedule == ((5.0, 2.0),)
+    assert world_for_run(None, "test", 0.0, 1) == WorldConfig(course="test", seed=1)
+    with pytest.raises(ValueError, match="payload change"):
+        world_for_run(None, "test", 0.0, 1, [(9.0, 7.0)])
 
 
 def test_pickup_ramps_the_mass_and_the_robot_carries_it() -> None:

@@ -23,6 +23,10 @@ _CULL_AHEAD_M = 10.0
 def _default_gl() -> None:
     # Headless by default; a user's explicit choice (osmesa, glfw) wins.
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # Mesa's software rasteriser (llvmpipe, what EGL gives without a GPU) starts a thread per core
+    # for a 10 Hz frame: on a busy machine their hand-offs cost more than they save (6 % of a
+    # camera run's CPU time measured on 2 cores), and the pixels are the same with one thread.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
 
 
 class FrontCamera:

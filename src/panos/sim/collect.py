@@ -32,10 +32,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from panos.progress import Progress
 from panos.sim.bag import BagSink
 from panos.sim.courses import get_course
-from panos.sim.payload import schedule_of
 from panos.sim.recovery import RECOVERY_VERSION, StallRecoveryConfig
 from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
-from panos.sim.world import WorldConfig
+from panos.sim.world import WorldConfig, world_for_run
 
 
 @dataclass(frozen=True)
@@ -220,14 +219,7 @@ def collect(
         )
     elif operator_options and "reset_back_m" in operator_options:
         raise ValueError("reset_back_m is an option of operator 'random'; per-patch restarts 3 m back")
-    schedule = schedule_of(payload_schedule)
-    wcfg = replace(
-        world or WorldConfig(),
-        course=course,
-        payload_kg=float(payload_kg),
-        seed=int(seed),
-        payload_schedule=schedule or (world.payload_schedule if world else ()),
-    )
+    wcfg = world_for_run(world, course, payload_kg, seed, payload_schedule)
     recovery = StallRecoveryConfig(enabled=stall_recovery)
     session = SimSession(
         SessionConfig(world=wcfg, camera=camera, messages=True, recovery=recovery, reuse_world=False)

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,11 +17,10 @@ from panos.sim.controllers import ControlObservation, SpeedController, parse_con
 from panos.sim.courses import get_course
 from panos.sim.falls import FALL_RULES_VERSION
 from panos.sim.messages import Message, stamp_ns
-from panos.sim.payload import schedule_of
 from panos.sim.recovery import StallRecoveryConfig
 from panos.sim.report import RunTrace, compute_metrics, payload_follow_s, write_plot, write_timeseries
 from panos.sim.session import CMD_SLEW_MPS_PER_TICK, SessionConfig, SimSession
-from panos.sim.world import WorldConfig
+from panos.sim.world import WorldConfig, world_for_run
 
 #: Commands are clamped to this range (m/s); NaN becomes 0.
 CMD_MAX_MPS = 1.5
@@ -67,14 +65,7 @@ def run_course(
     spec = controller if isinstance(controller, str) else repr(controller)
     ctrl = parse_controller(controller) if isinstance(controller, str) else controller
     use_camera = bool(ctrl.needs_camera) if camera is None else bool(camera)
-    schedule = schedule_of(payload_schedule)
-    wcfg = replace(
-        world or WorldConfig(),
-        course=course,
-        payload_kg=float(payload_kg),
-        seed=int(seed),
-        payload_schedule=schedule or (world.payload_schedule if world else ()),
-    )
+    wcfg = world_for_run(world, course, payload_kg, seed, payload_schedule)
     # Built-in controllers read no messages; skipping them is what makes metrics-only runs fast. A
     # camera run builds them anyway, so its cost is that of a run that uses the camera.
     needs_messages = bool(getattr(ctrl, "needs_messages", True)) or use_camera

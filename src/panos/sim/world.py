@@ -7,7 +7,8 @@ of worlds (different courses, payloads, seeds) coexist in one process.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -15,7 +16,7 @@ import numpy as np
 from panos.sim.assets import go2_assets
 from panos.sim.capmesh import add_cap_meshes
 from panos.sim.courses import Course, get_course
-from panos.sim.payload import PAYLOAD_BODY, add_payload
+from panos.sim.payload import PAYLOAD_BODY, add_payload, schedule_of
 from panos.sim.terrain import (
     FOOT_ROLLING_FRICTION,
     FOOT_SOLIMP,
@@ -98,6 +99,29 @@ class WorldConfig:
     camera: CameraConfig = field(default_factory=CameraConfig)
     dynamics: FittedDynamics = field(default_factory=FittedDynamics)
     timestep_s: float = 0.0025
+
+
+def world_for_run(
+    world: WorldConfig | None,
+    course: str,
+    payload_kg: float,
+    seed: int,
+    payload_schedule: Sequence[Sequence[float]] = (),
+) -> WorldConfig:
+    """The world of one walk (a run or a teaching bag): ``world``'s settings with the walk's course,
+    start load and seed; the walk's load changes, or else the ones ``world`` already carries.
+
+    Raises:
+        ValueError: a change outside the payload range (:func:`panos.sim.payload.schedule_of`).
+    """
+    base = world or WorldConfig()
+    return replace(
+        base,
+        course=course,
+        payload_kg=float(payload_kg),
+        seed=int(seed),
+        payload_schedule=schedule_of(payload_schedule) or base.payload_schedule,
+    )
 
 
 @dataclass
