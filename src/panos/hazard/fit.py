@@ -12,9 +12,10 @@ are scored with what training learned):
    plus the other mode for the report (what withholding the falls costs);
 3. the price of a fall ``C`` (``fall_cost_s``: the setting, else derived per mode from the course
    budget on the training rows' context mix, :func:`panos.hazard.speeds.derive_fall_cost`);
-4. per-row targets: the speed of least expected cost per metre ``1/v + C·λ`` in the row's context
-   at its bag's payload (:mod:`panos.hazard.rule`). Every variant regresses the same targets, so a
-   payload-blind head learns the payload-averaged target.
+4. per-row targets: the speed of least expected cost per metre ``t(v) + C·λ`` in the row's context
+   at its bag's payload (:mod:`panos.hazard.rule`), ``t`` the seconds per metre at the ground speed
+   the command makes there (:mod:`panos.hazard.pace`, fitted on the steady rows' odometry). Every
+   variant regresses the same targets, so a payload-blind head learns the payload-averaged target.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from panos.hazard.model import (
     HazardModel,
     fit_hazard,
 )
+from panos.hazard.pace import fit_pace
 from panos.hazard.prior import RobotPrior, load_robot_prior
 from panos.hazard.rule import Price
 from panos.hazard.speeds import (
@@ -366,6 +368,18 @@ def fit_payload_hazard(
     v_lo = float(np.percentile(moving, 2)) if len(moving) else 0.3
     v_hi = float(np.percentile(moving, 98)) if len(moving) else 1.0
     out.speed_range = (max(v_lo, 0.05), max(v_hi, v_lo + config.speed_step))
+    steady_moving = train_rows[steady[train_rows] & (exposure[train_rows] > 0)]
+    pace = (
+        fit_pace(
+            cluster[steady_moving],
+            speed[steady_moving],
+            np.asarray(a["v_applied"], np.float64)[steady_moving],
+            bag_payload[steady_moving],
+            config.clusters,
+        )
+        if config.price_ground_speed
+        else None
+    )
     modes = ["near-miss"] + (["falls+near-miss"] if falls[train_rows].sum() >= 1.0 else [])
     prior = load_robot_prior(data.preset, data.robot) if config.robot_prior == "auto" else None
     for mode in modes:
@@ -391,7 +405,8 @@ def fit_payload_hazard(
             )
             if config.labels == "near-miss" or "falls+near-miss" not in modes:
                 out.thresholds, out.inputs = th, mode_inputs
-        model = fit_hazard(mode_inputs, mode_config)
+        # the pace is the robot's, not the labels': both modes price the same seconds
+        model = fit_hazard(mode_inputs, mode_config).model_copy(update={"pace": pace})
         out.models[mode] = model
         out.derive_prices(mode, model, train_rows, exposure[train_rows])
         target = np.full(n, np.nan)

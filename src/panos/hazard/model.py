@@ -39,7 +39,8 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   sd, which widens the bound — that width is what training without falls costs.
 
 Target speed of a (context, payload): the decision rule of :mod:`panos.hazard.rule` on this λ
-(:mod:`panos.hazard.speeds`): least ``1/v + C·λ``, with ``C`` the price of a fall in seconds.
+(:mod:`panos.hazard.speeds`): least ``t(v) + C·λ``, with ``t`` the seconds per metre at the ground
+speed the command makes (:mod:`panos.hazard.pace`) and ``C`` the price of a fall in seconds.
 """
 
 from __future__ import annotations
@@ -50,6 +51,8 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from panos.hazard.pace import Pace
 
 if TYPE_CHECKING:  # the fit needs torch; evaluating a fitted hazard (the run time) does not
     import torch
@@ -137,6 +140,10 @@ class HazardConfig(BaseModel):
     light-load targets, and the heavy ones break the budget)."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
+    price_ground_speed: bool = True
+    """The rule's seconds per metre are those of the ground speed a command makes in the context at
+    the payload (:mod:`panos.hazard.pace`, fitted on the training rows' odometry), not ``1/v``: a
+    slow command makes less ground than it names, and the references price measured times."""
 
     @model_validator(mode="before")
     @classmethod
@@ -215,6 +222,16 @@ class HazardModel(BaseModel):
     """Where ``slope_m_k`` came from: ``trunk-dips`` (``dip_payload_weight · dip_c``) or ``falls``."""
     payload_speed_scaled: bool = False
     """The payload term is ``s_m,k·m·v`` (False: ``s_m,k·m``, the form of hazards fitted before it)."""
+    pace: Pace | None = None
+    """The ground speed a command makes (None: the rule prices ``1/v``, as hazards fitted before it)."""
+
+    def seconds_per_metre(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """Seconds a metre takes at command ``v`` with payload ``m`` (broadcast): the pace's, else ``1/v``."""
+        if self.pace is not None:
+            return self.pace.seconds_per_metre(cluster, v, m)
+        vv = np.broadcast_arrays(np.asarray(cluster), np.asarray(v, np.float64), np.asarray(m))[1]
+        with np.errstate(divide="ignore"):
+            return np.asarray(1.0 / vv)
 
     def load_term(self, v: np.ndarray, m: np.ndarray) -> np.ndarray:
         """What ``s_m,k`` multiplies: ``m·v`` or ``m``."""

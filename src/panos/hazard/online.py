@@ -211,13 +211,15 @@ class RunHazard:
         return price_at(self.price_table, payload_kg) if self.price_table else self.fall_cost_s
 
     def best_speed(self, cluster: int, payload_kg: float, fall_cost_s: float | None = None) -> float:
-        """The decision rule on the live curve: least ``1/v + C·λ`` (``C``: :meth:`price` at the
-        payload unless given)."""
+        """The decision rule on the live curve: least ``t(v) + C·λ`` (``t``: seconds per metre at the
+        ground speed the command makes, :attr:`HazardModel.pace`; ``C``: :meth:`price` at the payload
+        unless given)."""
         c = self.price(payload_kg) if fall_cost_s is None else fall_cost_s
         if c is None:
             raise ValueError("no price of a fall recorded with the run: give fall_cost_s")
         grid, lam = self.curve(cluster, payload_kg)
-        return float(grid[int(metre_choice(grid, lam, c))])
+        seconds = self.model.seconds_per_metre(np.asarray(cluster), grid, np.asarray(payload_kg))
+        return float(grid[int(metre_choice(grid, lam, c, seconds))])
 
     def speed_for(self, tokens: np.ndarray, payload_kg: float, fall_cost_s: float | None = None) -> float:
         """:meth:`best_speed` in the context of one frame's tokens (n_v, d_v)."""
@@ -228,7 +230,7 @@ class PricedHead:
     """The decision rule on the live hazard curve, shaped like a head: the speed a regulator follows
     when the price of a fall is given at run time (no retraining).
 
-    ``predict(tokens, proprio, payload_kg)`` returns, per frame, the speed of least ``1/v + C·λ`` in
+    ``predict(tokens, proprio, payload_kg)`` returns, per frame, the speed of least ``t(v) + C·λ`` in
     the context of the frame's tokens at the payload level it was given (the tracker's mean since
     the load last changed: for a constant load, the bag's mean estimate the hazard was fitted on;
     without one, the run mean of the wrapped head's per-frame estimates), and the wrapped head's confidence

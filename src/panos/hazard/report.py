@@ -15,6 +15,7 @@ from panos.data.signals import (
     roc_auc,
 )
 from panos.hazard.fit import PayloadHazard, RunRows, command_speed, fall_shares, row_exposure
+from panos.hazard.pace import Pace
 from panos.hazard.prior import prior_path
 from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import (
@@ -48,6 +49,7 @@ def hazard_report(
     if not fit.models:
         report["note"] = "too few training rows for a hazard model"
         return report
+    report["pace"] = pace_summary(next(iter(fit.models.values())).pace, fit.bag_payload[val_rows])
     if fit.prior is not None:
         p = fit.prior
         report["falls_per_near_miss_from"] = (
@@ -165,6 +167,26 @@ def hazard_report(
             "auc_change": _diff(modes["near-miss"]["auc"], modes["falls+near-miss"]["auc"]),
         }
     return report
+
+
+def pace_summary(pace: Pace | None, payload: np.ndarray) -> dict[str, Any] | None:
+    """What the rule priced as the ground speed: the fit, and the mean over contexts of the ground
+    speed at a few commands at the lightest and heaviest payload (None: it priced ``1/v``)."""
+    if pace is None:
+        return None
+    payloads = sorted({0.0, round(float(np.nanmax(payload, initial=0.0)), 1)})
+    commands = (0.3, 0.45, 0.6, 0.9)
+    k = np.arange(len(pace.intercept))
+    return {
+        **pace.model_dump(mode="json"),
+        "mean_ground_speed_mps": {
+            f"{m:g} kg": {
+                f"{v:g}": float(pace.ground_speed(k, np.full(len(k), v), np.full(len(k), m)).mean())
+                for v in commands
+            }
+            for m in payloads
+        },
+    }
 
 
 def _diff(a: float | None, b: float | None) -> float | None:

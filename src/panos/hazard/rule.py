@@ -3,9 +3,9 @@
 Every speed choice of the project is one question: *which option costs least in expected seconds*,
 ``time + C · falls``, with ``C`` the price of a fall in seconds (``fall_cost_s``):
 
-* the learned targets: per context and payload, per metre, ``1/v + C · λ(context, v, payload)``
-  (seconds per metre plus the price times the falls per metre) over a speed grid
-  (:func:`rule_speeds`);
+* the learned targets: per context and payload, per metre, ``t(v) + C · λ(context, v, payload)``
+  (the seconds a metre takes at the ground speed command ``v`` makes, :mod:`panos.hazard.pace`, plus
+  the price times the falls per metre) over a speed grid (:func:`panos.hazard.speeds.rule_speeds`);
 * the references (:mod:`panos.eval.references`): per patch and speed, the patch's predicted time
   plus the price times its expected falls ``−ln(1 − p)``; their exact dynamic programme keeps a
   course budget, and the budget is that rule at the price that meets it (its Lagrangian dual,
@@ -53,10 +53,14 @@ def speed_grid(v_lo: float, v_hi: float, step: float) -> np.ndarray:
     return grid if len(grid) else np.asarray([v_lo])
 
 
-def metre_choice(grid: np.ndarray, lam: np.ndarray, fall_cost_s: float) -> np.ndarray:
+def metre_choice(
+    grid: np.ndarray, lam: np.ndarray, fall_cost_s: float, seconds: np.ndarray | None = None
+) -> np.ndarray:
     """Per row of ``lam`` (…, G) falls per metre at the speeds of ``grid`` (G,): the index of the
-    speed of least ``1/v + C·λ``."""
-    return cheapest(1.0 / np.asarray(grid, np.float64), lam, fall_cost_s)
+    speed of least ``t + C·λ``, with ``t`` the seconds per metre at each (``seconds``, broadcast
+    against ``lam``; None: ``1/v``)."""
+    t = 1.0 / np.asarray(grid, np.float64) if seconds is None else np.asarray(seconds, np.float64)
+    return cheapest(np.broadcast_to(t, np.shape(lam)), lam, fall_cost_s)
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,8 @@
 """Target speeds of the learned hazard: the decision rule (:mod:`panos.hazard.rule`) on ``λ``.
 
 Per (context, payload) the target is the commanded speed on a grid inside the range driven in
-training whose expected cost of a metre ``1/v + C · λ(context, v, payload)`` is least; ``λ`` is the
+training whose expected cost of a metre ``t(v) + C · λ(context, v, payload)`` is least (``t``: the
+seconds a metre takes at the ground speed the command makes, :mod:`panos.hazard.pace`); ``λ`` is the
 posterior mean hazard, or its upper credible bound ``exp(log λ + z·sd)`` when ``ucb_z > 0``.
 
 The price ``C`` (``fall_cost_s``) is the user's setting; without one it is derived from the course
@@ -43,6 +44,14 @@ def hazard_curves(
     return model.hazard(k, v, m, z=z).reshape(len(np.asarray(cluster)), len(grid))
 
 
+def pace_curves(model: HazardModel, cluster: np.ndarray, payload: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """(P, G) seconds a metre takes for each (cluster, payload) row at each grid command
+    (:meth:`HazardModel.seconds_per_metre`: the ground speed it makes, else ``1/v``)."""
+    k = np.asarray(cluster, np.int64)[:, None]
+    m = np.asarray(payload, np.float64)[:, None]
+    return model.seconds_per_metre(k, np.asarray(grid, np.float64)[None, :], m)
+
+
 def rule_speeds(
     model: HazardModel,
     cluster: np.ndarray,
@@ -52,14 +61,15 @@ def rule_speeds(
     config: HazardConfig,
     fall_cost_s: float,
 ) -> np.ndarray:
-    """Per row, the grid speed in ``[v_lo, v_hi]`` of least ``1/v + C·λ`` (rows sharing a
-    (cluster, payload) are solved once)."""
+    """Per row, the grid speed in ``[v_lo, v_hi]`` of least ``t(v) + C·λ`` (``t``: seconds per metre
+    at the ground speed the command makes; rows sharing a (cluster, payload) are solved once)."""
     if len(np.asarray(cluster)) == 0:
         return np.zeros(0)
     grid = speed_grid(v_lo, v_hi, config.speed_step)
     ks, ms, inverse = _pairs(cluster, payload)
     lam = hazard_curves(model, ks, ms, grid, config.ucb_z)
-    return np.asarray(grid[metre_choice(grid, lam, fall_cost_s)][inverse])
+    seconds = pace_curves(model, ks, ms, grid)
+    return np.asarray(grid[metre_choice(grid, lam, fall_cost_s, seconds)][inverse])
 
 
 def mix_falls(
@@ -70,10 +80,10 @@ def mix_falls(
     v_lo: float,
     v_hi: float,
     config: HazardConfig,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """What :func:`expected_course_falls` needs, computed once: the grid, the (P, G) hazard curves
-    of the rows' (cluster, payload) pairs, the same curves at the posterior mean, and each pair's
-    share of the metres."""
+    of the rows' (cluster, payload) pairs, the same curves at the posterior mean, each pair's
+    share of the metres, and its (P, G) seconds per metre."""
     grid = speed_grid(v_lo, v_hi, config.speed_step)
     ks, ms, inverse = _pairs(cluster, payload)
     w = np.bincount(inverse, weights=np.maximum(np.asarray(metres, np.float64), 0.0), minlength=len(ks))
@@ -83,15 +93,23 @@ def mix_falls(
         hazard_curves(model, ks, ms, grid, config.ucb_z),
         hazard_curves(model, ks, ms, grid, 0.0),
         share,
+        pace_curves(model, ks, ms, grid),
     )
 
 
 def expected_course_falls(
-    grid: np.ndarray, lam_rule: np.ndarray, lam_mean: np.ndarray, share: np.ndarray, course_m: float, c: float
+    grid: np.ndarray,
+    lam_rule: np.ndarray,
+    lam_mean: np.ndarray,
+    share: np.ndarray,
+    seconds: np.ndarray,
+    course_m: float,
+    c: float,
 ) -> float:
     """Expected falls on ``course_m`` of the mix when each pair drives the rule's speed at price
-    ``c`` (chosen on ``lam_rule``, the hazard the targets use; counted on the posterior mean)."""
-    pick = metre_choice(grid, lam_rule, c)
+    ``c`` (chosen on ``lam_rule``, the hazard the targets use, and ``seconds``; counted on the
+    posterior mean)."""
+    pick = metre_choice(grid, lam_rule, c, seconds)
     lam = lam_mean[np.arange(len(pick)), pick]
     return float(course_m * (share * lam).sum())
 
@@ -116,11 +134,11 @@ def derive_fall_cost(
         v_hi: fastest target speed.
         config: the budget (``fall_budget``, ``course_length_m``) and the rule's settings.
     """
-    grid, lam_rule, lam_mean, share = mix_falls(model, cluster, payload, metres, v_lo, v_hi, config)
+    curves = mix_falls(model, cluster, payload, metres, v_lo, v_hi, config)
     budget = -math.log1p(-config.fall_budget)
 
     def falls_at(c: float) -> float:
-        return expected_course_falls(grid, lam_rule, lam_mean, share, config.course_length_m, c)
+        return expected_course_falls(*curves, config.course_length_m, c)
 
     price = price_for_budget(falls_at, budget)
     if price.status != "infeasible" or price.floor_falls is None:
