@@ -1,38 +1,50 @@
 """The ground speed a command buys: seconds per metre by context, command and payload.
 
 The decision rule trades seconds against falls (:mod:`panos.hazard.rule`). A metre at command ``v``
-does not take ``1/v`` seconds: a legged robot makes less ground than it is told, the more so the
-slower it is told to walk, the rougher the ground and the heavier its load. On the simulated Go2's
-demo runs a command of 0.3 m/s made 0.23 m/s, 0.45 made 0.39 and 0.6 made 0.55, and pebble under
-4.5 kg made 0.24–0.27 at 0.31. Pricing ``1/v`` undercounts the time a slow command costs, so the
-rule crawls where the crawl buys the least; the privileged references already price measured patch
-times. :class:`Pace` is that ground speed, fitted on the training rows' odometry:
+does not take ``1/v`` seconds: a legged robot makes less ground than it is told, and how much less
+depends on the command. On the demo's teaching rows (steady commands, odometry) the simulated Go2
+made 80 % of 0.35 m/s, 89 % of 0.45, 94 % of 0.55, ~91 % of 0.65–0.95 and 85 % of 1.1; in the
+constant-speed runs 0.3 m/s made 0.23. Pricing ``1/v`` undercounts what a slow command costs, so the
+rule crawls where crawling buys least; the privileged references already price measured patch
+times. :class:`Pace` is that ground speed, fitted on the training rows:
 
-``u(k, v, m) = α_k + β_k·v + c·m`` (m/s), per visual context ``k`` (the hazard's k-means contexts),
-each context's ``(α_k, β_k)`` shrunk towards the pooled pair by a ridge prior worth ``prior_rows``
-rows, the payload slope ``c`` shared (the load slows every context alike, and one slope needs the
-evidence of all). ``u`` is floored at ``floor_ratio · v`` and ``β_k`` at ``floor_ratio``, so the time
-of a metre always falls with the command: the rule never reads "faster is slower".
+``u(k, v, m) = u0 + a_k + ∫_{κ0}^{v} max(s(w) + b_k, FLOOR_RATIO) dw + c·m``
+
+with ``s`` a pooled piecewise-constant slope between knots ``κ`` (every ``knot_step_mps`` across
+the commands driven: the curve bends, a line through it put the ground speed *above* the command's
+share at the slow end), per-context offsets ``a_k`` and slope shifts ``b_k`` shrunk to 0 by a ridge
+prior worth ``prior_rows`` rows, and one shared payload slope ``c``. The slope floor keeps ``u``
+rising with the command, so the time of a metre always falls with it; ``u`` is also floored at
+``FLOOR_RATIO · v``. Beyond the knots the end segments' slopes continue.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-#: The ground speed is never taken below this share of the command (nor the slope below it).
+#: The ground speed's slope in the command, and its ratio to it, are never taken below this.
 FLOOR_RATIO = 0.25
 
 
 class Pace(BaseModel):
-    """Ground speed per context: ``max(α_k + β_k·v + c·m, FLOOR_RATIO·v)`` m/s (JSON-ready)."""
+    """Ground speed per context, piecewise linear in the command (module docstring; JSON-ready)."""
 
     model_config = ConfigDict(extra="forbid")
 
-    intercept: list[float]
-    """Per context ``α_k``, m/s."""
-    slope: list[float]
-    """Per context ``β_k`` (ground m/s per commanded m/s; read as at least ``FLOOR_RATIO``)."""
+    knots_mps: list[float]
+    """``κ_0 < … < κ_J``: where the pooled slope may change (commands, m/s)."""
+    slopes: list[float]
+    """``s_j``: pooled ground m/s per commanded m/s on ``[κ_j, κ_{j+1}]`` (J values; the first and
+    last also below ``κ_0`` and above ``κ_J``)."""
+    base_mps: float
+    """``u0``: the pooled ground speed at ``κ_0`` and no payload."""
+    offset: list[float]
+    """Per context ``a_k``, m/s."""
+    slope_shift: list[float]
+    """Per context ``b_k``, added to every segment's slope."""
     payload_slope: float = 0.0
     """Shared ``c``, m/s per kg (negative: a load slows the robot)."""
     rows: int = 0
@@ -45,12 +57,21 @@ class Pace(BaseModel):
         k, vv, mm = np.broadcast_arrays(
             np.asarray(cluster, np.int64), np.asarray(v, np.float64), np.asarray(m, np.float64)
         )
-        a, b = np.asarray(self.intercept)[k], np.maximum(np.asarray(self.slope), FLOOR_RATIO)[k]
-        u = a + b * vv + self.payload_slope * np.nan_to_num(mm, nan=0.0)
+        knots = np.asarray(self.knots_mps, np.float64)
+        slopes = np.asarray(self.slopes, np.float64)
+        shift = np.asarray(self.slope_shift, np.float64)[k]
+        u = self.base_mps + np.asarray(self.offset, np.float64)[k] + self.payload_slope * np.nan_to_num(mm)
+        last = len(slopes) - 1
+        for j in range(len(slopes)):
+            # the first segment reaches down past κ_0 and the last up past κ_J
+            lo = -np.inf if j == 0 else knots[j]
+            hi = np.inf if j == last else knots[j + 1]
+            span = np.clip(vv, lo, hi) - np.clip(knots[0] if j == 0 else lo, lo, hi)
+            u = u + np.maximum(slopes[j] + shift, FLOOR_RATIO) * span
         return np.asarray(np.maximum(u, FLOOR_RATIO * vv))
 
     def seconds_per_metre(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
-        """Seconds one metre takes at command ``v`` (inf at a zero command)."""
+        """Seconds one metre takes at command ``v`` (inf where the ground speed is 0)."""
         with np.errstate(divide="ignore"):
             return np.asarray(1.0 / self.ground_speed(cluster, v, m))
 
@@ -60,12 +81,25 @@ class PaceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
+    knot_step_mps: float = Field(default=0.15, gt=0.0)
+    """Spacing of the knots across the commands driven (2nd to 98th percentile)."""
     prior_rows: float = Field(default=200.0, ge=0.0)
-    """Ridge weight of each context's deviation from the pooled ``(α, β)``, in rows' worth."""
+    """Ridge weight of each context's offset and slope shift, in rows' worth."""
     min_rows: int = Field(default=50, ge=3)
     """Fewer usable rows than this: no pace (the rule prices ``1/v``)."""
     min_command_mps: float = Field(default=0.1, gt=0.0)
     """Rows commanded slower than this (standing, starting) are left out."""
+
+
+def _segments(v: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """(N, J) how far each command runs through each segment (the end ones unbounded outward)."""
+    j_n = len(knots) - 1
+    out = np.zeros((len(v), j_n))
+    for j in range(j_n):
+        lo = -np.inf if j == 0 else knots[j]
+        hi = np.inf if j == j_n - 1 else knots[j + 1]
+        out[:, j] = np.clip(v, lo, hi) - np.clip(knots[0] if j == 0 else lo, lo, hi)
+    return out
 
 
 def fit_pace(
@@ -76,7 +110,8 @@ def fit_pace(
     clusters: int,
     config: PaceConfig | None = None,
 ) -> Pace | None:
-    """Least squares of the ground speed on ``[1, v]`` per context and ``m`` shared (module docstring).
+    """Least squares of the ground speed on the pooled segments, the payload and each context's
+    offset and slope shift under a ridge prior (module docstring).
 
     Args:
         cluster: (N,) context of each row.
@@ -98,20 +133,32 @@ def fit_pace(
     if int(use.sum()) < cfg.min_rows:
         return None
     k, v, u, m = k[use], v[use], u[use], m[use]
-    # Unknowns: pooled (α, β), shared c, then per context (δα_k, δβ_k) under a ridge prior.
+    lo, hi = (float(x) for x in np.percentile(v, [2, 98]))
+    n_seg = max(1, math.ceil((hi - lo) / cfg.knot_step_mps - 1e-9)) if hi > lo else 1
+    knots = np.linspace(lo, max(hi, lo + cfg.knot_step_mps), n_seg + 1)
+    seg = _segments(v, knots)
     n, kk = len(k), clusters
-    x = np.zeros((n, 3 + 2 * kk))
-    x[:, 0], x[:, 1], x[:, 2] = 1.0, v, m
-    x[np.arange(n), 3 + k] = 1.0
-    x[np.arange(n), 3 + kk + k] = v
-    penalty = np.zeros(3 + 2 * kk)
-    # the deviations' prior is on the scale of a typical row's regressors, so one weight fits both
-    penalty[3 : 3 + kk] = cfg.prior_rows
-    penalty[3 + kk :] = cfg.prior_rows * float(np.mean(v * v))
+    # unknowns: u0, the pooled slopes, c, then per context (a_k, b_k) under the ridge prior
+    x = np.zeros((n, 2 + n_seg + 2 * kk))
+    x[:, 0] = 1.0
+    x[:, 1 : 1 + n_seg] = seg
+    x[:, 1 + n_seg] = m
+    x[np.arange(n), 2 + n_seg + k] = 1.0
+    x[np.arange(n), 2 + n_seg + kk + k] = v - knots[0]
+    penalty = np.zeros(x.shape[1])
+    # the slope shifts' prior on the scale of a typical row's distance from κ_0, so one weight fits both
+    penalty[2 + n_seg : 2 + n_seg + kk] = cfg.prior_rows
+    penalty[2 + n_seg + kk :] = cfg.prior_rows * float(np.mean((v - knots[0]) ** 2))
     gram = x.T @ x + np.diag(penalty) + 1e-9 * np.eye(len(penalty))
     theta = np.linalg.solve(gram, x.T @ u)
-    alpha = theta[0] + theta[3 : 3 + kk]
-    beta = np.maximum(theta[1] + theta[3 + kk :], FLOOR_RATIO)
-    pace = Pace(intercept=alpha.tolist(), slope=beta.tolist(), payload_slope=float(theta[2]), rows=n)
+    pace = Pace(
+        knots_mps=knots.tolist(),
+        slopes=theta[1 : 1 + n_seg].tolist(),
+        base_mps=float(theta[0]),
+        offset=theta[2 + n_seg : 2 + n_seg + kk].tolist(),
+        slope_shift=theta[2 + n_seg + kk :].tolist(),
+        payload_slope=float(theta[1 + n_seg]),
+        rows=n,
+    )
     resid = u - pace.ground_speed(k, v, m)
     return pace.model_copy(update={"rmse_mps": float(np.sqrt(np.mean(resid**2)))})

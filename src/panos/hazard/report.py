@@ -176,7 +176,7 @@ def pace_summary(pace: Pace | None, payload: np.ndarray) -> dict[str, Any] | Non
         return None
     payloads = sorted({0.0, round(float(np.nanmax(payload, initial=0.0)), 1)})
     commands = (0.3, 0.45, 0.6, 0.9)
-    k = np.arange(len(pace.intercept))
+    k = np.arange(len(pace.offset))
     return {
         **pace.model_dump(mode="json"),
         "mean_ground_speed_mps": {
