@@ -116,17 +116,29 @@ def test_default_price_is_derived_from_the_budget_and_reported(
     assert tight["modes"][mode]["val_target_mean_mps"] < loose["modes"][mode]["val_target_mean_mps"]
 
 
+@pytest.mark.parametrize("ground_speed", [False, True])
 def test_a_trained_run_gives_its_hazard_curve_at_run_time(
-    small_dataset: Path, tmp_path: Path, make_config: ConfigFn
+    small_dataset: Path, tmp_path: Path, make_config: ConfigFn, ground_speed: bool
 ) -> None:
     from panos.hazard.online import RunHazard
 
     run = tmp_path / "run"
     # a budget that binds on this data (see above), so the targets differ by context
-    cfg = make_config(epochs=1, hazard={"clusters": 4, "fall_budget": 0.15, "course_length_m": 0.3})
+    cfg = make_config(
+        epochs=1,
+        hazard={
+            "clusters": 4,
+            "fall_budget": 0.15,
+            "course_length_m": 0.3,
+            "price_ground_speed": ground_speed,
+        },
+    )
     hazard = train(cfg, [small_dataset], run, progress=False).report["hazard"]
     assert isinstance(hazard, dict) and hazard["modes"][hazard["labels"]]["fall_cost_status"] == "met"
+    # priced at the ground speed, the run's hazard carries the pace the robot side prices with
+    assert (hazard["pace"] is not None) == ground_speed
     loaded = RunHazard.from_run(run)
+    assert loaded is not None and (loaded.model.pace is not None) == ground_speed
     assert (
         loaded is not None and loaded.mode == hazard["labels"] and loaded.fall_cost_s == hazard["fall_cost_s"]
     )

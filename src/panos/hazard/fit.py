@@ -13,8 +13,9 @@ are scored with what training learned):
 3. the price of a fall ``C`` (``fall_cost_s``: the setting, else derived per mode from the course
    budget on the training rows' context mix, :func:`panos.hazard.speeds.derive_fall_cost`);
 4. per-row targets: the speed of least expected cost per metre ``t(v) + C·λ`` in the row's context
-   at its bag's payload (:mod:`panos.hazard.rule`), ``t`` the seconds per metre at the ground speed
-   the command makes there (:mod:`panos.hazard.pace`, fitted on the steady rows' odometry). Every
+   at its bag's payload (:mod:`panos.hazard.rule`), ``t`` the seconds per metre: ``1/v``, or with
+   ``price_ground_speed`` those of the ground speed the command makes there (:mod:`panos.hazard.pace`,
+   fitted on the steady rows' odometry). Every
    variant regresses the same targets, so a payload-blind head learns the payload-averaged target.
 """
 
@@ -368,7 +369,9 @@ def fit_payload_hazard(
     v_lo = float(np.percentile(moving, 2)) if len(moving) else 0.3
     v_hi = float(np.percentile(moving, 98)) if len(moving) else 1.0
     out.speed_range = (max(v_lo, 0.05), max(v_hi, v_lo + config.speed_step))
-    steady_moving = train_rows[steady[train_rows] & (exposure[train_rows] > 0)]
+    moving_rows = train_rows[exposure[train_rows] > 0]
+    # held commands, where the gait has caught up with them; logs that never hold one give all rows
+    steady_moving = moving_rows[steady[moving_rows]] if steady[moving_rows].sum() >= 50 else moving_rows
     pace = (
         fit_pace(
             cluster[steady_moving],

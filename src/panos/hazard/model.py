@@ -140,10 +140,13 @@ class HazardConfig(BaseModel):
     light-load targets, and the heavy ones break the budget)."""
     speed_step: float = Field(default=0.05, gt=0.0)
     """Grid step of the target-speed search, m/s."""
-    price_ground_speed: bool = True
+    price_ground_speed: bool = False
     """The rule's seconds per metre are those of the ground speed a command makes in the context at
     the payload (:mod:`panos.hazard.pace`, fitted on the training rows' odometry), not ``1/v``: a
-    slow command makes less ground than it names, and the references price measured times."""
+    slow command makes less ground than it names, and the references price measured times. Off by
+    default until the full benchmark has judged it: on the demo it changed `panos`'s times by −1.0 s
+    at 0 kg and +2.1 s at 4.5 kg (the price rose with it and took back what the slow contexts
+    gained; docs/model.md)."""
 
     @model_validator(mode="before")
     @classmethod

@@ -4,8 +4,9 @@ Every speed choice of the project is one question: *which option costs least in 
 ``time + C · falls``, with ``C`` the price of a fall in seconds (``fall_cost_s``):
 
 * the learned targets: per context and payload, per metre, ``t(v) + C · λ(context, v, payload)``
-  (the seconds a metre takes at the ground speed command ``v`` makes, :mod:`panos.hazard.pace`, plus
-  the price times the falls per metre) over a speed grid (:func:`panos.hazard.speeds.rule_speeds`);
+  (the seconds a metre takes: ``1/v``, or at the ground speed command ``v`` makes,
+  :mod:`panos.hazard.pace`; plus the price times the falls per metre) over a speed grid
+  (:func:`panos.hazard.speeds.rule_speeds`);
 * the references (:mod:`panos.eval.references`): per patch and speed, the patch's predicted time
   plus the price times its expected falls ``−ln(1 − p)``; their exact dynamic programme keeps a
   course budget, and the budget is that rule at the price that meets it (its Lagrangian dual,

@@ -2,7 +2,7 @@
 
 Per (context, payload) the target is the commanded speed on a grid inside the range driven in
 training whose expected cost of a metre ``t(v) + C · λ(context, v, payload)`` is least (``t``: the
-seconds a metre takes at the ground speed the command makes, :mod:`panos.hazard.pace`); ``λ`` is the
+seconds a metre takes, :meth:`panos.hazard.model.HazardModel.seconds_per_metre`); ``λ`` is the
 posterior mean hazard, or its upper credible bound ``exp(log λ + z·sd)`` when ``ucb_z > 0``.
 
 The price ``C`` (``fall_cost_s``) is the user's setting; without one it is derived from the course
