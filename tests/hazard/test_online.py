@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ from tests.runtime.test_controller import CAMERA, JOINTS, NS, FakeModel, FakeSen
 from panos.data.contexts import KMeans
 from panos.hazard.model import HazardModel
 from panos.hazard.online import FallOdometer, RunHazard
+from panos.hazard.pace import Pace
 from panos.runtime.controller import ModelController
 from panos.runtime.protocols import LiveObservation
 from panos.runtime.regulator import Regulator, RegulatorConfig
@@ -226,3 +228,10 @@ def test_a_run_hazard_travels_as_one_json_document() -> None:
     assert back.price_table == h.price_table and back.fall_cost_s == 900.0 and back.mode == h.mode
     for m in (0.0, 2.0, 4.0):
         assert back.best_speed(0, m) == h.best_speed(0, m) and back.rate(0, 0.7, m) == h.rate(0, 0.7, m)
+    # a hazard priced at the ground speed takes its pace along, and the robot side prices with it
+    lagging = Pace(knots_mps=[0.3, 1.2], slopes=[1.0], base_mps=0.2, offset=[0.0], slope_shift=[0.0])
+    paced = replace(h, model=h.model.model_copy(update={"pace": lagging}))
+    back = RunHazard.from_json(json.loads(json.dumps(paced.to_json())))
+    assert back.model.pace == lagging
+    assert all(back.best_speed(0, m) == paced.best_speed(0, m) for m in (0.0, 2.0, 4.0))
+    assert any(paced.best_speed(k, m) > h.best_speed(k, m) for k in range(1) for m in (0.0, 4.0))
