@@ -58,6 +58,11 @@ if TYPE_CHECKING:  # the fit needs torch; evaluating a fitted hazard (the run ti
     import torch
 
 
+#: Settings an older run's ``hazard`` config may still hold that no longer exist (they changed
+#: nothing): ``slow_factor``, unused since the decision rule.
+RETIRED_HAZARD_SETTINGS: tuple[str, ...] = ("slow_factor",)
+
+
 class HazardConfig(BaseModel):
     """Settings of the hazard model and of the safe-speed targets built from it."""
 
@@ -151,10 +156,10 @@ class HazardConfig(BaseModel):
     @model_validator(mode="before")
     @classmethod
     def _drop_retired(cls, data: Any) -> Any:
-        """``slow_factor`` (unused since the decision rule) is dropped from the ``config.json`` of
-        runs trained before it was retired, so that they still load."""
-        if isinstance(data, dict) and "slow_factor" in data:
-            data = {k: v for k, v in data.items() if k != "slow_factor"}
+        """:data:`RETIRED_HAZARD_SETTINGS` are dropped from the ``config.json`` of runs trained
+        before they were retired, so that they still load."""
+        if isinstance(data, dict) and any(k in data for k in RETIRED_HAZARD_SETTINGS):
+            data = {k: v for k, v in data.items() if k not in RETIRED_HAZARD_SETTINGS}
         return data
 
     @property

@@ -19,13 +19,14 @@ from typing import Any
 
 import numpy as np
 
+from panos.data.presets import GO2
 from panos.runtime.controller import ModelController
 from panos.runtime.extras import require
 
-#: go2 preset topics.
-LOWSTATE_TOPIC = "/lowstate"
-SPORTSTATE_TOPIC = "/sportmodestate"
-CAMERA_TOPIC = "/camera/image_raw"
+#: The go2 preset's topics: the messages built here are read as a recorded Go2 bag is.
+LOWSTATE_TOPIC = GO2.streams["joints"].topic
+SPORTSTATE_TOPIC = GO2.streams["feet"].topic
+CAMERA_TOPIC = GO2.streams["camera"].topic
 
 
 def _stamp(t_ns: int) -> SimpleNamespace:

@@ -34,17 +34,18 @@ from typing import Any
 
 import numpy as np
 
+from panos.data.presets import SPOT_ROS1
 from panos.runtime.controller import ModelController
 from panos.runtime.protocols import LiveObservation
 
 #: bosdyn joint names ("fl.hx") → spot_ros JointState names ("front_left_hip_x").
 _LEG = {"fl": "front_left", "fr": "front_right", "hl": "rear_left", "hr": "rear_right"}
 _JOINT = {"hx": "hip_x", "hy": "hip_y", "kn": "knee"}
-#: spot_ros1 preset topics.
-JOINTS_TOPIC = "/spot/joint_states"
-FEET_TOPIC = "/spot/status/feet"
-ODOM_TOPIC = "/spot/odometry"
-CAMERA_TOPIC = "/camera/color/image_raw"
+#: The spot_ros1 preset's topics: the messages built here are read as a recorded spot_ros1 bag is.
+JOINTS_TOPIC = SPOT_ROS1.streams["joints"].topic
+FEET_TOPIC = SPOT_ROS1.streams["feet"].topic
+ODOM_TOPIC = SPOT_ROS1.streams["odometry"].topic
+CAMERA_TOPIC = SPOT_ROS1.streams["camera"].topic
 
 
 def _require_bosdyn() -> Any:

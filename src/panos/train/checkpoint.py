@@ -25,6 +25,7 @@ from torch import nn
 
 from panos.config import atomic_write_bytes
 from panos.errors import OutputExistsError, PanosError, UsageError, check_out_dir
+from panos.hazard.model import RETIRED_HAZARD_SETTINGS
 from panos.train.config import FILLED_BY_TRAINING
 
 CHECKPOINT_DIR = "checkpoints"
@@ -156,7 +157,7 @@ RUN_DIRS = (CHECKPOINT_DIR, "tb")
 #: training fills in itself, :data:`~panos.train.config.FILLED_BY_TRAINING`).
 RESUMABLE_CHANGES = ("epochs", "device", "max_ram_tokens_gb", *sorted(FILLED_BY_TRAINING))
 #: Settings an older run's ``config.json`` may still hold that no longer exist (they changed nothing).
-RETIRED_SETTINGS = ("hazard.slow_factor",)
+RETIRED_SETTINGS = tuple(f"hazard.{name}" for name in RETIRED_HAZARD_SETTINGS)
 
 
 @dataclass(frozen=True)
