@@ -84,3 +84,28 @@ def test_table_verdict_and_plot(tmp_path: Path) -> None:
     plot_sweep_calibration(cells, tmp_path / "sweep.png")
     assert (tmp_path / "sweep.png").stat().st_size > 1000
     assert sweep_calibration(tmp_path, [_run("constant:0.6", 0.0, 0, False)]) == []  # no trained runs
+
+
+class _Contexts:
+    def __init__(self, k: int) -> None:
+        self.kmeans = type("KMeans", (), {"centroids": [[0.0]] * k})()
+
+
+def test_a_stored_terrain_mix_outlives_the_training_data(tmp_path: Path) -> None:
+    import json
+
+    from panos.eval.sweep_calibration import TERRAIN_MIX_FILE, stored_terrain_mix
+
+    run = tmp_path / "run"
+    run.mkdir()
+    # the datasets are gone (none named): nothing to compute, nothing stored
+    (run / "config.json").write_text(json.dumps({"data": {}}))
+    assert stored_terrain_mix(run, _Contexts(2)) == {}  # type: ignore[arg-type]
+    assert not (run / TERRAIN_MIX_FILE).exists()
+    # a mix kept beside the run is read back without the datasets
+    shares = {"pebble": [0.25, 0.75], "concrete": [1.0, 0.0]}
+    (run / TERRAIN_MIX_FILE).write_text(json.dumps({"shares": shares}))
+    mix = stored_terrain_mix(run, _Contexts(2))  # type: ignore[arg-type]
+    assert set(mix) == {"pebble", "concrete"} and np.allclose(mix["pebble"], [0.25, 0.75])
+    # one kept for other contexts (a retrained run) is not
+    assert stored_terrain_mix(run, _Contexts(3)) == {}  # type: ignore[arg-type]

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from panos.config import atomic_write_json
 from panos.eval.records import RunRecord
 from panos.hazard.intervals import wilson
 from panos.hazard.online import RunHazard
@@ -132,6 +133,35 @@ def terrain_mix(
     return {t: w / w.sum() for t, w in metres.items() if w.sum() > 0}
 
 
+#: Beside a trained run: its :func:`terrain_mix`, kept so that a report can be remade (or a
+#: benchmark resumed elsewhere) once the training bags and datasets are gone.
+TERRAIN_MIX_FILE = "terrain_mix.json"
+
+
+def stored_terrain_mix(
+    run_dir: Path, hazard: RunHazard, cache: dict[str, dict[str, np.ndarray]] | None = None
+) -> dict[str, np.ndarray]:
+    """:func:`terrain_mix`, computed once and kept in :data:`TERRAIN_MIX_FILE` beside the run (read
+    back when it holds as many contexts as ``hazard`` has)."""
+    path = run_dir / TERRAIN_MIX_FILE
+    k = len(hazard.kmeans.centroids)
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+        mix = {str(t): np.asarray(w, np.float64) for t, w in stored["shares"].items()}
+        if mix and all(len(w) == k for w in mix.values()):
+            return mix
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        pass
+    mix = terrain_mix(run_dir, hazard, cache)
+    if mix:
+        doc = {
+            "what": "share of each terrain's training metres per visual context (sweep calibration)",
+            "shares": {t: w.tolist() for t, w in mix.items()},
+        }
+        atomic_write_json(path, doc)
+    return mix
+
+
 def course_fall_probability(
     hazard: RunHazard, mix: Mapping[str, np.ndarray], course: str, speed_mps: float, payload_kg: float
 ) -> float:
@@ -169,7 +199,7 @@ def sweep_calibration(root: Path, records: Sequence[RunRecord]) -> list[SweepCel
         hazard = RunHazard.from_run(run_dir)
         if hazard is None:
             continue
-        mix = terrain_mix(run_dir, hazard, cache)
+        mix = stored_terrain_mix(run_dir, hazard, cache)
         if not mix:
             continue
         for (course, payload, speed), (falls, runs) in cells.items():
