@@ -336,3 +336,29 @@ def test_collect_jobs_are_the_simulator_plans_bags(tmp_path: Path) -> None:
     plans = training.collect_plans(cfg)
     assert {Path(j.bag_dir).parent for j in jobs} == {collection_dir(p) for p in plans}
     assert all(str(Path(j.bag_dir)).startswith(os.environ["PANOS_CACHE"]) for j in jobs)
+
+
+def test_runs_that_need_no_model_go_first(tmp_path: Path) -> None:
+    from panos.eval.jobs import RunJob
+
+    class _Pool:
+        def __init__(self) -> None:
+            self.submitted: list[str] = []
+
+        def map(
+            self, fn: Any, jobs: list[RunJob], label: str, progress: Any, strict: bool = True
+        ) -> list[Any]:
+            self.submitted = [j.method for j in jobs]
+            return [{"method": j.method} for j in jobs]
+
+    def job(method: str, controller: str, seed: int) -> RunJob:
+        out = str(tmp_path / method / str(seed))
+        return RunJob(method, controller, "mixed", 0.0, seed, out, root=str(tmp_path))
+
+    jobs = [job("panos", "model", 0), job("constant:0.3", "constant:0.3", 0), job("extero-only", "model", 0)]
+    jobs.append(job("oracle-terrain", "schedule:0.6,0.5", 0))
+    pool = _Pool()
+    rows = ev._run_jobs(jobs, pool, "runs", None)  # type: ignore[arg-type]
+    # a benchmark stopped part-way keeps what no retrained model sets aside: those ran first
+    assert pool.submitted[:2] == ["constant:0.3", "oracle-terrain"]
+    assert set(pool.submitted[2:]) == {"panos", "extero-only"} and len(rows) == 4

@@ -140,7 +140,7 @@ def calibration_jobs(config: EvaluateConfig, root: Path) -> list[RunJob]:
 def _run_jobs(
     jobs: Sequence[RunJob], pool: Executor, label: str, progress: Progress | None
 ) -> list[dict[str, Any]]:
-    """Rows of every job: stored ones reused, the others run (slowest expected first)."""
+    """Rows of every job: stored ones reused, the others run (those needing no trained model first)."""
     rows: list[dict[str, Any]] = []
     todo: list[RunJob] = []
     for job in jobs:
@@ -149,8 +149,10 @@ def _run_jobs(
             todo.append(job)
         else:
             rows.append(row)
-    # Model runs render camera frames and slow constants walk long: starting them first keeps cores busy.
-    todo.sort(key=lambda j: (j.controller != "model", j.method))
+    # Runs that need no trained model first (the calibration sweep, constants, the references'
+    # schedules): a benchmark stopped part-way keeps work that a retrained model does not set aside.
+    # Then the model runs, the longest (camera frames, the slow walks) ahead of the rest.
+    todo.sort(key=lambda j: (j.controller == "model", j.method))
     if progress and not todo:
         progress(label, len(jobs), len(jobs))
     # A failed run must not throw away the others: it is reported and redone by the next call.
