@@ -3,7 +3,8 @@
 A full benchmark needs more than one session on 2 cores, and a session's cache (the teaching bags,
 the dataset) may not be there for the next one. What resuming needs is small: the trained models
 (weights, config, hazard, report, the sweep calibration's terrain mix) and each finished run's
-``metrics.json`` (with its identity), ``profile.json`` and ``controller.json``. With them in place
+(``runs/``, ``calibration/``, ``scenarios/``) ``metrics.json`` (with its identity),
+``profile.json`` and ``controller.json``. With them in place
 ``panos evaluate`` finds every model trained, skips the collection and the training, keeps every
 finished run and runs the rest.
 
@@ -46,8 +47,9 @@ def kit_members(out_dir: Path) -> Iterator[Path]:
                 for name in MODEL_FILES:
                     if (model / name).is_file():
                         yield (model / name).relative_to(out_dir)
-    for top in ("runs", "scenarios"):
-        for metrics in sorted((out_dir / top).rglob("metrics.json")) if (out_dir / top).is_dir() else []:
+    # every run folder (runs/, calibration/, scenarios/): where a metrics.json carries a run identity
+    for top in sorted(p for p in out_dir.iterdir() if p.is_dir() and p.name != "train"):
+        for metrics in sorted(top.rglob("metrics.json")):
             run = metrics.parent
             if ".stale-" in str(run) or run.name == "sim":
                 continue  # the run's own sim/ folder is its raw output; the run dir holds the row
