@@ -41,7 +41,7 @@ from panos.hazard.model import (
     HazardModel,
     fit_hazard,
 )
-from panos.hazard.pace import fit_pace
+from panos.hazard.pace import PaceConfig, fit_pace
 from panos.hazard.prior import RobotPrior, load_robot_prior
 from panos.hazard.rule import Price
 from panos.hazard.speeds import (
@@ -371,7 +371,8 @@ def fit_payload_hazard(
     out.speed_range = (max(v_lo, 0.05), max(v_hi, v_lo + config.speed_step))
     moving_rows = train_rows[exposure[train_rows] > 0]
     # held commands, where the gait has caught up with them; logs that never hold one give all rows
-    steady_moving = moving_rows[steady[moving_rows]] if steady[moving_rows].sum() >= 50 else moving_rows
+    held = moving_rows[steady[moving_rows]]
+    steady_moving = held if len(held) >= PaceConfig().min_rows else moving_rows
     pace = (
         fit_pace(
             cluster[steady_moving],

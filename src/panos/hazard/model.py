@@ -39,8 +39,9 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   sd, which widens the bound — that width is what training without falls costs.
 
 Target speed of a (context, payload): the decision rule of :mod:`panos.hazard.rule` on this λ
-(:mod:`panos.hazard.speeds`): least ``t(v) + C·λ``, with ``t`` the seconds per metre at the ground
-speed the command makes (:mod:`panos.hazard.pace`) and ``C`` the price of a fall in seconds.
+(:mod:`panos.hazard.speeds`): least ``t(v) + C·λ``, with ``t`` the seconds per metre (``1/v``, or
+with ``price_ground_speed`` at the ground speed the command makes, :mod:`panos.hazard.pace`) and
+``C`` the price of a fall in seconds.
 """
 
 from __future__ import annotations

@@ -58,16 +58,10 @@ class Pace(BaseModel):
             np.asarray(cluster, np.int64), np.asarray(v, np.float64), np.asarray(m, np.float64)
         )
         knots = np.asarray(self.knots_mps, np.float64)
-        slopes = np.asarray(self.slopes, np.float64)
-        shift = np.asarray(self.slope_shift, np.float64)[k]
-        u = self.base_mps + np.asarray(self.offset, np.float64)[k] + self.payload_slope * np.nan_to_num(mm)
-        last = len(slopes) - 1
-        for j in range(len(slopes)):
-            # the first segment reaches down past κ_0 and the last up past κ_J
-            lo = -np.inf if j == 0 else knots[j]
-            hi = np.inf if j == last else knots[j + 1]
-            span = np.clip(vv, lo, hi) - np.clip(knots[0] if j == 0 else lo, lo, hi)
-            u = u + np.maximum(slopes[j] + shift, FLOOR_RATIO) * span
+        shift = np.asarray(self.slope_shift, np.float64)[k].reshape(-1, 1)
+        base = self.base_mps + np.asarray(self.offset, np.float64)[k] + self.payload_slope * np.nan_to_num(mm)
+        slopes = np.maximum(np.asarray(self.slopes, np.float64)[None, :] + shift, FLOOR_RATIO)
+        u = base + (slopes * _segments(vv.ravel(), knots)).sum(axis=1).reshape(vv.shape)
         return np.asarray(np.maximum(u, FLOOR_RATIO * vv))
 
     def seconds_per_metre(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
