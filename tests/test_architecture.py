@@ -179,6 +179,40 @@ def import_closure(module: str) -> set[str]:
     return seen
 
 
+def passed_through_imports(root: Path = SRC) -> list[str]:
+    """``from panos.M import name`` where ``M`` is a plain module (not a package ``__init__``) that
+    only imports ``name`` itself: the reader who follows the import lands in a relay, not the home.
+    """
+    bound_by_import: dict[str, set[str]] = {}
+    for path in sorted(root.rglob("*.py")):
+        if path.name == "__init__.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        imported = {a.asname or a.name for n in tree.body if isinstance(n, ast.ImportFrom) for a in n.names}
+        defined = {
+            t.id
+            for n in ast.walk(tree)
+            if isinstance(n, (ast.Assign, ast.AnnAssign))
+            for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
+            if isinstance(t, ast.Name)
+        } | {
+            n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
+        }
+        bound_by_import[module_name(path) if root == SRC else path.stem] = imported - defined
+    out = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                module = node.module if root == SRC else node.module.rsplit(".", 1)[-1]
+                relayed = bound_by_import.get(module, set())
+                out += [
+                    f"{path.name} imports {a.name} through {node.module}"
+                    for a in node.names
+                    if a.name in relayed
+                ]
+    return out
+
+
 # -- the checks on the code --------------------------------------------------------------------------
 
 
@@ -192,6 +226,10 @@ def test_every_import_follows_the_documented_layering() -> None:
 
 def test_no_import_cycle_between_packages() -> None:
     assert unit_cycles(import_edges()) == []
+
+
+def test_every_imported_name_is_imported_from_its_home() -> None:
+    assert passed_through_imports() == []
 
 
 def test_the_robot_side_bundle_loader_loads_no_training_code() -> None:
@@ -233,3 +271,12 @@ def test_imports_are_read_from_functions_and_type_checking_blocks_too(tmp_path: 
     assert {"panos.train.data", "panos.sim.runner", "panos.data.store", "panos.hazard.model"} <= found
     top = imported_modules(path, "panos.hazard.m", top_level_only=True)
     assert "panos.train.data" not in top and "panos.sim.runner" not in top and "panos.data.store" in top
+
+
+def test_the_relay_check_finds_a_name_imported_through_a_module_that_only_imports_it(tmp_path: Path) -> None:
+    (tmp_path / "home.py").write_text("TOPIC = '/x'\n", encoding="utf-8")
+    (tmp_path / "relay.py").write_text(
+        "from panos.home import TOPIC\nTYPES = {TOPIC: 'T'}\n", encoding="utf-8"
+    )
+    (tmp_path / "user.py").write_text("from panos.relay import TOPIC, TYPES\n", encoding="utf-8")
+    assert passed_through_imports(tmp_path) == ["user.py imports TOPIC through panos.relay"]

@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 
+from panos.data.topics import TOPIC_EVENTS
 from panos.sim.courses import get_course
 from panos.sim.falls import FallConfig
-from panos.sim.messages import TOPIC_EVENTS
 from panos.sim.session import SessionConfig, SimSession
 from panos.sim.world import WorldConfig
 

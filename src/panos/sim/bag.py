@@ -21,8 +21,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import McapWriter, PendingChunk
 from rosbags.rosbag2.writer import CompressionMode
 
+from panos.data.topics import TOPIC_CAMERA
 from panos.sim.cdr import RawMessage, TickPacker
-from panos.sim.messages import TOPIC_CAMERA, TOPIC_TYPES, Message, MessageFactory
+from panos.sim.messages import TOPIC_TYPES, Message, MessageFactory
 from panos.sim.session import TickOutput
 
 _MESSAGE_OPCODE = 0x05

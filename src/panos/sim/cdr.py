@@ -20,13 +20,9 @@ from typing import Any
 
 import numpy as np
 
+from panos.data.topics import TOPIC_CAMERA, TOPIC_CMD, TOPIC_FEET, TOPIC_JOINTS, TOPIC_ODOM
 from panos.sim.messages import (
     IMU_TOPICS,
-    TOPIC_CAMERA,
-    TOPIC_CMD,
-    TOPIC_FEET,
-    TOPIC_JOINTS,
-    TOPIC_ODOM,
     MessageFactory,
     StateSnapshot,
     stamp_ns,

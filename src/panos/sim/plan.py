@@ -268,7 +268,7 @@ def bag_crossings(bag: str | Path) -> dict[str, Any]:
     from rosbags.highlevel import AnyReader
 
     from panos.data.msgs import make_typestore
-    from panos.sim.messages import TOPIC_CMD, TOPIC_EVENTS, TOPIC_METADATA
+    from panos.data.topics import TOPIC_CMD, TOPIC_EVENTS, TOPIC_METADATA
 
     events: list[tuple[int, dict[str, Any]]] = []
     cmd_t: list[int] = []

@@ -14,11 +14,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from panos.sim.camera import FrontCamera
-from panos.sim.courses import Course
-from panos.sim.falls import FallConfig, FallDetector
-from panos.sim.messages import (
-    IMU_TOPICS,
+from panos.data.topics import (
     TOPIC_CAMERA,
     TOPIC_CMD,
     TOPIC_EVENTS,
@@ -26,6 +22,12 @@ from panos.sim.messages import (
     TOPIC_JOINTS,
     TOPIC_METADATA,
     TOPIC_ODOM,
+)
+from panos.sim.camera import FrontCamera
+from panos.sim.courses import Course
+from panos.sim.falls import FallConfig, FallDetector
+from panos.sim.messages import (
+    IMU_TOPICS,
     Message,
     MessageFactory,
     StateSnapshot,
