@@ -26,9 +26,13 @@ seed_groups:
     seeds: {first: 0, count: 3}
   - methods: ["constant:*"]
     seeds: []
-# 24 calibration seeds (504 constant runs): with 8 the references' Jeffreys hazard cannot show the
-# 2 % budget at any speed (every reference the slowest, flagged); benchmarks/references.py sizes it.
-calibration_seeds: {first: 500, count: 24}
+# 48 calibration seeds (1,008 constant runs, ~47 min on 2 cores, camera-less): with 8 the references'
+# Jeffreys hazard cannot show the 2 % budget at any speed; with 24 the current robot's sweep still
+# puts even 0.3 m/s at 4.5 kg at 2.6 % per course (no fall at 0.3 or 0.45 m/s there), so oracle,
+# oracle-terrain at 4.5 kg and the payload-blind schedule were the slowest speed, flagged; 48 gives
+# oracle-terrain at 4.5 kg 0.75/0.6/0.45/0.3/0.75 m/s (1.9 %) and the blind schedule the same
+# (benchmarks/references.py sizes it: benchmarks/results/references.md).
+calibration_seeds: {first: 500, count: 48}
 calibration_courses: [mixed]
 sweep_speeds_mps: [0.3, 0.45, 0.6, 0.75, 0.9, 1.0, 1.2]
 nominal_speed_mps: 1.0
