@@ -293,6 +293,19 @@ OTHER_HELPERS_CASES: tuple[tuple[Case, str], ...] = (
     ),
     (c("evaluate-out-file", "evaluate --out {ws}/afile --demo", 1, "afile"), "eval"),
     (
+        c("evaluate-report-nothing", "evaluate --out {ws}/never-run --demo --report-only", 1, "never-run"),
+        "eval",
+    ),
+    (
+        c(
+            "evaluate-plan-and-report",
+            "evaluate --out {ws}/ev --demo --plan --report-only",
+            2,
+            "--report-only",
+        ),
+        "eval",
+    ),
+    (
         c(
             "sim-run-spot-model",
             "sim run --out {ws}/s --course test --controller model:{ws}/spot_run",

@@ -362,3 +362,40 @@ def test_runs_that_need_no_model_go_first(tmp_path: Path) -> None:
     # a benchmark stopped part-way keeps what no retrained model sets aside: those ran first
     assert pool.submitted[:2] == ["constant:0.3", "oracle-terrain"]
     assert set(pool.submitted[2:]) == {"panos", "extero-only"} and len(rows) == 4
+
+
+def test_a_part_finished_benchmark_is_reported_without_running_anything(
+    tmp_path: Path, fake_sim: FakeSim
+) -> None:
+    cfg = _config()
+    full = ev.run_evaluation(cfg, tmp_path, jobs=1)
+    rows, _, done = ev.finished_rows(cfg, tmp_path)
+    assert done.finished == done.planned == len(full.rows) == len(rows)
+    # stop part-way: two sweep runs and one reference run never finished
+    missing = [
+        run_dir_for(tmp_path, "constant:1.0", "test", 3.0, 1),
+        run_dir_for(tmp_path, "oracle", "test", 0.0, 0),
+    ]
+    for run in missing:
+        (run / "metrics.json").unlink()
+    calibration_free = run_dir_for(tmp_path, "constant:0.3", "test", 0.0, 1)
+    (calibration_free / "metrics.json").unlink()
+    fake_sim.calls.clear()
+    data, files, done = ev.report_finished(cfg, tmp_path)
+    assert fake_sim.calls == []  # nothing ran
+    assert done.planned == len(full.rows) and done.finished == len(full.rows) - 3
+    assert len(data.records) == done.finished
+    report = files["report.md"].read_text()
+    assert report.startswith(
+        f"# PANOS benchmark (unit), part-finished: {done.finished} of {done.planned} runs"
+    )
+    assert {r.method for r in data.records} == {
+        "constant:0.3",
+        "constant:0.6",
+        "constant:1.0",
+        "oracle",
+        "oracle-terrain",
+    }
+    assert (tmp_path / "targets.md").is_file()
+    with pytest.raises(FileNotFoundError, match="no benchmark here"):
+        ev.report_finished(cfg, tmp_path / "nothing")

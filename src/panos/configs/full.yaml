@@ -1,9 +1,8 @@
-# The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`), meant to finish in
-# about 90 min on 2 cores, training included (`panos evaluate --plan` prints the estimate: 144 min
-# today with panos-nearmiss, 121 min without, because the cost model still prices the learned methods'
-# camera runs at the old ~0.3 m/s crawl, ~110 s of simulated time each; see
-# benchmarks/results/full/README.md).
-# Runs go where they buy power: the cheap camera-less constant sweep on 24 calibration seeds carries
+# The full closed-loop benchmark (`panos evaluate --out DIR`; `make bench-full`). `panos evaluate
+# --plan` prints the estimate: ~250 min on 2 cores, of which the 90-bag teaching collection ~62 until
+# it is cached; `--report-only` reports a part-finished run as it stands
+# (benchmarks/results/full/README.md).
+# Runs go where they buy power: the cheap camera-less constant sweep on 48 calibration seeds carries
 # the hazard table behind the references; each fall comparison a target names gets 96 paired runs
 # (32 seeds x 3 payloads); Pareto points (every learned method at cautions 0, 0.25, 0.75), the
 # second course and the other variants use fewer; the other sweep speeds run on calibration seeds only.

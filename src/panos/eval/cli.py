@@ -35,7 +35,17 @@ def evaluate_command(
     address: str | None = typer.Option(
         None, "--address", help="Ray cluster address for --executor ray (default: a local Ray instance)."
     ),
-    plan: bool = typer.Option(False, "--plan", help="Print the run plan and its cost estimate; run nothing."),
+    plan: bool = typer.Option(
+        False,
+        "--plan",
+        help="Print the run plan, its cost estimate and how much of it OUT holds; run nothing.",
+    ),
+    report_only: bool = typer.Option(
+        False,
+        "--report-only",
+        help="Write the report from the runs OUT already holds (a part-finished benchmark: its title says "
+        "how many); run and train nothing.",
+    ),
     stall_recovery: bool = typer.Option(
         True,
         "--stall-recovery/--no-stall-recovery",
@@ -65,6 +75,8 @@ def evaluate_command(
         raise fail(f"--executor {executor!r}: choose local or ray", 2)
     if address is not None and executor != "ray":
         raise fail("--address is for --executor ray", 2)
+    if plan and report_only:
+        raise fail("give --plan or --report-only, not both", 2)
     try:
         check_out_dir(out)
         cfg = load_evaluate_config(config, demo=demo)
@@ -79,6 +91,23 @@ def evaluate_command(
         print(f"{cfg.name}: runs: {runs} (model runs among the evaluation runs)")
         print(f"core-minutes: {stages}")
         print(f"estimated wall time on {est['cores']} cores: {est['wall_min']:.0f} min")
+        if out.is_dir():
+            from panos.eval.evaluate import finished_rows
+
+            _, _, done = finished_rows(cfg, out)
+            trained = ", ".join(done.trained) or "none"
+            print(f"{out}: {done.finished} of {done.planned} runs finished; trained: {trained}")
+        return
+    if report_only:
+        from panos.eval.evaluate import report_finished
+
+        try:
+            _, files, done = report_finished(cfg, out)
+        except FileNotFoundError as exc:
+            raise fail(str(exc)) from exc
+        print(f"report: {files['report.md']} ({done.finished} of {done.planned} runs finished)")
+        if done.untrained:
+            print(f"not trained yet (their runs are missing): {', '.join(done.untrained)}")
         return
     try:
         result = _run(cfg, out, jobs, executor, address, console)

@@ -349,13 +349,8 @@ def run_evaluation(
         atomic_write_json(root / "failures.json", {"failures": failures})
     else:
         (root / "failures.json").unlink(missing_ok=True)
-    for r in rows:
-        r.pop("run_identity", None)
     t = time.perf_counter()
-    records = sort_records([record_from_row(r) for r in rows if not is_scenario_row(r)])
-    in_scenario = sort_scenario_records([record_from_row(r) for r in rows if is_scenario_row(r)])
-    data = rp.build_report_data(records, config, refs, versions=env["packages"], scenario_records=in_scenario)
-    files = rp.write_report(root, data, title=f"PANOS benchmark ({config.name})")
+    data, files = _write_report(config, root, rows, refs, env)
     stages["report"] = time.perf_counter() - t
     total = time.perf_counter() - t_start
     atomic_write_json(
@@ -369,12 +364,92 @@ def run_evaluation(
             "estimate": estimate_cost(config, cores=n_workers),
             "run_wall_s": {
                 m: mean_of([float(r.raw.get("wall_s") or math.nan) for r in rs])
-                for m, rs in group_by(records, lambda r: r.method).items()
+                for m, rs in group_by(data.records, lambda r: r.method).items()
             },
         },
     )
     every = [*data.records, *data.scenario_records]
     return EvaluateResult(root, [json_safe(r.to_json()) for r in every], data, files, total, stages, failures)
+
+
+def _write_report(
+    config: EvaluateConfig,
+    root: Path,
+    rows: list[dict[str, Any]],
+    refs: References,
+    env: dict[str, Any],
+    title_note: str = "",
+) -> tuple[rp.ReportData, dict[str, Path]]:
+    """Build the report data from the rows (scenario runs apart) and write the report's files."""
+    for r in rows:
+        r.pop("run_identity", None)
+    records = sort_records([record_from_row(r) for r in rows if not is_scenario_row(r)])
+    in_scenario = sort_scenario_records([record_from_row(r) for r in rows if is_scenario_row(r)])
+    data = rp.build_report_data(records, config, refs, versions=env["packages"], scenario_records=in_scenario)
+    files = rp.write_report(root, data, title=f"PANOS benchmark ({config.name}){title_note}")
+    return data, files
+
+
+@dataclass(frozen=True)
+class BenchmarkProgress:
+    """How far a benchmark in a report directory has come (nothing is run to find out)."""
+
+    finished: int
+    """Runs with a stored result (the references' runs counted against the schedules the finished
+    calibration sweep gives today)."""
+    planned: int
+    """Every run of the config."""
+    trained: tuple[str, ...]
+    """Trainings whose model exists."""
+    untrained: tuple[str, ...]
+    """Trainings still to do (their runs cannot be planned exactly: counted as planned, not finished)."""
+
+
+def finished_rows(
+    config: EvaluateConfig, out_dir: str | Path
+) -> tuple[list[dict[str, Any]], References, BenchmarkProgress]:
+    """The stored rows of every finished run in ``out_dir``, the references derived from them, and the
+    progress; trains and runs nothing."""
+    from panos.eval.training import is_trained, model_run_dir
+
+    root = Path(out_dir)
+    methods = config.resolve_methods()
+    in_scenarios = scenario_methods(config)
+    trainings = sorted({m.training for m in [*methods, *in_scenarios] if m.kind == "model" and m.training})
+    model_runs = {t: model_run_dir(root, t) for t in trainings}
+    jobs_1 = plan_runs(config, root, methods, model_runs) + scenario_jobs(config, root, model_runs)
+    rows = [r for r in map(finished_row, jobs_1) if r is not None]
+    refs = derive(config, [record_from_row(r) for r in rows if not is_scenario_row(r)])
+    ref_jobs = plan_runs(config, root, methods, model_runs, refs) + scenario_jobs(
+        config, root, model_runs, refs
+    )
+    rows += [r for r in map(finished_row, ref_jobs) if r is not None]
+    trained = tuple(t for t in trainings if is_trained(model_runs[t]))
+    progress = BenchmarkProgress(
+        finished=len(rows),
+        planned=len(jobs_1) + len(ref_jobs),
+        trained=trained,
+        untrained=tuple(t for t in trainings if t not in trained),
+    )
+    return rows, refs, progress
+
+
+def report_finished(
+    config: EvaluateConfig, out_dir: str | Path
+) -> tuple[rp.ReportData, dict[str, Path], BenchmarkProgress]:
+    """Write the report of a part-finished benchmark from its finished runs (``--report-only``):
+    the same files as :func:`run_evaluation`, titled with how many runs it holds; runs nothing."""
+    root = check_out_dir(out_dir)
+    if not root.is_dir():
+        raise FileNotFoundError(f"{root}: no benchmark here to report on")
+    rows, refs, progress = finished_rows(config, root)
+    note = (
+        ""
+        if progress.finished == progress.planned
+        else f", part-finished: {progress.finished} of {progress.planned} runs"
+    )
+    data, files = _write_report(config, root, rows, refs, environment(), note)
+    return data, files, progress
 
 
 def job_summary(job: RunJob) -> dict[str, Any]:
