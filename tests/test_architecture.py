@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import ast
 import re
+import symtable
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -179,36 +180,35 @@ def import_closure(module: str) -> set[str]:
     return seen
 
 
-def passed_through_imports(root: Path = SRC) -> list[str]:
-    """``from panos.M import name`` where ``M`` is a plain module (not a package ``__init__``) that
-    only imports ``name`` itself: the reader who follows the import lands in a relay, not the home.
-    """
-    bound_by_import: dict[str, set[str]] = {}
-    for path in sorted(root.rglob("*.py")):
-        if path.name == "__init__.py":
-            continue
-        tree = ast.parse(path.read_text(encoding="utf-8"))
-        imported = {a.asname or a.name for n in tree.body if isinstance(n, ast.ImportFrom) for a in n.names}
-        defined = {
-            t.id
-            for n in ast.walk(tree)
-            if isinstance(n, (ast.Assign, ast.AnnAssign))
-            for t in (n.targets if isinstance(n, ast.Assign) else [n.target])
-            if isinstance(t, ast.Name)
-        } | {
-            n.name for n in tree.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef))
-        }
-        bound_by_import[module_name(path) if root == SRC else path.stem] = imported - defined
+def relayed_names(source: str, filename: str) -> set[str]:
+    """Names a module binds at its top level only by importing them (``from m import x``, ``import
+    m as x``, in any block): what another module would get from it second-hand."""
+    table = symtable.symtable(source, filename, "exec")
+    return {s.get_name() for s in table.get_symbols() if s.is_imported() and not s.is_assigned()}
+
+
+def passed_through_imports(package: Path = SRC, elsewhere: Iterable[Path] = ()) -> list[str]:
+    """``from panos.M import name`` anywhere under ``package`` (and the folders ``elsewhere``) where
+    ``M`` is a plain module (not a package ``__init__``, whose re-exports are its interface) that only
+    imports ``name`` itself: the reader who follows the import lands in a relay, not the home."""
+    relays = {
+        ".".join(path.relative_to(package.parent).with_suffix("").parts): relayed_names(
+            path.read_text(encoding="utf-8"), str(path)
+        )
+        for path in sorted(package.rglob("*.py"))
+        if path.name != "__init__.py"
+    }
     out = []
-    for path in sorted(root.rglob("*.py")):
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
-                module = node.module if root == SRC else node.module.rsplit(".", 1)[-1]
-                relayed = bound_by_import.get(module, set())
+    for folder in (package, *elsewhere):
+        for path in sorted(folder.rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if not (isinstance(node, ast.ImportFrom) and node.module and not node.level):
+                    continue
+                where = path.relative_to(folder.parent)
                 out += [
-                    f"{path.name} imports {a.name} through {node.module}"
+                    f"{where} imports {a.name} through {node.module}"
                     for a in node.names
-                    if a.name in relayed
+                    if a.name in relays.get(node.module, set())
                 ]
     return out
 
@@ -229,7 +229,7 @@ def test_no_import_cycle_between_packages() -> None:
 
 
 def test_every_imported_name_is_imported_from_its_home() -> None:
-    assert passed_through_imports() == []
+    assert passed_through_imports(SRC, [ROOT / "tests", ROOT / "benchmarks"]) == []
 
 
 def test_the_robot_side_bundle_loader_loads_no_training_code() -> None:
@@ -274,9 +274,38 @@ def test_imports_are_read_from_functions_and_type_checking_blocks_too(tmp_path: 
 
 
 def test_the_relay_check_finds_a_name_imported_through_a_module_that_only_imports_it(tmp_path: Path) -> None:
-    (tmp_path / "home.py").write_text("TOPIC = '/x'\n", encoding="utf-8")
-    (tmp_path / "relay.py").write_text(
-        "from panos.home import TOPIC\nTYPES = {TOPIC: 'T'}\n", encoding="utf-8"
+    pkg = tmp_path / "panos"
+    (pkg / "sub").mkdir(parents=True)
+    files = {
+        "home.py": "TOPIC = '/x'\nOTHER = 1\n",
+        # binds TOPIC and OTHER only by importing them (one under an alias, one in a block); uses
+        # TOPIC in a function whose local of that name is not a module binding
+        "relay.py": (
+            "from panos.home import TOPIC\n"
+            "try:\n    import panos.home as home_alias\nexcept ImportError:\n    pass\n"
+            "if True:\n    from panos.home import OTHER\n"
+            "TYPES = {TOPIC: 'T'}\n"
+            "def f():\n    TOPIC = 2\n    return TOPIC\n"
+        ),
+        # imports a name and then defines its own: its home now
+        "own.py": "from panos.home import OTHER\nOTHER = 2\n",
+        "__init__.py": "from panos.home import TOPIC\n",  # a package's interface: allowed
+        "sub/user.py": (
+            "from panos.relay import TOPIC, TYPES\n"
+            "from panos.relay import home_alias, OTHER\n"
+            "from panos.own import OTHER as MINE\n"
+            "from panos import TOPIC as T2\n"
+            "def g():\n    from panos.relay import TOPIC\n"
+        ),
+    }
+    for name, text in files.items():
+        (pkg / name).write_text(text, encoding="utf-8")
+    found = passed_through_imports(pkg)
+    assert sorted(found) == sorted(
+        [
+            "panos/sub/user.py imports TOPIC through panos.relay",
+            "panos/sub/user.py imports home_alias through panos.relay",
+            "panos/sub/user.py imports OTHER through panos.relay",
+            "panos/sub/user.py imports TOPIC through panos.relay",  # the one inside g()
+        ]
     )
-    (tmp_path / "user.py").write_text("from panos.relay import TOPIC, TYPES\n", encoding="utf-8")
-    assert passed_through_imports(tmp_path) == ["user.py imports TOPIC through panos.relay"]

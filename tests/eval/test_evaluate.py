@@ -367,35 +367,65 @@ def test_runs_that_need_no_model_go_first(tmp_path: Path) -> None:
 def test_a_part_finished_benchmark_is_reported_without_running_anything(
     tmp_path: Path, fake_sim: FakeSim
 ) -> None:
-    cfg = _config()
+    cfg = _config(calibration_seeds=[500, 501])
     full = ev.run_evaluation(cfg, tmp_path, jobs=1)
-    rows, _, done = ev.finished_rows(cfg, tmp_path)
-    assert done.finished == done.planned == len(full.rows) == len(rows)
-    # stop part-way: two sweep runs and one reference run never finished
+    whole = json.loads((tmp_path / "results.json").read_text())
+    # finished: the report from the stored runs is the one the run wrote
+    data, _, done = ev.report_finished(cfg, tmp_path)
+    assert done.finished == done.planned == len(full.rows) and not done.untrained
+    assert json.loads((tmp_path / "results.json").read_text())["runs"] == whole["runs"]
+    assert not (tmp_path / "report.md").read_text().startswith("# PANOS benchmark (unit), part-finished")
+    # stopped part-way: a sweep run, a reference run and every calibration run never finished
     missing = [
         run_dir_for(tmp_path, "constant:1.0", "test", 3.0, 1),
         run_dir_for(tmp_path, "oracle", "test", 0.0, 0),
     ]
+    missing += [
+        run_dir_for(tmp_path, ev.constant_method(v), "test", kg, seed, role="calibration")
+        for v in cfg.sweep_speeds_mps
+        for kg in cfg.payloads_kg
+        for seed in cfg.calibration_seeds
+    ]
     for run in missing:
         (run / "metrics.json").unlink()
-    calibration_free = run_dir_for(tmp_path, "constant:0.3", "test", 0.0, 1)
-    (calibration_free / "metrics.json").unlink()
     fake_sim.calls.clear()
     data, files, done = ev.report_finished(cfg, tmp_path)
     assert fake_sim.calls == []  # nothing ran
-    assert done.planned == len(full.rows) and done.finished == len(full.rows) - 3
+    # no calibration run: no reference schedule can be derived, so no stored reference run counts
+    n_refs = sum(r["method"] in ("oracle", "oracle-terrain") for r in full.rows)
+    assert done.planned == len(full.rows)
+    assert done.finished == len(full.rows) - len(missing) - (n_refs - 1)
     assert len(data.records) == done.finished
+    assert not {"oracle", "oracle-terrain"} & {r.method for r in data.records}
     report = files["report.md"].read_text()
     assert report.startswith(
         f"# PANOS benchmark (unit), part-finished: {done.finished} of {done.planned} runs"
     )
-    assert {r.method for r in data.records} == {
-        "constant:0.3",
-        "constant:0.6",
-        "constant:1.0",
-        "oracle",
-        "oracle-terrain",
-    }
-    assert (tmp_path / "targets.md").is_file()
+    # ... and they are not taken from the scored seeds instead
+    assert data.references.calibrated
+    assert not any(r.raw.get("role") == "calibration" for r in data.records)
     with pytest.raises(FileNotFoundError, match="no benchmark here"):
         ev.report_finished(cfg, tmp_path / "nothing")
+
+
+def test_a_model_trained_with_other_settings_counts_as_not_trained(tmp_path: Path) -> None:
+    from panos.eval.jobs import train_config_for
+    from panos.eval.training import model_run_dir
+    from panos.train.config import TrainConfig
+
+    cfg = _config(methods=["panos"], sweep_speeds_mps=[0.3], payloads_kg=[0.0], seeds=[0])
+    run = model_run_dir(tmp_path, "panos")
+    run.mkdir(parents=True)
+    (run / "model.safetensors").write_bytes(b"weights")
+    wanted = train_config_for("panos", cfg.train, cfg.fall_budget)
+
+    def store(settings: dict[str, Any]) -> None:
+        (run / "config.json").write_text(
+            json.dumps(TrainConfig.model_validate(settings).model_dump(mode="json"))
+        )
+
+    store(wanted)
+    assert ev.finished_rows(cfg, tmp_path)[2].trained == ("panos",)
+    store({**wanted, "epochs": int(wanted.get("epochs", 30)) + 1})
+    tally = ev.finished_rows(cfg, tmp_path)[2]
+    assert tally.trained == () and tally.untrained == ("panos",)

@@ -162,9 +162,13 @@ def _run_jobs(
 
 def reference_evidence(config: EvaluateConfig, records: Sequence[RunRecord]) -> tuple[list[RunRecord], bool]:
     """The runs the references are derived from: the calibration sweep, else (no calibration seeds)
-    the evaluation sweep, and whether they are disjoint from the scored seeds."""
+    the evaluation sweep, and whether they are disjoint from the scored seeds.
+
+    A config with calibration seeds takes its calibration runs only, however few have finished (a
+    part-finished benchmark's report), never the scored seeds in their place.
+    """
     calibration = [r for r in records if r.raw.get("role") == "calibration"]
-    if calibration:
+    if calibration or config.calibration_seeds:
         return calibration, True
     return [r for r in records if r.method.startswith("constant:")], False
 
@@ -380,7 +384,8 @@ def _write_report(
     env: dict[str, Any],
     title_note: str = "",
 ) -> tuple[rp.ReportData, dict[str, Path]]:
-    """Build the report data from the rows (scenario runs apart) and write the report's files."""
+    """Build the report data from the rows (scenario runs apart) and write the report's files (the
+    rows lose their ``run_identity``, which no report shows)."""
     for r in rows:
         r.pop("run_identity", None)
     records = sort_records([record_from_row(r) for r in rows if not is_scenario_row(r)])
@@ -391,7 +396,7 @@ def _write_report(
 
 
 @dataclass(frozen=True)
-class BenchmarkProgress:
+class RunTally:
     """How far a benchmark in a report directory has come (nothing is run to find out)."""
 
     finished: int
@@ -407,49 +412,70 @@ class BenchmarkProgress:
 
 def finished_rows(
     config: EvaluateConfig, out_dir: str | Path
-) -> tuple[list[dict[str, Any]], References, BenchmarkProgress]:
+) -> tuple[list[dict[str, Any]], References, RunTally]:
     """The stored rows of every finished run in ``out_dir``, the references derived from them, and the
-    progress; trains and runs nothing."""
-    from panos.eval.training import is_trained, model_run_dir
+    tally; trains and runs nothing.
+
+    A model trained with other settings than the config's counts as not trained and its runs as not
+    finished (the next ``panos evaluate`` sets it aside and retrains it). The references' finished
+    runs are those of the schedules the finished calibration runs give today; ``planned`` counts them
+    as the config plans them.
+    """
+    from panos.eval.jobs import train_config_for
+    from panos.eval.training import is_trained, model_run_dir, stored_settings_differ
 
     root = Path(out_dir)
     methods = config.resolve_methods()
     in_scenarios = scenario_methods(config)
     trainings = sorted({m.training for m in [*methods, *in_scenarios] if m.kind == "model" and m.training})
     model_runs = {t: model_run_dir(root, t) for t in trainings}
+    trained = tuple(
+        t
+        for t in trainings
+        if is_trained(model_runs[t])
+        and not stored_settings_differ(model_runs[t], train_config_for(t, config.train, config.fall_budget))
+    )
+    current = {t: run for t, run in model_runs.items() if t in trained}
     jobs_1 = plan_runs(config, root, methods, model_runs) + scenario_jobs(config, root, model_runs)
-    rows = [r for r in map(finished_row, jobs_1) if r is not None]
+
+    def counted(job: RunJob) -> dict[str, Any] | None:
+        stale = job.model_run is not None and Path(job.model_run) not in current.values()
+        return None if stale else finished_row(job)
+
+    rows = [r for r in map(counted, jobs_1) if r is not None]
     refs = derive(config, [record_from_row(r) for r in rows if not is_scenario_row(r)])
     ref_jobs = plan_runs(config, root, methods, model_runs, refs) + scenario_jobs(
         config, root, model_runs, refs
     )
     rows += [r for r in map(finished_row, ref_jobs) if r is not None]
-    trained = tuple(t for t in trainings if is_trained(model_runs[t]))
-    progress = BenchmarkProgress(
+    # the references' runs as the config plans them, whatever the sweep gives so far
+    n_refs = sum(
+        len(config.seeds_for(m.name, course)) * len(config.payloads_kg)
+        for m in methods
+        if m.name in REFERENCES
+        for course in config.courses
+    ) + sum(n for _, m, n in planned_runs(config) if m.name in REFERENCES)
+    done = RunTally(
         finished=len(rows),
-        planned=len(jobs_1) + len(ref_jobs),
+        planned=len(jobs_1) + n_refs,
         trained=trained,
         untrained=tuple(t for t in trainings if t not in trained),
     )
-    return rows, refs, progress
+    return rows, refs, done
 
 
 def report_finished(
     config: EvaluateConfig, out_dir: str | Path
-) -> tuple[rp.ReportData, dict[str, Path], BenchmarkProgress]:
+) -> tuple[rp.ReportData, dict[str, Path], RunTally]:
     """Write the report of a part-finished benchmark from its finished runs (``--report-only``):
     the same files as :func:`run_evaluation`, titled with how many runs it holds; runs nothing."""
     root = check_out_dir(out_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"{root}: no benchmark here to report on")
-    rows, refs, progress = finished_rows(config, root)
-    note = (
-        ""
-        if progress.finished == progress.planned
-        else f", part-finished: {progress.finished} of {progress.planned} runs"
-    )
+    rows, refs, done = finished_rows(config, root)
+    note = "" if done.finished == done.planned else f", part-finished: {done.finished} of {done.planned} runs"
     data, files = _write_report(config, root, rows, refs, environment(), note)
-    return data, files, progress
+    return data, files, done
 
 
 def job_summary(job: RunJob) -> dict[str, Any]:
