@@ -405,9 +405,9 @@ class RunTally:
     planned: int
     """Every run of the config."""
     trained: tuple[str, ...]
-    """Trainings whose model exists."""
+    """Trainings whose model exists and was trained with the config's settings."""
     untrained: tuple[str, ...]
-    """Trainings still to do (their runs cannot be planned exactly: counted as planned, not finished)."""
+    """Trainings still to do, or to redo (their runs count as planned, not finished)."""
 
 
 def finished_rows(
