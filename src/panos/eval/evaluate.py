@@ -137,6 +137,23 @@ def calibration_jobs(config: EvaluateConfig, root: Path) -> list[RunJob]:
     return jobs
 
 
+def trainings_of(config: EvaluateConfig) -> list[str]:
+    """The training keys of every model method the config runs (benchmark and scenarios)."""
+    methods = [*config.resolve_methods(), *scenario_methods(config)]
+    return sorted({m.training for m in methods if m.kind == "model" and m.training})
+
+
+def stage_jobs(
+    config: EvaluateConfig, root: Path, model_runs: dict[str, Path], references: References | None = None
+) -> list[RunJob]:
+    """The jobs of one stage: the sweep, model and scenario runs, or (``references`` given) the
+    references' runs, benchmark and scenarios alike."""
+    methods = config.resolve_methods()
+    return plan_runs(config, root, methods, model_runs, references) + scenario_jobs(
+        config, root, model_runs, references
+    )
+
+
 def _run_jobs(
     jobs: Sequence[RunJob], pool: Executor, label: str, progress: Progress | None
 ) -> list[dict[str, Any]]:
@@ -253,7 +270,7 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
             n = len(config.calibration_seeds) * len(config.payloads_kg)
             stages["calibration"] += n * (dist / v / c.constant_rtf + c.overhead_s)
             runs["calibration"] += n
-    trainings = {m.training for m in [*methods, *scenario_methods(config)] if m.kind == "model"}
+    trainings = trainings_of(config)
     if trainings:
         from panos.eval.training import collect_jobs
         from panos.sim.plan import done_marker
@@ -332,20 +349,18 @@ def run_evaluation(
     stages: dict[str, float] = {}
     with make_executor(executor, n_jobs, address) as pool:
         t = time.perf_counter()
-        trainings = {m.training for m in [*methods, *in_scenarios] if m.kind == "model" and m.training}
+        trainings = trainings_of(config)
         model_runs = ensure_models(config, root, trainings, pool, progress) if trainings else {}
         stages["train"] = time.perf_counter() - t
         t = time.perf_counter()
-        jobs_1 = plan_runs(config, root, methods, model_runs) + scenario_jobs(config, root, model_runs)
+        jobs_1 = stage_jobs(config, root, model_runs)
         rows = _run_jobs(jobs_1, pool, "sweep + model runs" + more, progress)
         stages["runs"] = time.perf_counter() - t
         # a scenario run changes its load on the way: never evidence for the references
         refs = derive(config, [record_from_row(r) for r in rows if not is_scenario_row(r)])
         if any(m.name in REFERENCES for m in [*methods, *in_scenarios]):
             t = time.perf_counter()
-            ref_jobs = plan_runs(config, root, methods, model_runs, refs)
-            ref_jobs += scenario_jobs(config, root, model_runs, refs)
-            rows += _run_jobs(ref_jobs, pool, "reference runs", progress)
+            rows += _run_jobs(stage_jobs(config, root, model_runs, refs), pool, "reference runs", progress)
             stages["references"] = time.perf_counter() - t
         failures = list(pool.failures)
         n_workers = pool.jobs
@@ -425,9 +440,7 @@ def finished_rows(
     from panos.eval.training import is_trained, model_run_dir, stored_settings_differ
 
     root = Path(out_dir)
-    methods = config.resolve_methods()
-    in_scenarios = scenario_methods(config)
-    trainings = sorted({m.training for m in [*methods, *in_scenarios] if m.kind == "model" and m.training})
+    trainings = trainings_of(config)
     model_runs = {t: model_run_dir(root, t) for t in trainings}
     trained = tuple(
         t
@@ -436,7 +449,7 @@ def finished_rows(
         and not stored_settings_differ(model_runs[t], train_config_for(t, config.train, config.fall_budget))
     )
     current = {t: run for t, run in model_runs.items() if t in trained}
-    jobs_1 = plan_runs(config, root, methods, model_runs) + scenario_jobs(config, root, model_runs)
+    jobs_1 = stage_jobs(config, root, model_runs)
 
     def counted(job: RunJob) -> dict[str, Any] | None:
         stale = job.model_run is not None and Path(job.model_run) not in current.values()
@@ -444,14 +457,12 @@ def finished_rows(
 
     rows = [r for r in map(counted, jobs_1) if r is not None]
     refs = derive(config, [record_from_row(r) for r in rows if not is_scenario_row(r)])
-    ref_jobs = plan_runs(config, root, methods, model_runs, refs) + scenario_jobs(
-        config, root, model_runs, refs
-    )
+    ref_jobs = stage_jobs(config, root, model_runs, refs)
     rows += [r for r in map(finished_row, ref_jobs) if r is not None]
     # the references' runs as the config plans them, whatever the sweep gives so far
     n_refs = sum(
         len(config.seeds_for(m.name, course)) * len(config.payloads_kg)
-        for m in methods
+        for m in config.resolve_methods()
         if m.name in REFERENCES
         for course in config.courses
     ) + sum(n for _, m, n in planned_runs(config) if m.name in REFERENCES)
