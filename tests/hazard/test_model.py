@@ -13,6 +13,7 @@ from panos.hazard.model import (
     HazardInputs,
     HazardModel,
     fit_hazard,
+    rate_knots,
 )
 from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import derive_fall_cost, rule_speeds
@@ -271,3 +272,63 @@ def test_the_loads_effect_grows_with_speed_and_a_hazard_fitted_before_keeps_its_
     old = scaled.model_dump()
     del old["payload_speed_scaled"]
     assert not HazardModel.model_validate(old).payload_speed_scaled
+
+
+def _kinked_world(n: int, seed: int) -> HazardInputs:
+    """Near misses whose log rate per metre is 2·v above 0.7 m/s and falls 6 per m/s below it."""
+    rng = np.random.default_rng(seed)
+    k = rng.integers(0, 2, n)
+    v = rng.uniform(0.3, 1.2, n)
+    m = rng.choice([0.0, 2.0, 4.0], n)
+    d = v * 0.1
+    log_mu = -1.0 + 0.5 * k + 2.0 * v - 4.0 * np.maximum(0.7 - v, 0.0)
+    near = (rng.random(n) < -np.expm1(-np.exp(log_mu) * d)).astype(float)
+    falls = (rng.random(n) < -np.expm1(-np.exp(log_mu - 4.0) * d)).astype(float)
+    return HazardInputs(cluster=k, speed=v, payload=m, exposure_m=d, falls=falls, near_miss=near)
+
+
+def _near_deviance(model: HazardModel, data: HazardInputs) -> float:
+    mu = np.exp(model.log_near(data.cluster, data.speed, data.payload)) * data.exposure_m
+    return float((mu - data.near_miss * np.log(mu)).sum())
+
+
+def test_the_piecewise_speed_shape_follows_a_slow_end_that_a_line_over_predicts() -> None:
+    train, held_out = _kinked_world(60_000, 1), _kinked_world(60_000, 2)
+    piecewise = fit_hazard(train, HazardConfig(clusters=2))
+    linear = fit_hazard(train, HazardConfig(clusters=2, rate_speed_shape="linear"))
+    assert len(piecewise.speed_knots) == 3 and linear.speed_knots == [] and linear.near_u == []
+    # metres-weighted (d ∝ v): v² = 0.09 + q·1.35 at the quartiles q
+    assert piecewise.speed_knots == pytest.approx([0.654, 0.875, 1.05], abs=0.02)
+    assert min(piecewise.near_u) >= 0.0
+    slow = held_out.speed < 0.5
+
+    def slow_ratio(model: HazardModel) -> float:
+        mu = np.exp(model.log_near(held_out.cluster, held_out.speed, held_out.payload))
+        return float((mu * held_out.exposure_m)[slow].sum() / held_out.near_miss[slow].sum())
+
+    # the knots (quartiles of the metres) do not sit on the truth's kink: closer, not exact
+    assert slow_ratio(linear) > 1.3
+    assert abs(slow_ratio(piecewise) - 1.0) < 0.25 * (slow_ratio(linear) - 1.0)
+    assert _near_deviance(piecewise, held_out) < _near_deviance(linear, held_out) - 20.0
+    v = np.linspace(0.2, 1.3, 45)
+    for k in (0, 1):
+        assert np.all(np.diff(piecewise.hazard(np.full(45, k), v, np.full(45, 2.0))) > 0)
+    # a hazard.json written before the shape existed reads as log-linear, as it was fitted
+    old = linear.model_dump()
+    for key in ("speed_knots", "near_u", "dip_u"):
+        del old[key]
+    again = HazardModel.model_validate(old)
+    assert np.array_equal(
+        again.hazard(train.cluster[:50], train.speed[:50], train.payload[:50]),
+        linear.hazard(train.cluster[:50], train.speed[:50], train.payload[:50]),
+    )
+
+
+def test_rate_knots_sit_at_the_metres_quartiles_and_only_where_the_logs_drove_both_sides() -> None:
+    v = np.repeat([0.4, 0.6, 0.8, 1.0], 100)
+    # the first quartile is the slowest speed driven: no metres below it to shape, no knot
+    assert rate_knots(v, np.ones(400)) == pytest.approx([0.6, 0.8])
+    # weighted by metres (slow rows cover fewer): 14 / 36 / 64 % below 0.6 / 0.8 / 1.0
+    assert rate_knots(v, v) == pytest.approx([0.6, 0.8, 1.0])
+    assert rate_knots(np.full(50, 0.7), np.ones(50)) == []
+    assert rate_knots(np.asarray([np.nan, 0.5]), np.asarray([1.0, 0.0])) == []

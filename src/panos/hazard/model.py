@@ -15,12 +15,17 @@ falls and the payload — never on a simulator's terrain names or patch boundari
   positive tracking error (stumbles: the legs did not deliver the command) or joint-effort spread
   (with the part that the payload and speed explain regressed out, since a load raises it on easy
   ground too) — exceeds its ``near_miss_quantile`` on the training rows. Their rate per metre is a
-  Poisson regression ``log μ = a_k + b_k·v + c_k·m`` with ``b_k, c_k ≥ 0`` (softplus).
+  Poisson regression ``log μ = a_k + b_k·v + c_k·m − Σ_j u_j·max(κ_j − v, 0)`` with ``b_k, c_k,
+  u_j ≥ 0`` (softplus): a per-context slope plus a shared piecewise-linear speed shape, steeper
+  below each knot ``κ_j`` (the training commands' metres-weighted quartiles), so monotone in speed.
+  Log-linear alone over-predicted the slow end's near misses 1.7× on the full teaching collection,
+  held out as in training (``rate_speed_shape``, docs/model.md).
 * **Trunk dips** carry the load: a row is a dip when the trunk's height over its stance feet (leg
   kinematics, :func:`panos.data.signals.trunk_height`) is below a low quantile of the training
   rows'. Their rate is a second Poisson regression of the same form, ``log μ_dip = a'_k + b'_k·v +
-  c'_k·m``. Slip bursts and stumbles get *rarer* under load (a heavier trunk grips better), dips get
-  more frequent, and falls are too few in hours of teleop to show the load by themselves.
+  c'_k·m − Σ_j u'_j·max(κ_j − v, 0)``. Slip bursts and stumbles get *rarer* under load (a heavier
+  trunk grips better), dips get more frequent, and falls are too few in hours of teleop to show
+  the load by themselves.
 * **Falls** calibrate it: ``log λ = γ0 + γ1·(log μ − ℓ̄) + δ_k + s_v·v + s_m,k·m·v`` with ``γ1,
   s_v, s_m,k ≥ 0`` and ``δ_k`` shrunk to 0, fitted by Poisson likelihood on the recorded falls (each
   fall spread over the rows of the ``fall_window_s`` before it). The load's effect grows with speed
@@ -63,6 +68,14 @@ if TYPE_CHECKING:  # the fit needs torch; evaluating a fitted hazard (the run ti
 #: nothing): ``slow_factor``, unused since the decision rule.
 RETIRED_HAZARD_SETTINGS: tuple[str, ...] = ("slow_factor",)
 
+#: Where the piecewise rate shape puts its knots: these quantiles of the training rows' commands,
+#: weighted by the metres walked at each (the middle half of what the logs drove, split at its median).
+RATE_KNOT_QUANTILES: tuple[float, ...] = (0.25, 0.5, 0.75)
+
+#: Prior sd of each knot's extra slope ``u_j`` (per m/s, log scale): the full teaching collection's
+#: are 0–2.6, and a few events cannot push one to where it closes the slow end.
+KNOT_SLOPE_PRIOR_SD = 2.0
+
 
 class HazardConfig(BaseModel):
     """Settings of the hazard model and of the safe-speed targets built from it."""
@@ -96,6 +109,14 @@ class HazardConfig(BaseModel):
     83 min of teleop, docs/model.md)."""
     fall_window_s: float = Field(default=1.0, gt=0.0)
     """A recorded fall is attributed to the rows of this many seconds before it."""
+    rate_speed_shape: Literal["piecewise", "linear"] = "piecewise"
+    """Speed shape of the near-miss and trunk-dip rates. ``piecewise`` (default): ``b_k·v`` plus a
+    shared ``−Σ_j u_j·max(κ_j − v, 0)``, ``u_j ≥ 0``, knots ``κ_j`` at the training commands'
+    metres-weighted quartiles (:data:`RATE_KNOT_QUANTILES`). On the full teaching collection the
+    log-linear shape put 1.7× the near misses measured below 0.55 m/s, held out as in training; the
+    knots cut the held-out deviance by 59 nats (near misses) and 22 (dips) for three parameters,
+    and the 0.45 m/s course fall probability on ``mixed`` from 2.97 % to 1.60 % (docs/model.md).
+    ``linear``: ``log μ = a_k + b_k·v + c_k·m``, the shape of hazards fitted before it."""
     near_miss_quantile: float = Field(default=0.98, gt=0.5, lt=1.0)
     """A signal above this quantile of its training values marks a near miss."""
     near_miss_log_ratio: float = -4.0
@@ -202,6 +223,13 @@ class HazardModel(BaseModel):
     """Per-cluster near-miss speed slope ``b_k ≥ 0`` (per m/s, log scale)."""
     near_c: list[float]
     """Per-cluster near-miss payload slope ``c_k ≥ 0`` (per kg, log scale)."""
+    speed_knots: list[float] = Field(default_factory=list)
+    """Knots ``κ_j`` of the rates' piecewise speed shape, m/s (empty: log-linear in speed, as
+    hazards fitted before it)."""
+    near_u: list[float] = Field(default_factory=list)
+    """Extra near-miss speed slope ``u_j ≥ 0`` below each knot (per m/s, log scale)."""
+    dip_u: list[float] = Field(default_factory=list)
+    """Extra trunk-dip speed slope below each knot (per m/s, log scale)."""
     ell_mean: float
     """``ℓ̄``: mean log near-miss rate of the training rows."""
     gamma0: float
@@ -251,7 +279,9 @@ class HazardModel(BaseModel):
         """``log μ`` per metre."""
         k = np.asarray(cluster, np.int64)
         a, b, c = (np.asarray(x)[k] for x in (self.near_a, self.near_b, self.near_c))
-        return np.asarray(a + b * np.asarray(v, np.float64) + c * np.asarray(m, np.float64))
+        vv = np.asarray(v, np.float64)
+        shape = speed_shape(vv, self.speed_knots, self.near_u)
+        return np.asarray(a + b * vv + c * np.asarray(m, np.float64) + shape)
 
     def _design(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
         """Gradient of ``log λ`` w.r.t. (γ0, γ1, δ, s_v, s_m,k) per row: (N, 2K + 3)."""
@@ -290,6 +320,45 @@ class HazardModel(BaseModel):
         return np.asarray(-np.expm1(-lam * np.asarray(distance_m, np.float64)))
 
 
+def speed_shape(v: np.ndarray, knots: list[float], slopes: list[float]) -> np.ndarray:
+    """``−Σ_j u_j·max(κ_j − v, 0)``: the rates' shared piecewise speed shape (0 without knots)."""
+    vv = np.asarray(v, np.float64)
+    out = np.zeros(vv.shape)
+    for knot, slope in zip(knots, slopes, strict=True):
+        out -= slope * np.maximum(knot - vv, 0.0)
+    return out
+
+
+def rate_knots(
+    speed: np.ndarray, metres: np.ndarray, quantiles: tuple[float, ...] = RATE_KNOT_QUANTILES
+) -> list[float]:
+    """Knots of the piecewise speed shape: metres-weighted quantiles of the commands walked.
+
+    A knot is kept where at least 5 % of the metres lie on either side of it (a log that drove one
+    or two speeds has no slow end to shape) and 0.05 m/s from the one before.
+
+    Args:
+        speed: (N,) commanded speed, m/s.
+        metres: (N,) metres walked in each row.
+        quantiles: where the knots go, as shares of the metres.
+    """
+    vv = np.asarray(speed, np.float64)
+    w = np.maximum(np.asarray(metres, np.float64), 0.0)
+    keep = np.isfinite(vv) & (w > 0)
+    vv, w = vv[keep], w[keep]
+    if len(vv) == 0:
+        return []
+    order = np.argsort(vv, kind="stable")
+    vs, share = vv[order], np.cumsum(w[order]) / w.sum()
+    knots: list[float] = []
+    for q in quantiles:
+        knot = float(vs[min(int(np.searchsorted(share, q)), len(vs) - 1)])
+        below = float(w[vv < knot].sum() / w.sum())
+        if min(below, 1.0 - below) >= 0.05 and (not knots or knot - knots[-1] >= 0.05):
+            knots.append(knot)
+    return knots
+
+
 def _softplus(x: torch.Tensor) -> torch.Tensor:
     import torch
 
@@ -322,12 +391,19 @@ def _fit_rate(
     events: torch.Tensor,
     clusters: int,
     shrinkage: float,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Poisson rate per metre ``log μ = a_k + b_k·v + c_k·m``, ``b_k, c_k ≥ 0`` (softplus), each
-    cluster's deviation from the pooled terms shrunk by a Gaussian prior (precision ``shrinkage``).
+    knots: list[float],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Poisson rate per metre ``log μ = a_k + b_k·v + c_k·m − Σ_j u_j·max(κ_j − v, 0)``, ``b_k, c_k,
+    u_j ≥ 0`` (softplus), each cluster's deviation from the pooled terms shrunk by a Gaussian prior
+    (precision ``shrinkage``); the knots' slopes ``u_j`` are shared by the clusters, with a Gaussian
+    prior of sd :data:`KNOT_SLOPE_PRIOR_SD`.
 
     The loss is the penalised likelihood per event (not per row), so that L-BFGS's tolerances do not
-    stop it near the softplus floor when events are rare among many rows."""
+    stop it near the softplus floor when events are rare among many rows.
+
+    Returns:
+        ``(a, b, c, u)``: per-cluster terms and the knots' slopes.
+    """
     import torch
 
     tiny = 1e-12
@@ -340,22 +416,28 @@ def _fit_rate(
     da = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
     db = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
     dc = torch.zeros(clusters, dtype=torch.float64, requires_grad=True)
+    ur = torch.full((len(knots),), _inv_softplus(0.05), dtype=torch.float64, requires_grad=True)
+    ramps = torch.stack([-torch.clamp(knot - v, min=0.0) for knot in knots], 1) if knots else None
     log_d = torch.log(d + tiny)
 
-    def terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc)
+    def terms() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        return a0 + da, _softplus(b0 + db), _softplus(c0 + dc), _softplus(ur)
 
     def nll() -> torch.Tensor:
-        a, b, c = terms()
+        a, b, c, u = terms()
         log_mu = a[k] + b[k] * v + c[k] * m
+        if ramps is not None:
+            log_mu = log_mu + ramps @ u
         loss = (torch.exp(log_mu) * d).sum() - (events * (log_mu + log_d)).sum()
         prior = 0.5 * shrinkage * ((da**2).sum() + (db**2).sum() + (dc**2).sum())
+        # a knot's slope is what the slow end's events say, and ~0 where they are too few to say
+        prior = prior + 0.5 * ((u / KNOT_SLOPE_PRIOR_SD) ** 2).sum()
         return (loss + prior) / max(count, 1.0)
 
-    _lbfgs([a0, b0, c0, da, db, dc], nll)
+    _lbfgs([a0, b0, c0, da, db, dc, ur], nll)
     with torch.no_grad():
-        a, b, c = (t.detach().clone() for t in terms())
-    return a, b, c
+        a, b, c, u = (t.detach().clone() for t in terms())
+    return a, b, c, u
 
 
 def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
@@ -372,13 +454,14 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     tiny = 1e-12
     total_d = float(d.sum())
 
+    knots = rate_knots(data.speed, d.numpy()) if config.rate_speed_shape == "piecewise" else []
     # Stage 1: near-miss rate, per-cluster intercepts and non-negative slopes, shrunk to pooled.
-    a, b, c = _fit_rate(k, v, m, d, z_near, k_n, config.shrinkage)
+    a, b, c, u = _fit_rate(k, v, m, d, z_near, k_n, config.shrinkage, knots)
     # Stage 1b: trunk dips, the near misses that carry the load (same form, own rate).
     dips = None if data.trunk_dip is None else torch.as_tensor(np.asarray(data.trunk_dip, np.float64))
-    dip_terms: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    dip_terms: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None
     if dips is not None and float(dips.sum()) >= 1.0:
-        dip_terms = _fit_rate(k, v, m, d, dips, k_n, config.shrinkage)
+        dip_terms = _fit_rate(k, v, m, d, dips, k_n, config.shrinkage, knots)
     dip_slope: np.ndarray | None = None
     prevalence: np.ndarray | None = None
     w = d / max(total_d, 1e-12)
@@ -391,15 +474,16 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         # where the trunk dips at least as often as on average, ~0 on flat ground (where a context
         # without dips would otherwise inherit the pooled slope through the shrinkage).
         m_mean = float((w * m).sum())
-        da_, db_, dc_ = (t.numpy() for t in dip_terms)
-        level = np.exp(da_ + db_ * v_mean + dc_ * m_mean)
+        da_, db_, dc_, du_ = (t.numpy() for t in dip_terms)
+        dip_shape = speed_shape(np.asarray(v_mean), knots, du_.tolist())
+        level = np.exp(da_ + db_ * v_mean + dc_ * m_mean + dip_shape)
         share = np.bincount(k.numpy(), weights=w.numpy(), minlength=k_n)
         prevalence = np.minimum(level / max(float((share * level).sum()), 1e-300), 1.0)
         if config.payload_from == "trunk-dips":
             # per kg at the rows' mean speed, where the dips' speed-free slope was measured
             dip_slope = config.dip_payload_weight * dc_ * prevalence / (v_mean if scaled else 1.0)
     with torch.no_grad():
-        log_mu = a[k] + b[k] * v + c[k] * m
+        log_mu = a[k] + b[k] * v + c[k] * m + torch.as_tensor(speed_shape(v.numpy(), knots, u.tolist()))
         moving = d > 0
         ell_mean = float((log_mu[moving] * d[moving]).sum() / d[moving].sum()) if bool(moving.any()) else 0.0
         ell = log_mu - ell_mean
@@ -469,6 +553,9 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
         near_a=a.tolist(),
         near_b=b.tolist(),
         near_c=c.tolist(),
+        speed_knots=knots,
+        near_u=u.tolist(),
+        dip_u=[] if dip_terms is None else dip_terms[3].tolist(),
         ell_mean=ell_mean,
         gamma0=float(theta[0]),
         gamma1=float(theta[1]),
