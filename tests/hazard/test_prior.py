@@ -56,3 +56,4 @@ def test_the_shipped_prior_loads() -> None:
     assert prior is not None and prior.fitted_on["falls"] >= 1
     assert np.isfinite(prior.thresholds.trunk) and prior.speed_slope >= 0
     assert prior.payload_speed_scaled  # fitted beside the load term of today's hazards
+    assert prior.rate_speed_shape == "piecewise"  # and beside the near-miss shape of today's

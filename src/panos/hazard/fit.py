@@ -397,8 +397,10 @@ def fit_payload_hazard(
                     "near_miss_log_ratio": prior.log_falls_per_near_miss,
                     "near_miss_log_ratio_sd": prior.log_falls_per_near_miss_sd,
                     "near_miss_speed_slope": prior.speed_slope,
-                    # its falls per near miss were fitted beside the dips' load term in this form
+                    # its falls per near miss were fitted beside the dips' load term and the
+                    # near-miss speed shape in these forms
                     "payload_speed_scaled": prior.payload_speed_scaled,
+                    "rate_speed_shape": prior.rate_speed_shape,
                 }
             )
             th = prior.thresholds

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -56,6 +56,9 @@ class RobotPrior(BaseModel):
     payload_speed_scaled: bool = False
     """The form of the load's term ``r0`` and ``r_v`` were fitted beside: ``s_m,k·m·v`` (True) or
     ``s_m,k·m`` (a prior fitted before the form existed); a hazard trained on it takes the same."""
+    rate_speed_shape: Literal["piecewise", "linear"] = "linear"
+    """The near-miss rate's speed shape ``r0`` and ``r_v`` were fitted beside (``linear``: a prior
+    fitted before the piecewise shape existed); a hazard trained on it takes the same."""
     fitted_on: dict[str, Any] = Field(default_factory=dict)
     """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
     command: str = REFIT_COMMAND

@@ -48,6 +48,7 @@ def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior
         log_falls_per_near_miss_sd=sd,
         speed_slope=rv,
         payload_speed_scaled=model.payload_speed_scaled,
+        rate_speed_shape="piecewise" if model.speed_knots else "linear",
         fitted_on={
             "datasets": [str(d) for d in data.datasets],
             "bags": bags,
