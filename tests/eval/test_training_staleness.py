@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
+
+import pytest
 
 from panos.eval.jobs import RunJob, weights_digest
 from panos.eval.training import set_aside, stored_settings_differ
@@ -69,3 +72,48 @@ def test_run_identity_follows_the_weights(tmp_path: Path) -> None:
         method="constant:0.3", controller="constant", course="mixed", payload_kg=0.0, seed=0, out_dir="x"
     )
     assert "model_sha256" not in constant.identity  # runs stored before the digest existed stay valid
+
+
+class _RecordingPool:
+    """Stands in for an executor: records which stages were mapped, runs none of them."""
+
+    jobs = 2
+
+    def __init__(self) -> None:
+        self.labels: list[str] = []
+
+    def map(self, fn: Any, items: Any, label: str, progress: Any = None) -> list[Any]:
+        self.labels.append(label)
+        return []
+
+
+def test_an_ingested_dataset_is_trained_on_without_recording_the_collection_again(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Retraining one model (its settings moved) must not record the teaching collection again: the
+    models train on the ingested dataset, and a collection cache keyed anew (the recorder's code
+    moved) has no bags — it began recording 72 min of them beside a finished dataset."""
+    import panos.features.backbones as backbones
+    import panos.features.cache as cache
+    from panos.eval.config import load_evaluate_config
+    from panos.eval.training import ensure_models
+
+    monkeypatch.setattr(backbones, "load_backbone", lambda *a, **k: None)
+    monkeypatch.setattr(cache, "ensure_tokens", lambda *a, **k: None)
+    config = load_evaluate_config(demo=True)
+    train = tmp_path / "train"
+    (train / "dataset").mkdir(parents=True)
+    (train / "dataset.done").write_text("ok\n")
+    pool = _RecordingPool()
+    ensure_models(config, tmp_path, ["panos"], pool, None)  # type: ignore[arg-type]
+    assert pool.labels == ["train models"]
+    assert "training on the ingested dataset" in capsys.readouterr().err
+    # without a finished dataset the collection is recorded first
+    (train / "dataset.done").unlink()
+    monkeypatch.setattr("panos.eval.training.collect_plans", lambda config: [])
+    monkeypatch.setattr("panos.data.ingest.ingest", lambda *a, **k: type("R", (), {"bags": []})())
+    pool = _RecordingPool()
+    ensure_models(config, tmp_path, ["panos"], pool, None)  # type: ignore[arg-type]
+    assert pool.labels == ["collect bags", "train models"]

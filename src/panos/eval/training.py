@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -119,28 +120,36 @@ def ensure_models(
     if not missing:
         return runs
     data_dir = root / "train"
-    from panos.sim.plan import collection_dir, plan_report, prepare_plan_folder
-
-    plans = collect_plans(config)
-    for plan in plans:  # refuses a cache folder of another plan or simulator before recording
-        prepare_plan_folder(plan, collection_dir(plan))
-    bags = pool.map(execute_collect, collect_jobs(config), "collect bags", progress)
-    data_dir.mkdir(parents=True, exist_ok=True)
-    sources = []
-    for plan in plans:  # cells x crossings x falls of what was recorded, copied beside the model
-        folder = collection_dir(plan)
-        plan_report(plan, folder)
-        for name in ("plan.md", "plan.json"):
-            if (folder / name).exists():
-                shutil.copyfile(folder / name, data_dir / f"{plan.course}-{name}")
-        sources.append(str(folder))
-    atomic_write_text(data_dir / "bags.txt", "".join(f"{s}\n" for s in sources))
     dataset = data_dir / "dataset"
     ingested = data_dir / "dataset.done"
-    if not ingested.exists():
+    if ingested.exists():
+        # The models train on the ingested dataset, never on the bags again: recording them anew
+        # (the collection cache's key moves with the recorder's code) would cost the collection's
+        # hours and change nothing that is trained.
+        print(
+            f"training on the ingested dataset {dataset} (its bags: {data_dir / 'bags.txt'}); "
+            f"delete {ingested} to record and ingest the collection again",
+            file=sys.stderr,
+        )
+    else:
         from panos.data.ingest import ingest
         from panos.data.presets import get_preset
+        from panos.sim.plan import collection_dir, plan_report, prepare_plan_folder
 
+        plans = collect_plans(config)
+        for plan in plans:  # refuses a cache folder of another plan or simulator before recording
+            prepare_plan_folder(plan, collection_dir(plan))
+        bags = pool.map(execute_collect, collect_jobs(config), "collect bags", progress)
+        data_dir.mkdir(parents=True, exist_ok=True)
+        sources = []
+        for plan in plans:  # cells x crossings x falls of what was recorded, copied beside the model
+            folder = collection_dir(plan)
+            plan_report(plan, folder)
+            for name in ("plan.md", "plan.json"):
+                if (folder / name).exists():
+                    shutil.copyfile(folder / name, data_dir / f"{plan.course}-{name}")
+            sources.append(str(folder))
+        atomic_write_text(data_dir / "bags.txt", "".join(f"{s}\n" for s in sources))
         if progress:
             progress("ingest", 0, 1)
         report = ingest(sorted(bags), get_preset("sim"), dataset)
