@@ -429,3 +429,16 @@ def test_a_model_trained_with_other_settings_counts_as_not_trained(tmp_path: Pat
     store({**wanted, "epochs": int(wanted.get("epochs", 30)) + 1})
     tally = ev.finished_rows(cfg, tmp_path)[2]
     assert tally.trained == () and tally.untrained == ("panos",)
+
+
+def test_a_finished_dataset_prices_no_collection(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """`--plan` on a report folder whose dataset is ingested prices no recording: none happens."""
+    monkeypatch.setenv("PANOS_CACHE", str(tmp_path / "cache"))  # an empty collection cache
+    demo = load_evaluate_config(demo=True)
+    out = tmp_path / "report"
+    assert ev.estimate_cost(demo, cores=2, out_dir=out)["core_s"]["collect"] > 0
+    (out / "train").mkdir(parents=True)
+    (out / "train" / "dataset.done").write_text("ok\n")
+    estimate = ev.estimate_cost(demo, cores=2, out_dir=out)
+    assert estimate["core_s"]["collect"] == 0
+    assert estimate["core_s"]["train"] > 0  # a model may still have to be trained

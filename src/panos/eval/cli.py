@@ -85,7 +85,7 @@ def evaluate_command(
     if not stall_recovery:
         cfg = cfg.model_copy(update={"sim": {**cfg.sim, "stall_recovery": False}})
     if plan:
-        est = estimate_cost(cfg, cores=jobs or cfg.jobs or 2)
+        est = estimate_cost(cfg, cores=jobs or cfg.jobs or 2, out_dir=out)
         runs = ", ".join(f"{n} {k}" for k, n in est["runs"].items())
         stages = ", ".join(f"{k} {v / 60:.0f}" for k, v in est["core_s"].items())
         print(f"{cfg.name}: runs: {runs} (model runs among the evaluation runs)")

@@ -230,10 +230,14 @@ class CostModel:
     overhead_s: float = 1.5
 
 
-def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: int = 2) -> dict[str, Any]:
+def estimate_cost(
+    config: EvaluateConfig, cost: CostModel | None = None, cores: int = 2, out_dir: Path | None = None
+) -> dict[str, Any]:
     """Core-seconds per stage and the wall time on ``cores`` cores, from per-run costs.
 
-    Falls end runs early; they are not counted (the estimate errs long).
+    Falls end runs early; they are not counted (the estimate errs long). With ``out_dir``, a
+    finished ingested dataset there (``train/dataset.done``) prices no collection: the models train
+    on it and the bags are not recorded again (:func:`panos.eval.training.ensure_models`).
     """
     from panos.sim.courses import get_course
 
@@ -275,8 +279,11 @@ def estimate_cost(config: EvaluateConfig, cost: CostModel | None = None, cores: 
         from panos.eval.training import collect_jobs
         from panos.sim.plan import done_marker
 
-        # bags already in the content-addressed collection cache cost nothing
-        missing = [j for j in collect_jobs(config) if not done_marker(Path(j.bag_dir)).exists()]
+        # bags already in the content-addressed collection cache cost nothing, nor any once ingested
+        ingested = out_dir is not None and (out_dir / "train" / "dataset.done").exists()
+        missing = (
+            [] if ingested else [j for j in collect_jobs(config) if not done_marker(Path(j.bag_dir)).exists()]
+        )
         stages["collect"] = len(missing) * config.collect.duration_s / c.collect_rtf
         stages["train"] = len(trainings) * c.train_s_per_variant
     total = sum(stages.values())
