@@ -25,14 +25,14 @@ import numpy as np
 from panos.eval.config import load_evaluate_config
 from panos.eval.environment import environment
 from panos.eval.evaluate import stage_jobs, trainings_of
-from panos.eval.jobs import TrainJob, execute_run, execute_train, train_config_for
+from panos.eval.jobs import TrainJob, execute_run, execute_train, run_dir_for, train_config_for
 from panos.eval.statistics import bootstrap_mean_ci, mcnemar_exact
 from panos.hazard.intervals import wilson
 
 
-def run_metrics(base: Path, method: str, course: str, payload_kg: float, seed: int) -> dict[str, Any] | None:
-    """The figures of one finished run (None: not run)."""
-    f = base / method.replace(":", "_") / course / f"{payload_kg:g}kg" / f"seed{seed}" / "metrics.json"
+def run_metrics(root: Path, method: str, course: str, payload_kg: float, seed: int) -> dict[str, Any] | None:
+    """The figures of one finished run in the report folder ``root`` (None: not run)."""
+    f = run_dir_for(root, method, course, payload_kg, seed) / "metrics.json"
     if not f.is_file():
         return None
     m = json.loads(f.read_text())
@@ -75,12 +75,12 @@ def summarise(benchmark: Path, out: Path, methods: list[str], payloads: list[flo
             new, old, const = [], [], []
             for kg in group:
                 for s in range(seeds):
-                    r = run_metrics(out / "runs", method, "mixed", kg, s)
+                    r = run_metrics(out, method, "mixed", kg, s)
                     if r is None:
                         continue
                     new.append(r)
-                    old.append(run_metrics(benchmark / "runs", method, "mixed", kg, s))
-                    const.append(run_metrics(benchmark / "runs", "constant:0.45", "mixed", kg, s))
+                    old.append(run_metrics(benchmark, method, "mixed", kg, s))
+                    const.append(run_metrics(benchmark, "constant:0.45", "mixed", kg, s))
             if not new:
                 continue
             falls = sum(r["fell"] for r in new)

@@ -276,11 +276,11 @@ def estimate_cost(
             runs["calibration"] += n
     trainings = trainings_of(config)
     if trainings:
-        from panos.eval.training import collect_jobs
+        from panos.eval.training import collect_jobs, dataset_done_marker
         from panos.sim.plan import done_marker
 
         # bags already in the content-addressed collection cache cost nothing, nor any once ingested
-        ingested = out_dir is not None and (out_dir / "train" / "dataset.done").exists()
+        ingested = out_dir is not None and dataset_done_marker(out_dir).exists()
         missing = (
             [] if ingested else [j for j in collect_jobs(config) if not done_marker(Path(j.bag_dir)).exists()]
         )

@@ -25,6 +25,12 @@ def model_run_dir(root: Path, training: str) -> Path:
     return root / "train" / "models" / training
 
 
+def dataset_done_marker(root: Path) -> Path:
+    """Marks the report directory's teaching dataset as ingested: the models train on it from then on
+    and the collection is not recorded again (delete it to record and ingest anew)."""
+    return root / "train" / "dataset.done"
+
+
 def is_trained(run: Path) -> bool:
     """A finished training run (final weights and config present)."""
     return (run / "model.safetensors").is_file() and (run / "config.json").is_file()
@@ -121,7 +127,7 @@ def ensure_models(
         return runs
     data_dir = root / "train"
     dataset = data_dir / "dataset"
-    ingested = data_dir / "dataset.done"
+    ingested = dataset_done_marker(root)
     if ingested.exists():
         # The models train on the ingested dataset, never on the bags again: recording them anew
         # (the collection cache's key moves with the recorder's code) would cost the collection's
