@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from panos.data.contexts import fit_kmeans, fit_pca_embedding, kmeans, pool_tokens
+from panos.data.contexts import fit_kmeans, fit_pca_embedding, kmeans, pool_tokens, trailing_contexts
 from panos.model.losses import DefaultLossConfig
 from panos.model.targets import context_embedding
 from panos.train.data import TokenStore
@@ -56,3 +56,27 @@ def test_training_rows_pool_their_tokens_the_same_way() -> None:
     assert np.array_equal(store.pooled(np.arange(3)), pool_tokens(tokens.astype(np.float32)))
     assert pool_tokens(tokens[0]).shape == (1, 10)
     assert np.allclose(pool_tokens(tokens)[:, 5:], tokens.astype(np.float64).std(axis=1, ddof=1))
+
+
+def test_trailing_contexts_look_back_along_each_walk_by_metres() -> None:
+    # two walks of 0.25 m per row, interleaved in the arrays; contexts 0..9 and 10..19 by row
+    walk_a, walk_b = np.arange(0, 20, 2), np.arange(1, 20, 2)
+    cluster = np.zeros(20, np.int64)
+    cluster[walk_a], cluster[walk_b] = np.arange(10), np.arange(10, 20)
+    metres = np.full(20, 0.25)
+    same = trailing_contexts(cluster, [walk_a, walk_b], metres, 0.0)
+    np.testing.assert_array_equal(same, cluster)
+    back = trailing_contexts(cluster, [walk_a, walk_b], metres, 1.0)
+    # 1 m back is 4 rows of 0.25 m; the first 4 rows of a walk take its first row's context
+    np.testing.assert_array_equal(back[walk_a], [0, 0, 0, 0, 0, 1, 2, 3, 4, 5])
+    np.testing.assert_array_equal(back[walk_b], [10, 10, 10, 10, 10, 11, 12, 13, 14, 15])
+    # standing still moves no ground under the feet: the context stays that of the frame 1 m back
+    stop = metres.copy()
+    stop[walk_a[5:8]] = 0.0
+    held = trailing_contexts(cluster, [walk_a, walk_b], stop, 1.0)
+    np.testing.assert_array_equal(held[walk_a], [0, 0, 0, 0, 0, 1, 1, 1, 1, 2])
+    # a row in no walk (an invalid one) and NaN metres keep their own context
+    nan = metres.copy()
+    nan[walk_b[3]] = np.nan
+    partial = trailing_contexts(cluster, [walk_a], nan, 1.0)
+    np.testing.assert_array_equal(partial[walk_b], cluster[walk_b])

@@ -7,8 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from panos.hazard.fit import fall_shares, row_exposure
+from panos.data.contexts import trailing_contexts
+from panos.hazard.fit import choose_context_lag, fall_shares, row_exposure
 from panos.hazard.model import (
+    CONTEXT_LAG_CANDIDATES_M,
     HazardConfig,
     HazardInputs,
     HazardModel,
@@ -332,3 +334,45 @@ def test_rate_knots_sit_at_the_metres_quartiles_and_only_where_the_logs_drove_bo
     assert rate_knots(v, v) == pytest.approx([0.6, 0.8, 1.0])
     assert rate_knots(np.full(50, 0.7), np.ones(50)) == []
     assert rate_knots(np.asarray([np.nan, 0.5]), np.asarray([1.0, 0.0])) == []
+
+
+def test_auto_lag_finds_how_far_ahead_the_camera_looks() -> None:
+    # 40 walks of 400 rows of 0.1 m; the frames' contexts alternate every 2 m, and the near misses
+    # follow the ground under the feet: the context of the frame 1 m (10 rows) back
+    rng = np.random.default_rng(3)
+    n_walk, per = 40, 400
+    cluster = np.tile((np.arange(per) // 20) % 2, n_walk)
+    walks = [np.arange(w * per, (w + 1) * per) for w in range(n_walk)]
+    metres = np.full(n_walk * per, 0.1)
+    ground = trailing_contexts(cluster, walks, metres, 1.0)
+    speed = rng.uniform(0.4, 1.0, n_walk * per)
+    rate = np.where(ground == 1, 1.5, 0.05) * np.exp(speed - 0.7)
+    near = rng.poisson(rate * metres).astype(np.float64)
+    train = np.arange(n_walk * per)
+    config = HazardConfig(clusters=2)
+    lag, deviance, note = choose_context_lag(
+        config, cluster, walks, train, speed, np.zeros_like(speed), metres, near
+    )
+    assert lag == 1.0
+    assert set(deviance) == set(CONTEXT_LAG_CANDIDATES_M)
+    assert deviance[1.0] < deviance[0.0] - 50.0 and "auto: 1 m" in note
+    # a lag that is set is taken as it is; too few held-out near misses to choose: the frame's own
+    assert (
+        choose_context_lag(
+            config.model_copy(update={"context_lag_m": 0.5}),
+            cluster,
+            walks,
+            train,
+            speed,
+            speed * 0,
+            metres,
+            near,
+        )[0]
+        == 0.5
+    )
+    few = np.zeros_like(near)
+    few[:5] = 1.0
+    lag0, dev0, note0 = choose_context_lag(config, cluster, walks, train, speed, speed * 0, metres, few)
+    assert lag0 == 0.0 and dev0 == {} and "fewer than" in note0
+    with pytest.raises(ValueError, match="context_lag_m"):
+        HazardConfig(context_lag_m=-1.0)

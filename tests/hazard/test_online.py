@@ -235,3 +235,42 @@ def test_a_run_hazard_travels_as_one_json_document() -> None:
     assert back.model.pace == lagging
     assert all(back.best_speed(0, m) == paced.best_speed(0, m) for m in (0.0, 2.0, 4.0))
     assert any(paced.best_speed(k, m) > h.best_speed(k, m) for k in range(1) for m in (0.0, 4.0))
+
+
+def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame() -> None:
+    # two contexts: by the sign of the tokens' mean; context 1 is a thousand times as risky
+    model = _hazard().model.model_copy(
+        update={
+            "clusters": 2,
+            "near_a": [0.0, 0.0],
+            "near_b": [0.0, 0.0],
+            "near_c": [0.0, 0.0],
+            "delta": [0.0, math.log(1000.0)],
+            "slope_v": 0.0,
+            "slope_m_k": [0.0, 0.0],
+            "cov": [[0.0] * 7 for _ in range(7)],
+        }
+    )
+    kmeans = KMeans(
+        mean=[0.0, 0.0], scale=[1.0, 1.0], components=[[1.0, 0.0]], norm=1.0, centroids=[[-1.0], [1.0]]
+    )
+    safe, risky = np.full((2, 1), -1.0), np.full((2, 1), 1.0)
+    lam0, lam1 = math.exp(G0), 1000.0 * math.exp(G0)
+
+    def drive(lag_m: float) -> list[float]:
+        hazard = RunHazard(kmeans=kmeans, model=model.model_copy(update={"context_lag_m": lag_m}), mode="m")
+        odo, out = FallOdometer(hazard), []
+        # 10 frames a second at 1 m/s: 1 m of safe ground in view, then the risky ground comes into view
+        for i in range(31):
+            odo.frame(i * NS // 10, safe if i < 10 else risky, 1.0, 1.0, 0.0)
+            out.append(odo.expected_falls)
+        return out
+
+    # (frame i's interval is the i-th difference; 0.95 m: clear of the frames' 0.1-m spacing)
+    own, lagged = np.diff(drive(0.0)), np.diff(drive(0.95))
+    # the frame's own context: the risky rate from the first risky frame's interval on
+    assert own[:10] == pytest.approx(np.full(10, lam0 * 0.1))
+    assert own[10:] == pytest.approx(np.full(20, lam1 * 0.1))
+    # ~1 m behind: the feet reach the risky ground 10 frames (1 m) after it came into view
+    assert lagged[:20] == pytest.approx(np.full(20, lam0 * 0.1))
+    assert lagged[20:] == pytest.approx(np.full(10, lam1 * 0.1))

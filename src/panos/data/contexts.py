@@ -112,3 +112,32 @@ def fit_kmeans(pooled: np.ndarray, k: int, dims: int, seed: int = 0, iters: int 
     emb = fit_pca_embedding(pooled, dims)
     _, centres = kmeans(emb.embed(pooled), k, seed, iters)
     return KMeans(**emb.model_dump(), centroids=centres.tolist())
+
+
+def trailing_contexts(
+    cluster: np.ndarray, runs: list[np.ndarray], metres: np.ndarray, lag_m: float
+) -> np.ndarray:
+    """Each row's context ``lag_m`` metres back along its walk: that of the frame that saw the ground
+    now under the robot's feet (the camera looks ahead of them).
+
+    Args:
+        cluster: (N,) context of each row's own frame.
+        runs: row indices of each walk, each sorted by time (:func:`panos.model.payload.group_runs`);
+            a context never crosses from one walk into another.
+        metres: (N,) metres walked in each row's interval (:func:`panos.hazard.fit.row_exposure`).
+        lag_m: how far back; 0 gives ``cluster`` unchanged.
+
+    Returns:
+        (N,) the context of the latest row of the same walk that started at least ``lag_m`` before
+        the row, or the walk's first row for rows within its first ``lag_m`` (the frame that saw their
+        ground is not in the log); rows in no run keep their own.
+    """
+    out = np.asarray(cluster, np.int64).copy()
+    if lag_m <= 0.0:
+        return out
+    walked = np.maximum(np.nan_to_num(np.asarray(metres, np.float64), nan=0.0), 0.0)
+    for rows in runs:
+        start = np.cumsum(walked[rows]) - walked[rows]  # metres walked when each row began
+        back = np.searchsorted(start, start - lag_m, side="right") - 1
+        out[rows] = np.asarray(cluster, np.int64)[rows[np.maximum(back, 0)]]
+    return out

@@ -82,9 +82,11 @@ def terrain_mix(
 ) -> dict[str, np.ndarray]:
     """Terrain → share of metres per visual context (``hazard``'s) of the run's training rows (its
     datasets and token cache); empty when the datasets or their bags are gone."""
-    from panos.data.contexts import pool_tokens
+    from panos.data.contexts import pool_tokens, trailing_contexts
     from panos.data.store import Dataset, read_schema
     from panos.features.cache import load_tokens
+    from panos.hazard.fit import row_exposure
+    from panos.model.payload import group_runs
     from panos.sim.plan import bag_crossings
 
     spec = json.loads((run_dir / "config.json").read_text(encoding="utf-8")).get("data") or {}
@@ -108,6 +110,12 @@ def terrain_mix(
         names = np.asarray([str(b) for b in arrays["bag"]])
         stamps = np.asarray(arrays["stamp_ns"], np.int64)
         speed = np.clip(np.nan_to_num(np.asarray(arrays["v_applied"], np.float64)), 0.0, None)
+        if hazard.model.context_lag_m > 0.0:
+            # the ground a row walks on has the context of the frame that saw it (as fitted)
+            walked = row_exposure(stamps, names, speed)
+            clusters = trailing_contexts(
+                clusters, group_runs(names, stamps), walked, hazard.model.context_lag_m
+            )
         for bag in bags:
             key = f"{ds}::{bag.name}"
             if cache is not None and key in cache:
@@ -142,13 +150,15 @@ def stored_terrain_mix(
     run_dir: Path, hazard: RunHazard, cache: dict[str, dict[str, np.ndarray]] | None = None
 ) -> dict[str, np.ndarray]:
     """:func:`terrain_mix`, computed once and kept in :data:`TERRAIN_MIX_FILE` beside the run (read
-    back when it holds as many contexts as ``hazard`` has)."""
+    back when it holds as many contexts as ``hazard`` has, at its contexts' lag)."""
     path = run_dir / TERRAIN_MIX_FILE
     k = len(hazard.kmeans.centroids)
+    lag = hazard.model.context_lag_m
     try:
         stored = json.loads(path.read_text(encoding="utf-8"))
         mix = {str(t): np.asarray(w, np.float64) for t, w in stored["shares"].items()}
-        if mix and all(len(w) == k for w in mix.values()):
+        same_lag = float(stored.get("context_lag_m", 0.0)) == lag
+        if mix and same_lag and all(len(w) == k for w in mix.values()):
             return mix
     except (OSError, ValueError, KeyError, TypeError, AttributeError):
         pass
@@ -157,6 +167,7 @@ def stored_terrain_mix(
         doc = {
             "what": "share of each terrain's training metres per visual context (sweep calibration)",
             "shares": {t: w.tolist() for t, w in mix.items()},
+            "context_lag_m": lag,
         }
         atomic_write_json(path, doc)
     return mix

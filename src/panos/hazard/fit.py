@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from panos.data.contexts import KMeans, fit_kmeans
+from panos.data.contexts import KMeans, fit_kmeans, trailing_contexts
 from panos.data.signals import (
     NearMissThresholds,
     fit_near_miss_thresholds,
@@ -36,10 +36,12 @@ from panos.data.signals import (
     trunk_height,
 )
 from panos.hazard.model import (
+    CONTEXT_LAG_CANDIDATES_M,
     HazardConfig,
     HazardInputs,
     HazardModel,
     fit_hazard,
+    rate_deviance,
 )
 from panos.hazard.pace import PaceConfig, fit_pace
 from panos.hazard.prior import RobotPrior, load_robot_prior
@@ -98,6 +100,8 @@ class PayloadHazard:
     """(N,) the hazard's payload covariate: the bag's mean estimate (its tag without an estimator)."""
     kmeans: KMeans | None
     cluster: np.ndarray
+    """(N,) context of each row's own frame: what the camera shows, the ground the robot reaches next
+    (the targets' context)."""
     thresholds: NearMissThresholds | None
     models: dict[str, HazardModel] = field(default_factory=dict)
     """Fitted hazard per mode (``falls+near-miss`` when the data has falls, ``near-miss``)."""
@@ -113,6 +117,20 @@ class PayloadHazard:
 
     price_tables: dict[str, list[tuple[float, Price]]] = field(default_factory=dict)
     """Per mode, the price derived at each training payload (``price_by_payload``; empty: one price)."""
+    ground_cluster: np.ndarray | None = None
+    """(N,) context of the ground under the feet: the frame's ``context_lag_m`` back along the walk
+    (None: :attr:`cluster`). The hazard is fitted, priced and reported on it."""
+    context_lag_m: float = 0.0
+    """The lag in force (metres)."""
+    lag_deviance: dict[float, float] = field(default_factory=dict)
+    """``context_lag_m: auto``: held-out near-miss Poisson deviance per candidate lag (nats)."""
+    lag_note: str | None = None
+    """How the lag was set, in words."""
+
+    @property
+    def hazard_cluster(self) -> np.ndarray:
+        """The contexts the hazard was fitted on (:attr:`ground_cluster`, else :attr:`cluster`)."""
+        return self.cluster if self.ground_cluster is None else self.ground_cluster
 
     @property
     def fall_cost_s(self) -> float | None:
@@ -137,7 +155,7 @@ class PayloadHazard:
             self.prices[mode] = self.price_of(mode, model, rows, metres)
             return
         payloads = sorted({round(float(m), 2) for m in self.bag_payload[rows]})
-        k = self.cluster[rows]
+        k = self.hazard_cluster[rows]
         table = [
             (m, derive_fall_cost(model, k, np.full(len(rows), m), metres, *self.speed_range, cfg))
             for m in payloads
@@ -167,11 +185,16 @@ class PayloadHazard:
         if self.config.fall_cost_s is not None:
             c = self.config.fall_cost_s
             args = mix_falls(
-                model, self.cluster[rows], self.bag_payload[rows], metres, *self.speed_range, self.config
+                model,
+                self.hazard_cluster[rows],
+                self.bag_payload[rows],
+                metres,
+                *self.speed_range,
+                self.config,
             )
             return Price(c, expected_course_falls(*args, self.config.course_length_m, c), "set")
         return derive_fall_cost(
-            model, self.cluster[rows], self.bag_payload[rows], metres, *self.speed_range, self.config
+            model, self.hazard_cluster[rows], self.bag_payload[rows], metres, *self.speed_range, self.config
         )
 
     def price_source(self, mode: str | None = None) -> str | None:
@@ -355,8 +378,15 @@ def fit_payload_hazard(
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, config.fall_window_s)
     near = near_miss_events(a, bag_payload, thresholds, steady)
     dips = trunk_dip_events(height, thresholds)
+    walks = [valid[r] for r in runs]
+    lag, out.lag_deviance, out.lag_note = choose_context_lag(
+        config, cluster, walks, train_rows, speed, bag_payload, exposure, near
+    )
+    out.context_lag_m = lag
+    ground = trailing_contexts(cluster, walks, exposure, lag)
+    out.ground_cluster = ground
     inputs = HazardInputs(
-        cluster=cluster[train_rows],
+        cluster=ground[train_rows],
         speed=speed[train_rows],
         payload=bag_payload[train_rows],
         exposure_m=exposure[train_rows],
@@ -375,7 +405,7 @@ def fit_payload_hazard(
     steady_moving = held if len(held) >= PaceConfig().min_rows else moving_rows
     pace = (
         fit_pace(
-            cluster[steady_moving],
+            ground[steady_moving],
             speed[steady_moving],
             np.asarray(a["v_applied"], np.float64)[steady_moving],
             bag_payload[steady_moving],
@@ -412,7 +442,7 @@ def fit_payload_hazard(
             if config.labels == "near-miss" or "falls+near-miss" not in modes:
                 out.thresholds, out.inputs = th, mode_inputs
         # the pace is the robot's, not the labels': both modes price the same seconds
-        model = fit_hazard(mode_inputs, mode_config).model_copy(update={"pace": pace})
+        model = fit_hazard(mode_inputs, mode_config).model_copy(update={"pace": pace, "context_lag_m": lag})
         out.models[mode] = model
         out.derive_prices(mode, model, train_rows, exposure[train_rows])
         target = np.full(n, np.nan)
@@ -431,6 +461,72 @@ def fit_payload_hazard(
             )
         out.targets[mode] = target
     return out
+
+
+#: ``context_lag_m: auto`` holds out every this-many-th training walk to choose the lag, and wants at
+#: least :data:`LAG_MIN_HELD_NEAR_MISSES` near misses in them (else the frame's own context: 0 m).
+LAG_HOLDOUT_EVERY = 5
+LAG_MIN_HELD_NEAR_MISSES = 30
+
+
+def choose_context_lag(
+    config: HazardConfig,
+    cluster: np.ndarray,
+    walks: list[np.ndarray],
+    train_rows: np.ndarray,
+    speed: np.ndarray,
+    payload: np.ndarray,
+    exposure: np.ndarray,
+    near: np.ndarray,
+) -> tuple[float, dict[float, float], str]:
+    """The contexts' lag (``HazardConfig.context_lag_m``): the setting, or with ``auto`` the candidate
+    of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate, fitted on four fifths of the training
+    walks, predicts the fifth best (Poisson deviance).
+
+    Returns:
+        ``(lag_m, deviance per candidate, how it was set in words)``.
+    """
+    if config.context_lag_m != "auto":
+        lag = float(config.context_lag_m)
+        return lag, {}, f"set: {lag:g} m"
+    is_train = np.zeros(len(cluster), bool)
+    is_train[train_rows] = True
+    train_walks = [w[is_train[w]] for w in walks]
+    train_walks = [w for w in train_walks if len(w)]
+    held_walks = train_walks[LAG_HOLDOUT_EVERY - 1 :: LAG_HOLDOUT_EVERY]
+    held = np.concatenate(held_walks) if held_walks else np.zeros(0, np.int64)
+    fit_rows = np.setdiff1d(train_rows, held)
+    if len(held) == 0 or float(near[held].sum()) < LAG_MIN_HELD_NEAR_MISSES or len(fit_rows) == 0:
+        return (
+            0.0,
+            {},
+            f"auto: 0 m (the frame's own context): the held-out fifth of the training walks has "
+            f"{float(near[held].sum()):.0f} near misses, fewer than the {LAG_MIN_HELD_NEAR_MISSES} "
+            "a choice needs",
+        )
+
+    def rows_of(rows: np.ndarray, contexts: np.ndarray) -> HazardInputs:
+        return HazardInputs(
+            cluster=contexts[rows],
+            speed=speed[rows],
+            payload=payload[rows],
+            exposure_m=exposure[rows],
+            falls=np.zeros(len(rows)),
+            near_miss=near[rows],
+        )
+
+    deviance: dict[float, float] = {}
+    for lag in CONTEXT_LAG_CANDIDATES_M:
+        contexts = trailing_contexts(cluster, walks, exposure, lag)
+        deviance[lag] = rate_deviance(rows_of(fit_rows, contexts), rows_of(held, contexts), config)
+    best = min(deviance, key=lambda lag: deviance[lag])
+    gain = deviance[0.0] - deviance[best] if 0.0 in deviance else 0.0
+    return (
+        best,
+        deviance,
+        f"auto: {best:g} m, held-out near-miss deviance {gain:.0f} nats below the frame's own context "
+        f"({len(held_walks)} of {len(train_walks)} training walks held out)",
+    )
 
 
 def row_exposure(

@@ -56,7 +56,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from panos.hazard.pace import Pace
 
@@ -75,6 +75,10 @@ RATE_KNOT_QUANTILES: tuple[float, ...] = (0.25, 0.5, 0.75)
 #: Prior sd of each knot's extra slope ``u_j`` (per m/s, log scale): the full teaching collection's
 #: are 0–2.6, and a few events cannot push one to where it closes the slow end.
 KNOT_SLOPE_PRIOR_SD = 2.0
+
+#: The lags ``context_lag_m: auto`` chooses from (metres): the camera's view reaches the feet about
+#: this far later. On the full teaching collection 0.75-1.0 m fitted best (docs/model.md).
+CONTEXT_LAG_CANDIDATES_M: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
 
 
 class HazardConfig(BaseModel):
@@ -117,6 +121,17 @@ class HazardConfig(BaseModel):
     knots cut the held-out deviance by 59 nats (near misses) and 22 (dips) for three parameters,
     and the 0.45 m/s course fall probability on ``mixed`` from 2.97 % to 1.60 % (docs/model.md).
     ``linear``: ``log μ = a_k + b_k·v + c_k·m``, the shape of hazards fitted before it."""
+    context_lag_m: float | Literal["auto"] = "auto"
+    """The hazard of the ground under the feet is fitted on the context of the frame that saw that
+    ground: the row's context this many metres back along its walk
+    (:func:`panos.data.contexts.trailing_contexts`), since the camera looks ahead of the feet. A
+    frame's own context then prices the ground it shows, which the robot reaches next: its target is
+    the rule's speed there (the regulator lowers the speed at once and raises it slowly). ``auto``
+    (default): the candidate of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate predicts a
+    fifth of the training walks, held out, best (its Poisson deviance). On the full teaching
+    collection, same-frame contexts (0) put 2.9x the near misses measured and 3.4x the falls on
+    concrete ground and 0.8x the falls on pebble; 1 m back, 1.3x and 1.4x on concrete and 1.0x on
+    pebble, held-out near-miss deviance −529 nats (docs/model.md)."""
     near_miss_quantile: float = Field(default=0.98, gt=0.5, lt=1.0)
     """A signal above this quantile of its training values marks a near miss."""
     near_miss_log_ratio: float = -4.0
@@ -174,6 +189,13 @@ class HazardConfig(BaseModel):
     default until the full benchmark has judged it: on the demo it changed `panos`'s times by −1.0 s
     at 0 kg and +2.1 s at 4.5 kg (the price rose with it and took back what the slow contexts
     gained; docs/model.md)."""
+
+    @field_validator("context_lag_m")
+    @classmethod
+    def _lag_not_negative(cls, value: float | str) -> float | str:
+        if isinstance(value, float | int) and not value >= 0.0:
+            raise ValueError(f"context_lag_m must be >= 0 metres or 'auto', got {value}")
+        return value
 
     @model_validator(mode="before")
     @classmethod
@@ -261,6 +283,10 @@ class HazardModel(BaseModel):
     """The payload term is ``s_m,k·m·v`` (False: ``s_m,k·m``, the form of hazards fitted before it)."""
     pace: Pace | None = None
     """The ground speed a command makes (None: the rule prices ``1/v``, as hazards fitted before it)."""
+    context_lag_m: float = 0.0
+    """Contexts were fitted this many metres behind their frames (``HazardConfig.context_lag_m``):
+    along a walk, the ground under the feet has the context of the frame this far back (0: the
+    frame's own, as hazards fitted before it)."""
 
     def seconds_per_metre(self, cluster: np.ndarray, v: np.ndarray, m: np.ndarray) -> np.ndarray:
         """Seconds a metre takes at command ``v`` with payload ``m`` (broadcast): the pace's, else ``1/v``."""
@@ -438,6 +464,30 @@ def _fit_rate(
     with torch.no_grad():
         a, b, c, u = (t.detach().clone() for t in terms())
     return a, b, c, u
+
+
+def rate_deviance(fit: HazardInputs, held: HazardInputs, config: HazardConfig) -> float:
+    """Poisson deviance (nats, up to a constant of the events) of ``held``'s near misses under the
+    near-miss rate fitted on ``fit`` (stage 1 of :func:`fit_hazard`, same form and knots): how well a
+    choice of inputs, e.g. the contexts' lag, predicts rows it was not fitted on."""
+    import torch
+
+    def tensors(d: HazardInputs) -> tuple[torch.Tensor, ...]:
+        return (
+            torch.as_tensor(np.asarray(d.cluster, np.int64)),
+            torch.as_tensor(np.asarray(d.speed, np.float64)),
+            torch.as_tensor(np.nan_to_num(np.asarray(d.payload, np.float64), nan=0.0)),
+            torch.as_tensor(np.maximum(np.asarray(d.exposure_m, np.float64), 0.0)),
+            torch.as_tensor(np.asarray(d.near_miss, np.float64)),
+        )
+
+    k, v, m, d, z = tensors(fit)
+    knots = rate_knots(fit.speed, d.numpy()) if config.rate_speed_shape == "piecewise" else []
+    a, b, c, u = _fit_rate(k, v, m, d, z, config.clusters, config.shrinkage, knots)
+    kh, vh, mh, dh, zh = (t.numpy() for t in tensors(held))
+    log_mu = a.numpy()[kh] + b.numpy()[kh] * vh + c.numpy()[kh] * mh + speed_shape(vh, knots, u.tolist())
+    expected = np.exp(log_mu) * dh
+    return float((expected - zh * np.log(np.maximum(expected, 1e-300))).sum())
 
 
 def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:

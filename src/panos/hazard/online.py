@@ -339,10 +339,12 @@ class FallOdometer:
     """``Σ λ·Δx`` along a run: the predicted probability of a fall over what was driven.
 
     Counted per camera frame, as training counts its rows (:func:`panos.hazard.fit.row_exposure`):
-    each frame's interval to the next (at most ``max_dt_s``) adds the hazard per metre at the frame's
-    context, commanded speed and payload estimate times the metres walked in it (odometry speed ×
-    interval). The run's fall probability is ``1 − exp(−Σ λ·Δx)``; the run-up before the first frame
-    is not counted.
+    each frame's interval to the next (at most ``max_dt_s``) adds the hazard per metre at the context
+    of the ground under the feet, commanded speed and payload estimate times the metres walked in it
+    (odometry speed × interval). The ground's context is that of the frame the hazard's
+    ``context_lag_m`` back along the run (the first frame's until the run has walked that far), as
+    the hazard was fitted (:func:`panos.data.contexts.trailing_contexts`). The run's fall
+    probability is ``1 − exp(−Σ λ·Δx)``; the run-up before the first frame is not counted.
     """
 
     hazard: RunHazard
@@ -351,12 +353,28 @@ class FallOdometer:
     metres: float = 0.0
     _last: tuple[int, float, float] | None = field(default=None, repr=False)
     """(stamp ns, λ per metre, odometry speed) of the previous frame."""
+    _trail: list[tuple[float, int]] = field(default_factory=list, repr=False)
+    """(metres walked at the frame, its context) of the frames within the lag behind the robot."""
 
     def reset(self) -> None:
         """Start a run."""
         self.expected_falls = 0.0
         self.metres = 0.0
         self._last = None
+        self._trail = []
+
+    def _ground_context(self, context: int) -> int:
+        """The context of the ground under the feet, given the current frame's."""
+        self._trail.append((self.metres, context))
+        lag = self.hazard.model.context_lag_m
+        if lag <= 0.0:
+            self._trail = self._trail[-1:]
+            return context
+        # the latest frame at least ``lag`` behind; older ones are no longer needed
+        back = [i for i, (x, _) in enumerate(self._trail) if x <= self.metres - lag]
+        if back:
+            self._trail = self._trail[back[-1] :]
+        return self._trail[0][1]
 
     def frame(
         self,
@@ -377,7 +395,7 @@ class FallOdometer:
         v = max(command_mps, 0.0) if math.isfinite(command_mps) else 0.0
         self._last = (
             int(stamp_ns),
-            self.hazard.rate(self.hazard.context(tokens), v, m),
+            self.hazard.rate(self._ground_context(self.hazard.context(tokens)), v, m),
             float(v_applied_mps),
         )
 

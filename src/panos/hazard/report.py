@@ -44,6 +44,9 @@ def hazard_report(
         "fall_cost_note": fit.price_note(),
         "fall_budget_needed": None if fit.mode not in fit.prices else fit.prices[fit.mode].floor_probability,
         "clusters": fit.config.clusters,
+        "context_lag_m": fit.context_lag_m,
+        "context_lag_note": fit.lag_note,
+        "context_lag_deviance": {f"{lag:g}": dev for lag, dev in fit.lag_deviance.items()},
         "speed_range_mps": list(fit.speed_range),
     }
     if not fit.models:
@@ -73,12 +76,14 @@ def hazard_report(
     payload_grid = sorted({round(float(p), 1) for p in fit.bag_payload[val_rows]} | {0.0, 2.0, 4.0, 4.5})
     modes: dict[str, Any] = {}
     for mode, model in fit.models.items():
-        prob = model.fall_probability(fit.cluster[val_rows], speed, fit.bag_payload[val_rows], distance)
+        prob = model.fall_probability(
+            fit.hazard_cluster[val_rows], speed, fit.bag_payload[val_rows], distance
+        )
         rec = recorded & np.isfinite(prob)
         per_bag = []
         group = np.asarray([f"{b}#{s}" for b, s in zip(a["bag"], a["segment"], strict=True)])[val_rows]
         exposure = row_exposure(a["stamp_ns"][val_rows], group, a["v_applied"][val_rows])
-        lam = model.hazard(fit.cluster[val_rows], speed, fit.bag_payload[val_rows])
+        lam = model.hazard(fit.hazard_cluster[val_rows], speed, fit.bag_payload[val_rows])
         for b in np.unique(bags):
             rows = bags == b
             falls = fall_shares(
