@@ -234,6 +234,10 @@ def train(
     config = config.model_copy(update={"data": fitted, "fall_cost_s": price})
     if d.main and hazard_targets and (line := payload_hazard.infeasible_line()) is not None:
         print(line, file=sys.stderr, flush=True)
+    if d.main and hazard_targets and payload_hazard.lag_note is not None:
+        # how far behind its frame the ground under the feet was taken (report.json: context_lag_*)
+        note = payload_hazard.lag_note
+        print(f"hazard context lag (frame to the ground under the feet): {note}", file=sys.stderr)
     prepared = prepare_splits(
         data,
         {"train": split.train, "val": split.val},
