@@ -75,8 +75,9 @@ def test_trailing_contexts_look_back_along_each_walk_by_metres() -> None:
     stop[walk_a[5:8]] = 0.0
     held = trailing_contexts(cluster, [walk_a, walk_b], stop, 1.0)
     np.testing.assert_array_equal(held[walk_a], [0, 0, 0, 0, 0, 1, 1, 1, 1, 2])
-    # a row in no walk (an invalid one) and NaN metres keep their own context
+    # NaN metres walk no ground (as 0 m); a row in no walk (an invalid one) keeps its own context
     nan = metres.copy()
-    nan[walk_b[3]] = np.nan
+    nan[walk_a[5:8]] = np.nan
     partial = trailing_contexts(cluster, [walk_a], nan, 1.0)
+    np.testing.assert_array_equal(partial[walk_a], held[walk_a])
     np.testing.assert_array_equal(partial[walk_b], cluster[walk_b])

@@ -87,8 +87,9 @@ def test_table_verdict_and_plot(tmp_path: Path) -> None:
 
 
 class _Contexts:
-    def __init__(self, k: int) -> None:
+    def __init__(self, k: int, lag_m: float = 0.0) -> None:
         self.kmeans = type("KMeans", (), {"centroids": [[0.0]] * k})()
+        self.model = type("HazardModel", (), {"context_lag_m": lag_m})()
 
 
 def test_a_stored_terrain_mix_outlives_the_training_data(tmp_path: Path) -> None:
@@ -107,5 +108,10 @@ def test_a_stored_terrain_mix_outlives_the_training_data(tmp_path: Path) -> None
     (run / TERRAIN_MIX_FILE).write_text(json.dumps({"shares": shares}))
     mix = stored_terrain_mix(run, _Contexts(2))  # type: ignore[arg-type]
     assert set(mix) == {"pebble", "concrete"} and np.allclose(mix["pebble"], [0.25, 0.75])
-    # one kept for other contexts (a retrained run) is not
+    # one kept for other contexts (a retrained run) is not, nor one kept for other lags: a file
+    # written before the lag existed is the frames' own contexts (0 m)
     assert stored_terrain_mix(run, _Contexts(3)) == {}  # type: ignore[arg-type]
+    assert stored_terrain_mix(run, _Contexts(2, lag_m=1.0)) == {}  # type: ignore[arg-type]
+    (run / TERRAIN_MIX_FILE).write_text(json.dumps({"shares": shares, "context_lag_m": 1.0}))
+    assert set(stored_terrain_mix(run, _Contexts(2, lag_m=1.0))) == {"pebble", "concrete"}  # type: ignore[arg-type]
+    assert stored_terrain_mix(run, _Contexts(2)) == {}  # type: ignore[arg-type]

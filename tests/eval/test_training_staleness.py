@@ -33,6 +33,18 @@ def test_a_changed_setting_or_default_is_detected(tmp_path: Path) -> None:
     assert not stored_settings_differ(tmp_path / "never-trained", wanted)
 
 
+def test_a_setting_newer_than_the_run_is_a_change(tmp_path: Path) -> None:
+    """A run saved before a setting existed reads back with today's default, which is not what it
+    was trained with (a hazard fitted before ``context_lag_m`` has its frames' own contexts)."""
+    wanted = {"epochs": 3}
+    run = _trained_run(tmp_path / "panos", wanted)
+    assert not stored_settings_differ(run, wanted)
+    stored = json.loads((run / "config.json").read_text())
+    del stored["hazard"]["context_lag_m"]
+    (run / "config.json").write_text(json.dumps(stored))
+    assert stored_settings_differ(run, wanted)
+
+
 def test_what_training_fills_in_is_not_a_changed_setting(tmp_path: Path) -> None:
     """A finished run records the price it derived from the budget (and its fitted data): resuming
     the benchmark must not set it aside for that (it did, and retrained every hazard head)."""

@@ -349,30 +349,26 @@ def test_auto_lag_finds_how_far_ahead_the_camera_looks() -> None:
     rate = np.where(ground == 1, 1.5, 0.05) * np.exp(speed - 0.7)
     near = rng.poisson(rate * metres).astype(np.float64)
     train = np.arange(n_walk * per)
+    bags = np.repeat(np.arange(n_walk) // 2, per)  # two walks per bag: a bag is held out whole
     config = HazardConfig(clusters=2)
-    lag, deviance, note = choose_context_lag(
-        config, cluster, walks, train, speed, np.zeros_like(speed), metres, near
-    )
+    zeros = np.zeros_like(speed)
+    lag, deviance, note = choose_context_lag(config, cluster, walks, train, speed, zeros, metres, near, bags)
     assert lag == 1.0
     assert set(deviance) == set(CONTEXT_LAG_CANDIDATES_M)
-    assert deviance[1.0] < deviance[0.0] - 50.0 and "auto: 1 m" in note
-    # a lag that is set is taken as it is; too few held-out near misses to choose: the frame's own
-    assert (
-        choose_context_lag(
-            config.model_copy(update={"context_lag_m": 0.5}),
-            cluster,
-            walks,
-            train,
-            speed,
-            speed * 0,
-            metres,
-            near,
-        )[0]
-        == 0.5
-    )
+    assert deviance[1.0] < deviance[0.0] - 50.0 and "auto: 1 m" in note and "4 of 20 training bags" in note
+    # the same data with the near misses on the frames' own contexts: no lag
+    own = rng.poisson(np.where(cluster == 1, 1.5, 0.05) * np.exp(speed - 0.7) * metres).astype(np.float64)
+    assert choose_context_lag(config, cluster, walks, train, speed, zeros, metres, own, bags)[0] == 0.0
+    # a lag that is set is taken as it is
+    set_half = config.model_copy(update={"context_lag_m": 0.5})
+    assert choose_context_lag(set_half, cluster, walks, train, speed, zeros, metres, near, bags)[0] == 0.5
+    # too few held-out near misses, or too few bags, to choose: the frame's own context
     few = np.zeros_like(near)
     few[:5] = 1.0
-    lag0, dev0, note0 = choose_context_lag(config, cluster, walks, train, speed, speed * 0, metres, few)
+    lag0, dev0, note0 = choose_context_lag(config, cluster, walks, train, speed, zeros, metres, few, bags)
     assert lag0 == 0.0 and dev0 == {} and "fewer than" in note0
+    four = np.zeros(n_walk * per, np.int64)
+    lag1, _, note1 = choose_context_lag(config, cluster, walks, train, speed, zeros, metres, near, four)
+    assert lag1 == 0.0 and "too few" in note1
     with pytest.raises(ValueError, match="context_lag_m"):
         HazardConfig(context_lag_m=-1.0)

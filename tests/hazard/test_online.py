@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from tests.runtime.test_controller import CAMERA, JOINTS, NS, FakeModel, FakeSensors
 
-from panos.data.contexts import KMeans
+from panos.data.contexts import KMeans, trailing_contexts
 from panos.hazard.model import HazardModel
 from panos.hazard.online import FallOdometer, RunHazard
 from panos.hazard.pace import Pace
@@ -274,3 +274,45 @@ def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame(
     # ~1 m behind: the feet reach the risky ground 10 frames (1 m) after it came into view
     assert lagged[:20] == pytest.approx(np.full(20, lam0 * 0.1))
     assert lagged[20:] == pytest.approx(np.full(10, lam1 * 0.1))
+
+
+def test_the_odometer_and_training_agree_on_the_ground_along_any_walk() -> None:
+    """The run time's trail of frames picks the context training fitted each row on
+    (:func:`trailing_contexts`), through stops, repeated places and a first frame that is risky."""
+    model = _hazard().model.model_copy(
+        update={
+            "clusters": 2,
+            "near_a": [0.0, 0.0],
+            "near_b": [0.0, 0.0],
+            "near_c": [0.0, 0.0],
+            "delta": [0.0, math.log(1000.0)],
+            "slope_v": 0.0,
+            "slope_m_k": [0.0, 0.0],
+            "cov": [[0.0] * 7 for _ in range(7)],
+            "context_lag_m": 0.7,
+        }
+    )
+    kmeans = KMeans(
+        mean=[0.0, 0.0], scale=[1.0, 1.0], components=[[1.0, 0.0]], norm=1.0, centroids=[[-1.0], [1.0]]
+    )
+    hazard = RunHazard(kmeans=kmeans, model=model, mode="m")
+    rng = np.random.default_rng(5)
+    n = 300
+    contexts = (rng.random(n) < 0.3).astype(np.int64)
+    contexts[0] = 1  # the first frame sees risky ground: the first 0.7 m are priced on it
+    speeds = np.where(rng.random(n) < 0.15, 0.0, rng.choice([0.3, 0.5, 0.7, 1.0], n))  # stops, round speeds
+    odo = FallOdometer(hazard)
+    for _ in range(2):  # a second run after reset prices the same
+        odo.reset()
+        per_frame = []
+        for i in range(n):
+            before = odo.expected_falls
+            odo.frame(i * NS // 10, np.full((2, 1), 1.0 if contexts[i] else -1.0), 1.0, float(speeds[i]), 0.0)
+            per_frame.append(odo.expected_falls - before)
+        # frame i's interval is added at frame i + 1: its rate tells the ground context used for it
+        used = (np.asarray(per_frame[1:]) > 100 * math.exp(G0) * 0.01).astype(np.int64)
+        moved = speeds[:-1] > 0
+        walked = speeds * 0.1
+        fitted = trailing_contexts(contexts, [np.arange(n)], walked, 0.7)
+        np.testing.assert_array_equal(used[moved], fitted[:-1][moved])
+        assert len(odo._trail) < 20  # bounded: one entry per place within the lag

@@ -137,7 +137,8 @@ def trailing_contexts(
         return out
     walked = np.maximum(np.nan_to_num(np.asarray(metres, np.float64), nan=0.0), 0.0)
     for rows in runs:
-        start = np.cumsum(walked[rows]) - walked[rows]  # metres walked when each row began
+        # metres walked when each row began (a running sum, as the run time's odometer adds them)
+        start = np.concatenate(([0.0], np.cumsum(walked[rows])[:-1]))
         back = np.searchsorted(start, start - lag_m, side="right") - 1
         out[rows] = np.asarray(cluster, np.int64)[rows[np.maximum(back, 0)]]
     return out

@@ -9,7 +9,8 @@ predicts the course's fall probability at that speed and payload,
     P = 1 − exp(−Σ_patches L_patch · Σ_k w_terrain(k) · λ(k, v, m)),
 
 with ``w_terrain(k)`` the share of the metres its training rows on that terrain spent in visual
-context ``k`` (the terrain of a row from its bag's own ``/sim/events``: a simulator-only label, used
+context ``k`` (the context of the ground under the feet, the hazard's ``context_lag_m`` back; the
+terrain of a row from its bag's own ``/sim/events``: a simulator-only label, used
 for this check and nowhere in training), and the sweep measures falls/runs with a Wilson 95 %
 interval. A model is calibrated on the sweep when ≥ :data:`CALIBRATED_SHARE` of its cells have the
 prediction inside the measured interval. ``sweep_calibration.png`` draws both against speed.
@@ -96,7 +97,7 @@ def terrain_mix(
     metres: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(k))
     for ds in spec["datasets"]:
         try:
-            arrays = Dataset(ds).arrays(["bag", "stamp_ns", "v_applied"])
+            arrays = Dataset(ds).arrays(["bag", "segment", "stamp_ns", "v_applied"])
             tokens = load_tokens(ds, spec["token_key"])
             bags = read_schema(ds).bags
         except (OSError, ValueError):
@@ -112,9 +113,11 @@ def terrain_mix(
         speed = np.clip(np.nan_to_num(np.asarray(arrays["v_applied"], np.float64)), 0.0, None)
         if hazard.model.context_lag_m > 0.0:
             # the ground a row walks on has the context of the frame that saw it (as fitted)
-            walked = row_exposure(stamps, names, speed)
+            # (a walk is one bag segment, as training groups its rows)
+            walk = np.asarray([f"{b}#{g}" for b, g in zip(names, arrays["segment"], strict=True)])
+            walked = row_exposure(stamps, walk, speed)
             clusters = trailing_contexts(
-                clusters, group_runs(names, stamps), walked, hazard.model.context_lag_m
+                clusters, group_runs(walk, stamps), walked, hazard.model.context_lag_m
             )
         for bag in bags:
             key = f"{ds}::{bag.name}"

@@ -50,14 +50,30 @@ def stored_settings_differ(run: Path, wanted: dict[str, Any]) -> bool:
     if not path.is_file():
         return False
     try:
-        stored = TrainConfig.model_validate(json.loads(path.read_text(encoding="utf-8")))
+        raw = json.loads(path.read_text(encoding="utf-8"))
+        stored = TrainConfig.model_validate(raw)
     except ValueError:
         return True
     want = TrainConfig.model_validate(wanted)
     # what training filled in (the fitted data, a price derived from the budget) is not a setting:
     # comparing it set every finished run with a derived price aside on the next resume
     skip = set(FILLED_BY_TRAINING)
-    return bool(stored.model_dump(mode="json", exclude=skip) != want.model_dump(mode="json", exclude=skip))
+    wanted_dump = want.model_dump(mode="json", exclude=skip)
+    # a setting newer than the run: its saved config reads with today's default, which is not what
+    # the run was trained with (it predates the setting), so it is a change too
+    return bool(stored.model_dump(mode="json", exclude=skip) != wanted_dump or _lacks_a_key(raw, wanted_dump))
+
+
+def _lacks_a_key(stored: object, wanted: dict[str, Any]) -> bool:
+    """``stored`` (a saved config, raw JSON) lacks a key of ``wanted`` at any depth of nested settings."""
+    if not isinstance(stored, dict):
+        return False
+    for key, value in wanted.items():
+        if key not in stored:
+            return True
+        if isinstance(value, dict) and _lacks_a_key(stored[key], value):
+            return True
+    return False
 
 
 def set_aside(run: Path) -> Path:

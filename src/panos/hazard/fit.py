@@ -380,7 +380,7 @@ def fit_payload_hazard(
     dips = trunk_dip_events(height, thresholds)
     walks = [valid[r] for r in runs]
     lag, out.lag_deviance, out.lag_note = choose_context_lag(
-        config, cluster, walks, train_rows, speed, bag_payload, exposure, near
+        config, cluster, walks, train_rows, speed, bag_payload, exposure, near, bags
     )
     out.context_lag_m = lag
     ground = trailing_contexts(cluster, walks, exposure, lag)
@@ -463,10 +463,12 @@ def fit_payload_hazard(
     return out
 
 
-#: ``context_lag_m: auto`` holds out every this-many-th training walk to choose the lag, and wants at
-#: least :data:`LAG_MIN_HELD_NEAR_MISSES` near misses in them (else the frame's own context: 0 m).
+#: ``context_lag_m: auto`` holds out every this-many-th training bag to choose the lag, wants at least
+#: :data:`LAG_MIN_HELD_NEAR_MISSES` near misses in them, and takes a lag only where it predicts them
+#: :data:`LAG_MIN_GAIN_NATS` better than the frame's own context (else 0 m: a choice noise could flip).
 LAG_HOLDOUT_EVERY = 5
 LAG_MIN_HELD_NEAR_MISSES = 30
+LAG_MIN_GAIN_NATS = 10.0
 
 
 def choose_context_lag(
@@ -478,10 +480,14 @@ def choose_context_lag(
     payload: np.ndarray,
     exposure: np.ndarray,
     near: np.ndarray,
+    bags: np.ndarray | None = None,
 ) -> tuple[float, dict[float, float], str]:
     """The contexts' lag (``HazardConfig.context_lag_m``): the setting, or with ``auto`` the candidate
-    of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate, fitted on four fifths of the training
-    walks, predicts the fifth best (Poisson deviance).
+    of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate, fitted on the other training bags,
+    predicts every :data:`LAG_HOLDOUT_EVERY`-th one best (Poisson deviance).
+
+    Args:
+        bags: (N,) each row's bag (None: each walk is its own), so that no bag is on both sides.
 
     Returns:
         ``(lag_m, deviance per candidate, how it was set in words)``.
@@ -493,16 +499,26 @@ def choose_context_lag(
     is_train[train_rows] = True
     train_walks = [w[is_train[w]] for w in walks]
     train_walks = [w for w in train_walks if len(w)]
-    held_walks = train_walks[LAG_HOLDOUT_EVERY - 1 :: LAG_HOLDOUT_EVERY]
+    owner = [str(bags[w[0]]) if bags is not None else str(i) for i, w in enumerate(train_walks)]
+    names = sorted(set(owner))
+    held_names = set(names[LAG_HOLDOUT_EVERY - 1 :: LAG_HOLDOUT_EVERY])
+    held_walks = [w for w, o in zip(train_walks, owner, strict=True) if o in held_names]
     held = np.concatenate(held_walks) if held_walks else np.zeros(0, np.int64)
     fit_rows = np.setdiff1d(train_rows, held)
-    if len(held) == 0 or float(near[held].sum()) < LAG_MIN_HELD_NEAR_MISSES or len(fit_rows) == 0:
+    own = "0 m (the frame's own context)"
+    if not held_walks or not len(fit_rows):
         return (
             0.0,
             {},
-            f"auto: 0 m (the frame's own context): the held-out fifth of the training walks has "
-            f"{float(near[held].sum()):.0f} near misses, fewer than the {LAG_MIN_HELD_NEAR_MISSES} "
-            "a choice needs",
+            f"auto: {own}: {len(names)} training bags, too few to hold one in {LAG_HOLDOUT_EVERY} out",
+        )
+    held_near = float(near[held].sum())
+    if held_near < LAG_MIN_HELD_NEAR_MISSES:
+        return (
+            0.0,
+            {},
+            f"auto: {own}: the {len(held_names)} held-out training bags have {held_near:.0f} near misses, "
+            f"fewer than the {LAG_MIN_HELD_NEAR_MISSES} a choice needs",
         )
 
     def rows_of(rows: np.ndarray, contexts: np.ndarray) -> HazardInputs:
@@ -516,16 +532,24 @@ def choose_context_lag(
         )
 
     deviance: dict[float, float] = {}
-    for lag in CONTEXT_LAG_CANDIDATES_M:
+    for lag in sorted({0.0, *CONTEXT_LAG_CANDIDATES_M}):
         contexts = trailing_contexts(cluster, walks, exposure, lag)
         deviance[lag] = rate_deviance(rows_of(fit_rows, contexts), rows_of(held, contexts), config)
     best = min(deviance, key=lambda lag: deviance[lag])
-    gain = deviance[0.0] - deviance[best] if 0.0 in deviance else 0.0
+    gain = deviance[0.0] - deviance[best]
+    held_note = f"{len(held_names)} of {len(names)} training bags held out"
+    if gain < LAG_MIN_GAIN_NATS:
+        return (
+            0.0,
+            deviance,
+            f"auto: {own}: no lag predicts the held-out near misses {LAG_MIN_GAIN_NATS:g} nats better "
+            f"({held_note})",
+        )
     return (
         best,
         deviance,
         f"auto: {best:g} m, held-out near-miss deviance {gain:.0f} nats below the frame's own context "
-        f"({len(held_walks)} of {len(train_walks)} training walks held out)",
+        f"({held_note})",
     )
 
 

@@ -77,7 +77,7 @@ RATE_KNOT_QUANTILES: tuple[float, ...] = (0.25, 0.5, 0.75)
 KNOT_SLOPE_PRIOR_SD = 2.0
 
 #: The lags ``context_lag_m: auto`` chooses from (metres): the camera's view reaches the feet about
-#: this far later. On the full teaching collection 0.75-1.0 m fitted best (docs/model.md).
+#: this far later. On the full teaching collection 1 m fitted best (docs/model.md).
 CONTEXT_LAG_CANDIDATES_M: tuple[float, ...] = (0.0, 0.5, 1.0, 1.5)
 
 

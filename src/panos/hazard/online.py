@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -353,28 +354,37 @@ class FallOdometer:
     metres: float = 0.0
     _last: tuple[int, float, float] | None = field(default=None, repr=False)
     """(stamp ns, λ per metre, odometry speed) of the previous frame."""
-    _trail: list[tuple[float, int]] = field(default_factory=list, repr=False)
-    """(metres walked at the frame, its context) of the frames within the lag behind the robot."""
+    _trail: deque[tuple[float, int]] = field(default_factory=deque, repr=False)
+    """(metres walked at the frame, its context) of the frames not yet the lag behind the robot, and
+    the latest one that is (one per place: standing adds none)."""
+    _first: int | None = field(default=None, repr=False)
+    """The run's first frame's context: the ground's until the run has walked the lag."""
 
     def reset(self) -> None:
         """Start a run."""
         self.expected_falls = 0.0
         self.metres = 0.0
         self._last = None
-        self._trail = []
+        self._trail = deque()
+        self._first = None
 
     def _ground_context(self, context: int) -> int:
-        """The context of the ground under the feet, given the current frame's."""
-        self._trail.append((self.metres, context))
+        """The context of the ground under the feet, given the current frame's: the latest frame's
+        at least the lag behind (:func:`panos.data.contexts.trailing_contexts`, as fitted)."""
         lag = self.hazard.model.context_lag_m
         if lag <= 0.0:
-            self._trail = self._trail[-1:]
             return context
-        # the latest frame at least ``lag`` behind; older ones are no longer needed
-        back = [i for i, (x, _) in enumerate(self._trail) if x <= self.metres - lag]
-        if back:
-            self._trail = self._trail[back[-1] :]
-        return self._trail[0][1]
+        if self._first is None:
+            self._first = context
+        trail = self._trail
+        if trail and trail[-1][0] == self.metres:
+            trail[-1] = (self.metres, context)  # the same place: the latest frame there stands for it
+        else:
+            trail.append((self.metres, context))
+        behind = self.metres - lag
+        while len(trail) > 1 and trail[1][0] <= behind:
+            trail.popleft()
+        return trail[0][1] if trail[0][0] <= behind else self._first
 
     def frame(
         self,
