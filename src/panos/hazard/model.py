@@ -128,10 +128,10 @@ class HazardConfig(BaseModel):
     frame's own context then prices the ground it shows, which the robot reaches next: its target is
     the rule's speed there (the regulator lowers the speed at once and raises it slowly). ``auto``
     (default): the candidate of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate predicts a
-    fifth of the training walks, held out, best (its Poisson deviance; with fewer than 30 near misses
-    held out, 0). On the full teaching collection it picks 1 m (deviance −444 nats against 0 m), and
-    the falls predicted on concrete ground go from 3.4× those measured to 1.4×, on pebble from 0.8×
-    to 1.0× (docs/model.md)."""
+    fifth of the training bags, held out, best (its Poisson deviance; 0 without the evidence to
+    choose, :func:`panos.hazard.fit.choose_context_lag`). On the full teaching collection it picks
+    1 m (deviance −362 nats against 0 m), and the falls predicted on concrete ground go from 3.4×
+    those measured to 1.4×, on pebble from 0.8× to 1.0× (docs/model.md)."""
     near_miss_quantile: float = Field(default=0.98, gt=0.5, lt=1.0)
     """A signal above this quantile of its training values marks a near miss."""
     near_miss_log_ratio: float = -4.0
