@@ -7,9 +7,12 @@ Run: ``MUJOCO_GL=egl .venv/bin/python -m benchmarks.sim [--seconds 20]``. Writes
   course at 0.8 m/s with 2.5 kg: without camera and without messages (``sim run`` with a built-in
   controller), without camera with all ROS messages (``sim collect --no-camera`` minus the bag),
   and with the camera at 10 Hz plus messages (``sim collect``), plus the bag serialisation.
-- Cost per component (ms per simulated second, from a profiled run; accelerometers by toggling
-  MuJoCo's sensor stage): physics step, policy, accelerometers, contacts/slip, message building,
-  camera render, JPEG encode, CDR serialisation.
+- Cost per stage of one per-patch teleop recording with the camera (``collect``, start-up
+  included; ms per simulated second, ``process_time`` counters around the calls, nested stages
+  taken out of the stage they run in, so that the rows add up; cProfile's per-call overhead had
+  inflated the many small Python calls several-fold): physics step, policy, PD loop, feet, camera
+  render, JPEG, the rest of the tick, the bag, start-up and the rest; accelerometers (a part of the
+  physics step) by toggling MuJoCo's sensor stage.
 
 Targets: RTF ≥ 10 without camera, ≥ 2 with the camera at 10 Hz.
 
@@ -24,9 +27,7 @@ the best of ``--repeats`` alternations (the load is recorded beside it).
 from __future__ import annotations
 
 import argparse
-import cProfile
 import os
-import pstats
 import time
 from pathlib import Path
 from typing import Any
@@ -90,52 +91,90 @@ def _physics_split(seconds: float) -> dict[str, float]:
     return out
 
 
-def _profile(seconds: float) -> dict[str, float]:
-    """CPU ms per simulated second for each component (camera + messages + serialisation)."""
-    s = _session(camera=True, messages=True)
-    # CPU time, not wall time: on a shared machine wall time counts other users' load
-    prof = cProfile.Profile(time.process_time)
-    prof.enable()
-    _walk(s, seconds, serialize=True)
-    prof.disable()
-    stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
-    wanted = {
-        "physics step (mj_step)": ("mj_step",),
-        "policy (obs + ONNX)": ("observation", "act"),
-        "contacts / slip": ("read",),
-        "ROS messages (all topics)": ("imu_block", "joints", "feet", "odometry", "command", "image"),
-        "camera render": ("render",),
-        "JPEG encode": ("encode",),
-        "CDR serialisation (bag)": ("serialize_cdr",),
-    }
-    files = {
-        "mj_step": "",
-        "observation": "policy.py",
-        "act": "policy.py",
-        "read": "sensors.py",
-        "imu_block": "messages.py",
-        "joints": "messages.py",
-        "feet": "messages.py",
-        "odometry": "messages.py",
-        "command": "messages.py",
-        "image": "messages.py",
-        "render": "camera.py",
-        "encode": "camera.py",
-        "serialize_cdr": "",
-    }
-    out = {}
-    for label, funcs in wanted.items():
-        total = 0.0
-        for (fname, _line, func), (_cc, _nc, _tt, ct, _callers) in stats.items():
-            if func in funcs or any(
-                func.endswith(f"{f}>") or func == f"<built-in method mujoco._functions.{f}>" for f in funcs
-            ):
-                if files[funcs[0]] and not fname.endswith(files[funcs[0]]):
-                    continue
-                total += ct
-        out[label] = 1000.0 * total / seconds
-    s.close()
-    return out
+#: Where a recording's CPU goes: (label, module, owner, method) timed by counters around the calls.
+#: Nested stages are listed after the stage they sit in and subtracted from it, so that the rows
+#: add up to the whole (``other``: what no counter covers: the operator, events, the loop itself).
+_STAGES: tuple[tuple[str, str, str, str], ...] = (
+    ("physics step (mj_step)", "mujoco", "", "mj_step"),
+    ("policy (observation + ONNX)", "panos.sim.policy", "*", "act|observation"),
+    ("PD loop and IMU reads (robot.step, rest)", "panos.sim.robot", "Go2", "step"),
+    ("feet: contacts, slip", "panos.sim.sensors", "FeetSensor", "read"),
+    ("camera render (incl. read-back)", "panos.sim.camera", "FrontCamera", "render"),
+    ("JPEG encode", "panos.sim.camera", "FrontCamera", "encode"),
+    ("session tick, rest (falls, snapshot, feet mu)", "panos.sim.session", "SimSession", "tick"),
+    ("bag: packing + MCAP records", "panos.sim.bag", "BagSink", "write_tick|write|close"),
+    ("start-up: world build or cache, renderer", "panos.sim.session", "SimSession", "__init__"),
+)
+#: Which stages run inside which (their time is taken out of the outer one's row).
+_INSIDE = {
+    "physics step (mj_step)": "PD loop and IMU reads (robot.step, rest)",
+    "policy (observation + ONNX)": "PD loop and IMU reads (robot.step, rest)",
+    "PD loop and IMU reads (robot.step, rest)": "session tick, rest (falls, snapshot, feet mu)",
+    "feet: contacts, slip": "session tick, rest (falls, snapshot, feet mu)",
+    "camera render (incl. read-back)": "session tick, rest (falls, snapshot, feet mu)",
+    "JPEG encode": "session tick, rest (falls, snapshot, feet mu)",
+}
+
+
+def _stages(seconds: float, camera: bool = True) -> dict[str, float]:
+    """CPU ms per simulated second of each stage of one per-patch teleop recording (``collect``, the
+    teaching collection's code path, start-up included), timed by ``process_time`` counters around
+    the calls (cProfile's per-call overhead inflated the many small Python calls several-fold)."""
+    import importlib
+    import tempfile
+
+    from panos.sim.collect import collect
+
+    spent: dict[str, int] = {label: 0 for label, *_ in _STAGES}
+    undo: list[tuple[Any, str, Any]] = []
+
+    def wrap(owner: Any, name: str, label: str) -> None:
+        inner = getattr(owner, name)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t = time.process_time_ns()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                spent[label] += time.process_time_ns() - t
+
+        undo.append((owner, name, inner))
+        setattr(owner, name, timed)
+
+    for label, module_name, owner_name, methods in _STAGES:
+        module = importlib.import_module(module_name)
+        if owner_name == "*":  # every class of the module that has the method
+            owners = [o for o in vars(module).values() if isinstance(o, type) and o.__module__ == module_name]
+        else:
+            owners = [getattr(module, owner_name)] if owner_name else [module]
+        for owner in owners:
+            for method in methods.split("|"):
+                if method in vars(owner) or not isinstance(owner, type):
+                    wrap(owner, method, label)
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.process_time_ns()
+            collect(
+                "teleop",
+                2.0,
+                seconds,
+                3,
+                Path(tmp) / "bag",
+                camera=camera,
+                progress=False,
+                operator="per-patch",
+            )
+            total = time.process_time_ns() - t0
+    finally:
+        for owner, name, inner in reversed(undo):
+            setattr(owner, name, inner)
+    own = dict(spent)
+    for inner_label, outer_label in _INSIDE.items():
+        own[outer_label] -= spent[inner_label]
+    own["other (operator, events, loop)"] = total - sum(
+        spent[label] for label in spent if label not in _INSIDE
+    )
+    return {label: ns / 1e6 / seconds for label, ns in own.items()}
 
 
 def _frame_cost(frames: int = 40) -> dict[str, float]:
@@ -253,7 +292,7 @@ def main() -> None:
         rtf[label] = (sec / cpu, sec / wall)
         s.close()
     phys = _physics_split(min(sec, 10.0))
-    costs = _profile(min(sec, 10.0))
+    costs = _stages(max(sec, 30.0))
     costs["accelerometers (sensor stage of mj_step)"] = 1000.0 * (phys["with_sensors"] - phys["no_sensors"])
     frame = _frame_cost()
     result = {
@@ -280,7 +319,11 @@ def main() -> None:
         "Camera frame on `mixed` from the grass looking at gravel and pebble (CPU ms, all threads): "
         + ", ".join(f"{k} {v:.1f}" for k, v in frame.items()),
     ]
-    lines += ["", "| component | ms per simulated second | share of 1 s budget |", "|---|---:|---:|"]
+    lines += [
+        "",
+        "| stage of a camera recording (collect) | CPU ms per simulated second | share of 1 s budget |",
+        "|---|---:|---:|",
+    ]
     lines += [f"| {k} | {v:.1f} | {v / 10:.1f}% |" for k, v in costs.items()]
     if args.baseline:
         lines += ["", *_end_to_end_lines(_end_to_end(args.baseline, args.model, args.repeats), args.baseline)]
