@@ -237,8 +237,9 @@ def test_a_run_hazard_travels_as_one_json_document() -> None:
     assert any(paced.best_speed(k, m) > h.best_speed(k, m) for k in range(1) for m in (0.0, 4.0))
 
 
-def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame() -> None:
-    # two contexts: by the sign of the tokens' mean; context 1 is a thousand times as risky
+def _two_contexts(lag_m: float) -> RunHazard:
+    """Two contexts, by the sign of the tokens' mean; context 1 a thousand times as risky; fitted
+    ``lag_m`` behind the frames."""
     model = _hazard().model.model_copy(
         update={
             "clusters": 2,
@@ -249,17 +250,21 @@ def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame(
             "slope_v": 0.0,
             "slope_m_k": [0.0, 0.0],
             "cov": [[0.0] * 7 for _ in range(7)],
+            "context_lag_m": lag_m,
         }
     )
     kmeans = KMeans(
         mean=[0.0, 0.0], scale=[1.0, 1.0], components=[[1.0, 0.0]], norm=1.0, centroids=[[-1.0], [1.0]]
     )
+    return RunHazard(kmeans=kmeans, model=model, mode="m")
+
+
+def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame() -> None:
     safe, risky = np.full((2, 1), -1.0), np.full((2, 1), 1.0)
     lam0, lam1 = math.exp(G0), 1000.0 * math.exp(G0)
 
     def drive(lag_m: float) -> list[float]:
-        hazard = RunHazard(kmeans=kmeans, model=model.model_copy(update={"context_lag_m": lag_m}), mode="m")
-        odo, out = FallOdometer(hazard), []
+        odo, out = FallOdometer(_two_contexts(lag_m)), []
         # 10 frames a second at 1 m/s: 1 m of safe ground in view, then the risky ground comes into view
         for i in range(31):
             odo.frame(i * NS // 10, safe if i < 10 else risky, 1.0, 1.0, 0.0)
@@ -279,23 +284,7 @@ def test_the_odometer_prices_the_ground_under_the_feet_the_lag_behind_the_frame(
 def test_the_odometer_and_training_agree_on_the_ground_along_any_walk() -> None:
     """The run time's trail of frames picks the context training fitted each row on
     (:func:`trailing_contexts`), through stops, repeated places and a first frame that is risky."""
-    model = _hazard().model.model_copy(
-        update={
-            "clusters": 2,
-            "near_a": [0.0, 0.0],
-            "near_b": [0.0, 0.0],
-            "near_c": [0.0, 0.0],
-            "delta": [0.0, math.log(1000.0)],
-            "slope_v": 0.0,
-            "slope_m_k": [0.0, 0.0],
-            "cov": [[0.0] * 7 for _ in range(7)],
-            "context_lag_m": 0.7,
-        }
-    )
-    kmeans = KMeans(
-        mean=[0.0, 0.0], scale=[1.0, 1.0], components=[[1.0, 0.0]], norm=1.0, centroids=[[-1.0], [1.0]]
-    )
-    hazard = RunHazard(kmeans=kmeans, model=model, mode="m")
+    hazard = _two_contexts(0.7)
     rng = np.random.default_rng(5)
     n = 300
     contexts = (rng.random(n) < 0.3).astype(np.int64)
