@@ -17,6 +17,7 @@ from panos.hazard.model import (
     fit_hazard,
     rate_knots,
 )
+from panos.hazard.prior import load_robot_prior
 from panos.hazard.scoring import brier_score, reliability_table
 from panos.hazard.speeds import derive_fall_cost, rule_speeds
 
@@ -370,5 +371,22 @@ def test_auto_lag_finds_how_far_ahead_the_camera_looks() -> None:
     four = np.zeros(n_walk * per, np.int64)
     lag1, _, note1 = choose_context_lag(config, cluster, walks, train, speed, zeros, metres, near, four)
     assert lag1 == 0.0 and "too few" in note1
+    # where the data cannot choose, the robot prior's lag (its camera) is taken; where it can, its own
+    prior = load_robot_prior("sim", "go2")
+    assert prior is not None
+    with_lag = prior.model_copy(update={"context_lag_m": 1.5})
+    lag2, _, note2 = choose_context_lag(
+        config, cluster, walks, train, speed, zeros, metres, few, bags, with_lag
+    )
+    assert lag2 == 1.5 and "robot prior" in note2
+    assert (
+        choose_context_lag(config, cluster, walks, train, speed, zeros, metres, near, bags, with_lag)[0]
+        == 1.0
+    )
+    old_prior = prior.model_copy(update={"context_lag_m": None})  # fitted before the lag: 0 m
+    assert (
+        choose_context_lag(config, cluster, walks, train, speed, zeros, metres, few, bags, old_prior)[0]
+        == 0.0
+    )
     with pytest.raises(ValueError, match="context_lag_m"):
         HazardConfig(context_lag_m=-1.0)

@@ -379,8 +379,9 @@ def fit_payload_hazard(
     near = near_miss_events(a, bag_payload, thresholds, steady)
     dips = trunk_dip_events(height, thresholds)
     walks = [valid[r] for r in runs]
+    prior = load_robot_prior(data.preset, data.robot) if config.robot_prior == "auto" else None
     lag, out.lag_deviance, out.lag_note = choose_context_lag(
-        config, cluster, walks, train_rows, speed, bag_payload, exposure, near, bags
+        config, cluster, walks, train_rows, speed, bag_payload, exposure, near, bags, prior
     )
     out.context_lag_m = lag
     ground = trailing_contexts(cluster, walks, exposure, lag)
@@ -415,7 +416,6 @@ def fit_payload_hazard(
         else None
     )
     modes = ["near-miss"] + (["falls+near-miss"] if falls[train_rows].sum() >= 1.0 else [])
-    prior = load_robot_prior(data.preset, data.robot) if config.robot_prior == "auto" else None
     for mode in modes:
         mode_config = config.model_copy(update={"labels": mode})
         mode_inputs = inputs
@@ -481,6 +481,7 @@ def choose_context_lag(
     exposure: np.ndarray,
     near: np.ndarray,
     bags: np.ndarray | None = None,
+    prior: RobotPrior | None = None,
 ) -> tuple[float, dict[float, float], str]:
     """The contexts' lag (``HazardConfig.context_lag_m``): the setting, or with ``auto`` the candidate
     of :data:`CONTEXT_LAG_CANDIDATES_M` whose near-miss rate, fitted on the other training bags,
@@ -488,6 +489,9 @@ def choose_context_lag(
 
     Args:
         bags: (N,) each row's bag (None: each walk is its own), so that no bag is on both sides.
+        prior: the robot's prior: where the data cannot choose (too few bags or near misses), its
+            lag (the camera's geometry on this robot, chosen on its teaching collection) is taken;
+            without one, 0 m.
 
     Returns:
         ``(lag_m, deviance per candidate, how it was set in words)``.
@@ -505,17 +509,21 @@ def choose_context_lag(
     held_walks = [w for w, o in zip(train_walks, owner, strict=True) if o in held_names]
     held = np.concatenate(held_walks) if held_walks else np.zeros(0, np.int64)
     fit_rows = np.setdiff1d(train_rows, held)
-    own = "0 m (the frame's own context)"
+    if prior is not None and prior.context_lag_m is not None:
+        fallback = prior.context_lag_m
+        own = f"{fallback:g} m, the robot prior's ({prior.preset}-{prior.robot})"
+    else:
+        fallback, own = 0.0, "0 m (the frame's own context)"
     if not held_walks or not len(fit_rows):
         return (
-            0.0,
+            fallback,
             {},
             f"auto: {own}: {len(names)} training bags, too few to hold one in {LAG_HOLDOUT_EVERY} out",
         )
     held_near = float(near[held].sum())
     if held_near < LAG_MIN_HELD_NEAR_MISSES:
         return (
-            0.0,
+            fallback,
             {},
             f"auto: {own}: the {len(held_names)} held-out training bags have {held_near:.0f} near misses, "
             f"fewer than the {LAG_MIN_HELD_NEAR_MISSES} a choice needs",
@@ -538,7 +546,8 @@ def choose_context_lag(
     best = min(deviance, key=lambda lag: deviance[lag])
     gain = deviance[0.0] - deviance[best]
     held_note = f"{len(held_names)} of {len(names)} training bags held out"
-    if gain < LAG_MIN_GAIN_NATS:
+    if gain < LAG_MIN_GAIN_NATS:  # the data says the frame's own context is as good: no lag
+        own = "0 m (the frame's own context)"
         return (
             0.0,
             deviance,

@@ -59,6 +59,11 @@ class RobotPrior(BaseModel):
     rate_speed_shape: Literal["piecewise", "linear"] = "linear"
     """The near-miss rate's speed shape ``r0`` and ``r_v`` were fitted beside (``linear``: a prior
     fitted before the piecewise shape existed); a hazard trained on it takes the same."""
+    context_lag_m: float | None = Field(default=None, ge=0.0)
+    """How far behind its frame the ground under the feet took its context in the fit
+    (``HazardConfig.context_lag_m``, chosen there by ``auto`` on the prior's teaching data: the
+    camera's geometry on this robot). A hazard of the same robot whose own data cannot choose takes
+    it (None: a prior fitted before the lag existed, at the frames' own contexts)."""
     fitted_on: dict[str, Any] = Field(default_factory=dict)
     """What it was fitted on: datasets, bags, falls, near misses, trunk dips, metres."""
     command: str = REFIT_COMMAND

@@ -49,6 +49,7 @@ def fit_robot_prior(datasets: Sequence[str | Path], seed: int = 0) -> RobotPrior
         speed_slope=rv,
         payload_speed_scaled=model.payload_speed_scaled,
         rate_speed_shape="piecewise" if model.speed_knots else "linear",
+        context_lag_m=fit.context_lag_m,
         fitted_on={
             "datasets": [str(d) for d in data.datasets],
             "bags": bags,
