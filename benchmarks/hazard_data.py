@@ -48,7 +48,7 @@ def main() -> None:
         for crossing in bag_crossings(record["path"])["crossings"]:
             t0, t1 = crossing["start_ns"], crossing["end_ns"]
             terrain[rows[(a["stamp_ns"][rows] >= t0) & (a["stamp_ns"][rows] < t1)]] = crossing["terrain"]
-    group = row_groups(data)
+    group = row_groups(data.arrays)
     speed = command_speed(a)
     metres = row_exposure(a["stamp_ns"], group, a["v_applied"])
     falls = fall_shares(a["time_to_fall_s"], a["stamp_ns"], group, cfg.hazard.fall_window_s)

@@ -86,7 +86,7 @@ def terrain_mix(
     from panos.data.contexts import pool_tokens, trailing_contexts
     from panos.data.store import Dataset, read_schema
     from panos.features.cache import load_tokens
-    from panos.hazard.fit import row_exposure
+    from panos.hazard.fit import row_exposure, row_groups
     from panos.model.payload import group_runs
     from panos.sim.plan import bag_crossings
 
@@ -114,7 +114,7 @@ def terrain_mix(
         if hazard.model.context_lag_m > 0.0:
             # the ground a row walks on has the context of the frame that saw it (as fitted)
             # (a walk is one bag segment, as training groups its rows)
-            walk = np.asarray([f"{b}#{g}" for b, g in zip(names, arrays["segment"], strict=True)])
+            walk = row_groups(arrays)
             walked = row_exposure(stamps, walk, speed)
             clusters = trailing_contexts(
                 clusters, group_runs(walk, stamps), walked, hazard.model.context_lag_m

@@ -21,6 +21,7 @@ are scored with what training learned):
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Protocol
 
@@ -273,9 +274,9 @@ class PayloadHazard:
         return self.targets.get(self.mode)
 
 
-def row_groups(data: RunRows) -> np.ndarray:
-    a = data.arrays
-    return np.asarray([f"{b}#{s}" for b, s in zip(a["bag"], a["segment"], strict=True)])
+def row_groups(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Each row's walk, ``bag#segment`` (rows of one walk are contiguous in time)."""
+    return np.asarray([f"{b}#{s}" for b, s in zip(arrays["bag"], arrays["segment"], strict=True)])
 
 
 def command_speed(arrays: dict[str, np.ndarray]) -> np.ndarray:
@@ -304,7 +305,7 @@ def fit_payload_hazard(
     a = data.arrays
     n = len(a["v_applied"])
     valid = np.flatnonzero(data.valid)
-    group = row_groups(data)
+    group = row_groups(data.arrays)
     tags = np.asarray(a["payload_kg"], np.float64)
     mean_p = np.zeros((n, a["proprio"].shape[1]))
     mean_abs = np.zeros_like(mean_p)
@@ -547,12 +548,11 @@ def choose_context_lag(
     gain = deviance[0.0] - deviance[best]
     held_note = f"{len(held_names)} of {len(names)} training bags held out"
     if gain < LAG_MIN_GAIN_NATS:  # the data says the frame's own context is as good: no lag
-        own = "0 m (the frame's own context)"
         return (
             0.0,
             deviance,
-            f"auto: {own}: no lag predicts the held-out near misses {LAG_MIN_GAIN_NATS:g} nats better "
-            f"({held_note})",
+            f"auto: 0 m (the frame's own context): no lag predicts the held-out near misses "
+            f"{LAG_MIN_GAIN_NATS:g} nats better ({held_note})",
         )
     return (
         best,

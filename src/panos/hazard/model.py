@@ -466,25 +466,29 @@ def _fit_rate(
     return a, b, c, u
 
 
+def _rate_tensors(
+    data: HazardInputs,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(context, speed, payload (NaN as 0), metres (≥ 0), near misses) of the rows, as the fit reads them."""
+    import torch
+
+    return (
+        torch.as_tensor(np.asarray(data.cluster, np.int64)),
+        torch.as_tensor(np.asarray(data.speed, np.float64)),
+        torch.as_tensor(np.nan_to_num(np.asarray(data.payload, np.float64), nan=0.0)),
+        torch.as_tensor(np.maximum(np.asarray(data.exposure_m, np.float64), 0.0)),
+        torch.as_tensor(np.asarray(data.near_miss, np.float64)),
+    )
+
+
 def rate_deviance(fit: HazardInputs, held: HazardInputs, config: HazardConfig) -> float:
     """Poisson deviance (nats, up to a constant of the events) of ``held``'s near misses under the
     near-miss rate fitted on ``fit`` (stage 1 of :func:`fit_hazard`, same form and knots): how well a
     choice of inputs, e.g. the contexts' lag, predicts rows it was not fitted on."""
-    import torch
-
-    def tensors(d: HazardInputs) -> tuple[torch.Tensor, ...]:
-        return (
-            torch.as_tensor(np.asarray(d.cluster, np.int64)),
-            torch.as_tensor(np.asarray(d.speed, np.float64)),
-            torch.as_tensor(np.nan_to_num(np.asarray(d.payload, np.float64), nan=0.0)),
-            torch.as_tensor(np.maximum(np.asarray(d.exposure_m, np.float64), 0.0)),
-            torch.as_tensor(np.asarray(d.near_miss, np.float64)),
-        )
-
-    k, v, m, d, z = tensors(fit)
+    k, v, m, d, z = _rate_tensors(fit)
     knots = rate_knots(fit.speed, d.numpy()) if config.rate_speed_shape == "piecewise" else []
     a, b, c, u = _fit_rate(k, v, m, d, z, config.clusters, config.shrinkage, knots)
-    kh, vh, mh, dh, zh = (t.numpy() for t in tensors(held))
+    kh, vh, mh, dh, zh = (t.numpy() for t in _rate_tensors(held))
     log_mu = a.numpy()[kh] + b.numpy()[kh] * vh + c.numpy()[kh] * mh + speed_shape(vh, knots, u.tolist())
     expected = np.exp(log_mu) * dh
     return float((expected - zh * np.log(np.maximum(expected, 1e-300))).sum())
@@ -495,11 +499,7 @@ def fit_hazard(data: HazardInputs, config: HazardConfig) -> HazardModel:
     import torch
 
     k_n = config.clusters
-    k = torch.as_tensor(np.asarray(data.cluster, np.int64))
-    v = torch.as_tensor(np.asarray(data.speed, np.float64))
-    m = torch.as_tensor(np.nan_to_num(np.asarray(data.payload, np.float64), nan=0.0))
-    d = torch.as_tensor(np.maximum(np.asarray(data.exposure_m, np.float64), 0.0))
-    z_near = torch.as_tensor(np.asarray(data.near_miss, np.float64))
+    k, v, m, d, z_near = _rate_tensors(data)
     y_fall = torch.as_tensor(np.asarray(data.falls, np.float64))
     tiny = 1e-12
     total_d = float(d.sum())

@@ -14,7 +14,7 @@ from panos.data.signals import (
     fell_within,
     roc_auc,
 )
-from panos.hazard.fit import PayloadHazard, RunRows, command_speed, fall_shares, row_exposure
+from panos.hazard.fit import PayloadHazard, RunRows, command_speed, fall_shares, row_exposure, row_groups
 from panos.hazard.pace import Pace
 from panos.hazard.prior import prior_path
 from panos.hazard.scoring import brier_score, reliability_table
@@ -81,7 +81,7 @@ def hazard_report(
         )
         rec = recorded & np.isfinite(prob)
         per_bag = []
-        group = np.asarray([f"{b}#{s}" for b, s in zip(a["bag"], a["segment"], strict=True)])[val_rows]
+        group = row_groups(a)[val_rows]
         exposure = row_exposure(a["stamp_ns"][val_rows], group, a["v_applied"][val_rows])
         lam = model.hazard(fit.hazard_cluster[val_rows], speed, fit.bag_payload[val_rows])
         for b in np.unique(bags):

@@ -277,6 +277,7 @@ def _payload_estimates(
     proprio is not finite."""
     import numpy as np
 
+    from panos.hazard.fit import row_groups
     from panos.model.payload import causal_level, window_features
 
     est = predictor.data.payload_estimator
@@ -285,9 +286,7 @@ def _payload_estimates(
     out = np.full(len(finite), np.nan)
     rows = np.flatnonzero(finite)
     if len(rows):
-        group = np.asarray(
-            [f"{b}#{s}" for b, s in zip(arrays["bag"][rows], arrays["segment"][rows], strict=True)]
-        )
+        group = row_groups({"bag": arrays["bag"][rows], "segment": arrays["segment"][rows]})
         mean_p, mean_abs = window_features(
             arrays["proprio"][rows], arrays["stamp_ns"][rows], group, est.window_s
         )
