@@ -8,6 +8,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import save_file
@@ -59,6 +60,54 @@ def make_run(
     save_file(
         {f"model.{k}": v.contiguous() for k, v in model.state_dict().items()}, str(run / "model.safetensors")
     )
+    return run
+
+
+def make_payload_run(
+    root: Path,
+    preset: str = "sim",
+    backbone: BackboneConfig | None = None,
+    n_tokens: int = 16,
+    dim: int = PATCHSTATS_DIM,
+) -> Path:
+    """A run with a payload estimator (also in its head, as training puts it) and a head whose
+    output varies with tokens, proprio and payload (not flattened as in :func:`make_run`).
+
+    ``backbone``: default ``patchstats`` at 32 px, grid 4 (16 tokens of ``PATCHSTATS_DIM``).
+    """
+    backbone = backbone or BackboneConfig(name="patchstats", image_size=32, grid=4)
+    features = OnlineSensors(preset).feature_names
+    rng = np.random.default_rng(1)
+    estimator = PayloadEstimator(
+        w_lin=rng.normal(0, 0.05, len(features)).tolist(),
+        w_abs=rng.normal(0, 0.05, len(features)).tolist(),
+        bias=2.0,
+    )
+    data = FittedData(
+        proprio_features=features,
+        proprio_units=["" for _ in features],
+        preset=preset,
+        robot="go2" if preset == "go2" else "spot",
+        n_tokens=n_tokens,
+        token_dim=dim,
+        token_key="test",
+        trained_payloads_kg=[0.0, 3.0],
+        payload_estimator=estimator,
+    )
+    spec = ModelSpec(variant=PanosConfig(attention_dim=8, mlp_hidden=16), backbone=backbone, data=data)
+    torch.manual_seed(0)
+    model = build_model(spec, data)
+    model.set_payload_estimator(
+        np.asarray(estimator.w_lin), np.asarray(estimator.w_abs), estimator.bias, mean=1.5, std=1.0
+    )
+    with torch.no_grad():
+        model.speed_mean.fill_(0.7)
+        model.speed_std.fill_(0.3)
+    run = root / f"run-{preset}-{backbone.name}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(spec.model_dump_json(), encoding="utf-8")
+    state = {f"model.{k}": v.contiguous() for k, v in model.state_dict().items()}
+    save_file(state, str(run / "model.safetensors"))
     return run
 
 

@@ -17,55 +17,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import save_file
+from tests.runtime.conftest import make_payload_run
 from typer.testing import CliRunner
 
 from panos.cli import app
-from panos.data.online import OnlineSensors
 from panos.features.backbones import PATCHSTATS_DIM, BackboneConfig
-from panos.model.configuration import PanosConfig
-from panos.model.payload import PayloadEstimator
-from panos.model.predictor import SpeedPredictor, build_model
-from panos.model.spec import FittedData, ModelSpec
+from panos.model.predictor import SpeedPredictor
 from panos.runtime.bundle import BACKBONE_FILE, HEAD_FILE, MANIFEST_FILE, PARITY_FILE, Bundle, BundleError
 from panos.runtime.export import export_bundle
-
-
-def _run(root: Path, preset: str, backbone: BackboneConfig, n_tokens: int, dim: int) -> Path:
-    """A run with a payload estimator and a head whose output varies with tokens and proprio."""
-    features = OnlineSensors(preset).feature_names
-    rng = np.random.default_rng(1)
-    estimator = PayloadEstimator(
-        w_lin=rng.normal(0, 0.05, len(features)).tolist(),
-        w_abs=rng.normal(0, 0.05, len(features)).tolist(),
-        bias=2.0,
-    )
-    data = FittedData(
-        proprio_features=features,
-        proprio_units=["" for _ in features],
-        preset=preset,
-        robot="go2" if preset == "go2" else "spot",
-        n_tokens=n_tokens,
-        token_dim=dim,
-        token_key="test",
-        trained_payloads_kg=[0.0, 3.0],
-        payload_estimator=estimator,
-    )
-    spec = ModelSpec(variant=PanosConfig(attention_dim=8, mlp_hidden=16), backbone=backbone, data=data)
-    torch.manual_seed(0)
-    model = build_model(spec, data)
-    model.set_payload_estimator(
-        np.asarray(estimator.w_lin), np.asarray(estimator.w_abs), estimator.bias, mean=1.5, std=1.0
-    )
-    with torch.no_grad():
-        model.speed_mean.fill_(0.7)
-        model.speed_std.fill_(0.3)
-    run = root / f"run-{preset}-{backbone.name}"
-    run.mkdir(parents=True)
-    (run / "config.json").write_text(spec.model_dump_json(), encoding="utf-8")
-    state = {f"model.{k}": v.contiguous() for k, v in model.state_dict().items()}
-    save_file(state, str(run / "model.safetensors"))
-    return run
 
 
 def _check_parity(run: Path, bundle_dir: Path) -> None:
@@ -96,7 +55,7 @@ def _check_parity(run: Path, bundle_dir: Path) -> None:
 
 def test_patchstats_bundle_matches_the_torch_path(tmp_path: Path) -> None:
     backbone = BackboneConfig(name="patchstats", image_size=32, grid=4)
-    run = _run(tmp_path, "go2", backbone, 16, PATCHSTATS_DIM)
+    run = make_payload_run(tmp_path, "go2", backbone, 16, PATCHSTATS_DIM)
     bundle_dir = tmp_path / "bundle"
     _check_parity(run, bundle_dir)
     manifest = json.loads((bundle_dir / MANIFEST_FILE).read_text())
@@ -114,12 +73,12 @@ def test_tiny_dinov2_bundle_matches_the_torch_path(tmp_path: Path) -> None:
     weights = tmp_path / "tiny-dinov2"
     transformers.Dinov2Model(config).save_pretrained(weights)
     backbone = BackboneConfig(name="dinov2", model_path=str(weights), image_size=32, token_pool=2)
-    run = _run(tmp_path, "go2", backbone, 4, 24)  # 32 px / (8 px × pool 2) = 2 × 2 tokens
+    run = make_payload_run(tmp_path, "go2", backbone, 4, 24)  # 32 px / (8 px × pool 2) = 2 × 2 tokens
     _check_parity(run, tmp_path / "bundle")
 
 
 def test_a_damaged_bundle_is_refused_by_name(tmp_path: Path) -> None:
-    run = _run(tmp_path, "sim", BackboneConfig(name="patchstats", image_size=32, grid=4), 16, PATCHSTATS_DIM)
+    run = make_payload_run(tmp_path, "sim")
     from tests.data.bagfactory import write_bag
 
     bag = tmp_path / "bag"
@@ -171,7 +130,7 @@ def test_run_and_replay_from_a_bundle_never_import_torch(
     pytest.importorskip("cyclonedds")
     from tests.data.bagfactory import write_bag
 
-    run = _run(tmp_path, "sim", BackboneConfig(name="patchstats", image_size=32, grid=4), 16, PATCHSTATS_DIM)
+    run = make_payload_run(tmp_path, "sim")
     bundle_dir = tmp_path / "bundle"
     export_bundle(run, bundle_dir, frames=4)
     bag = tmp_path / "bag"

@@ -243,19 +243,23 @@ def test_payload_estimate_is_tracked_per_frame_and_fed_to_the_head() -> None:
 @pytest.mark.parametrize("estimator", [True, False])
 @pytest.mark.parametrize("head", ["auto", "torch", "onnx"])
 def test_every_head_choice_builds_a_controller_for_a_trained_run(
-    run_factory, monkeypatch: pytest.MonkeyPatch, head: str, estimator: bool
+    run_factory, tmp_path: Path, head: str, estimator: bool
 ) -> None:
-    """A run with a payload estimator stays on torch under "auto"; "onnx" forces the exported graph."""
-    from panos.model.predictor import SpeedPredictor
+    """ "auto" is ONNX with or without a payload estimator (the graph with the payload input for a run
+    with one), "onnx" the exported graph, "torch" torch; the summary says which ran."""
+    from tests.runtime.conftest import make_payload_run
+
     from panos.runtime.export import export_onnx
     from panos.runtime.factory import make_model_controller
     from panos.runtime.onnx_head import OnnxHead
 
-    run = run_factory("sim")
+    run = make_payload_run(tmp_path) if estimator else run_factory("sim")
     if head == "onnx":
         export_onnx(run, run / "model.onnx")
-    monkeypatch.setattr(SpeedPredictor, "has_payload_estimator", property(lambda self: estimator))
     ctrl = make_model_controller(run, head=head)
-    assert isinstance(ctrl.head, OnnxHead) == (head == "onnx" or (head == "auto" and not estimator))
+    assert isinstance(ctrl.head, OnnxHead) == (head != "torch")
+    assert ctrl.summary()["head"] == ("torch" if head == "torch" else "onnx")
+    if head == "auto":
+        assert ctrl.head.takes_payload == estimator  # type: ignore[attr-defined]
     with pytest.raises(ValueError, match="head must be"):
         make_model_controller(run, head="tensorrt")

@@ -36,7 +36,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from panos.model.payload import PayloadEstimator, PayloadTracker
-from panos.runtime.onnx_head import onnx_session
+from panos.runtime.onnx_head import OnnxHead, PayloadFrame, onnx_session
 from panos.runtime.regulator import RegulatorConfig
 
 BUNDLE_FORMAT: Literal["panos-bundle/1"] = "panos-bundle/1"
@@ -51,19 +51,6 @@ BUNDLE_FILES = (CONFIG_FILE, BACKBONE_FILE, HEAD_FILE, PARITY_FILE)
 
 class BundleError(ValueError):
     """A directory that is not a complete, intact bundle (the message names the file)."""
-
-
-class PayloadFrame(BaseModel):
-    """The head's per-frame payload estimate (kg) from raw proprio: ``bias + p·w_lin + |p|·w_abs``.
-
-    Used when no windowed estimate is there yet (before the first camera frame).
-    """
-
-    model_config = ConfigDict(extra="forbid")
-
-    bias: float
-    w_lin: list[float]
-    w_abs: list[float]
 
 
 class BundleConfig(BaseModel):
@@ -151,15 +138,15 @@ class Bundle:
         self.manifest = verify_manifest(self.directory) if verify else {}
         self.config = BundleConfig.model_validate_json(path.read_text(encoding="utf-8"))
         self._backbone = onnx_session(self.directory / BACKBONE_FILE, threads)
-        self._head = onnx_session(self.directory / HEAD_FILE, threads)
-        frame = self.config.payload_frame
-        self._frame = (
-            None
-            if frame is None
-            else (frame.bias, np.asarray(frame.w_lin, np.float64), np.asarray(frame.w_abs, np.float64))
-        )
-        self.payload_estimate_kg: float | None = None
+        # the head graph and its per-frame payload estimate are the run's ``auto`` head's too
+        self._head = OnnxHead(self.directory / HEAD_FILE, threads, payload_frame=self.config.payload_frame)
+        if not self._head.takes_payload:
+            raise BundleError(f"{self.directory / HEAD_FILE}: no payload_kg input; export the bundle again")
+
+    @property
+    def payload_estimate_kg(self) -> float | None:
         """The payload estimate (kg) behind the latest :meth:`predict` call."""
+        return self._head.payload_estimate_kg
 
     @property
     def proprio_features(self) -> list[str]:
@@ -200,29 +187,11 @@ class Bundle:
 
     def frame_payload_kg(self, proprio: np.ndarray) -> np.ndarray:
         """Per-frame payload estimate (B,) from raw proprio (0 without an estimator)."""
-        p = np.asarray(proprio, np.float64)
-        p = p[None] if p.ndim == 1 else p
-        if self._frame is None:
-            return np.zeros(len(p))
-        bias, w_lin, w_abs = self._frame
-        return np.asarray(bias + p @ w_lin + np.abs(p) @ w_abs)
+        return self._head.frame_payload_kg(proprio)
 
     def predict(
         self, tokens: np.ndarray, proprio: np.ndarray, payload_kg: np.ndarray | float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Speed (B,) m/s and confidence (B,); ``payload_kg`` is the windowed estimate (None: the
         per-frame one from ``proprio``)."""
-        t = np.asarray(tokens, dtype=np.float32)
-        p = np.asarray(proprio, dtype=np.float32)
-        t = t[None] if t.ndim == 2 else t
-        p = p[None] if p.ndim == 1 else p
-        if payload_kg is None:
-            m = self.frame_payload_kg(p).astype(np.float32)
-        else:
-            m = np.broadcast_to(np.asarray(payload_kg, np.float32).reshape(-1), (len(p),)).copy()
-        if self.has_payload_estimator:
-            self.payload_estimate_kg = float(m.mean())
-        speed, confidence = self._head.run(
-            ["speed", "confidence"], {"tokens": t, "proprio": p, "payload_kg": m}
-        )
-        return np.asarray(speed).reshape(-1), np.asarray(confidence).reshape(-1)
+        return self._head.predict(tokens, proprio, payload_kg)

@@ -118,6 +118,9 @@ class ModelController:
         fall_odometer: the run's own hazard along what it drives (``panos.hazard.online``); None:
             the run has no hazard model (``predicted_fall_prob`` is then None).
         fall_cost_s: the price of a fall (s) the head's targets were trained at (None: unknown).
+        head_backend: what computes the head (``onnx``, ``torch``; None: not said), for the summary.
+        head_fallback: why the head is not the one asked for (the ``auto`` head's export failed or
+            missed parity, so torch runs), for the summary; None: it is.
 
     Attributes:
         payload_estimate_kg: the latest payload level, kg (None before the first frame or
@@ -141,6 +144,8 @@ class ModelController:
         payload_tracker: PayloadWindow | None = None,
         fall_odometer: FallOdometer | None = None,
         fall_cost_s: float | None = None,
+        head_backend: str | None = None,
+        head_fallback: str | None = None,
     ) -> None:
         self.encoder = encoder
         self.head = head
@@ -181,6 +186,8 @@ class ModelController:
         self.fall_cost_s = fall_cost_s
         """The price of a fall (s) behind the head's targets (a run's ``metrics.json`` key)."""
         self._hazard_frame_ns: int | None = None
+        self.head_backend = head_backend
+        self.head_fallback = head_fallback
         try:
             self._head_takes_payload = "payload_kg" in inspect.signature(head.predict).parameters
         except (TypeError, ValueError):
@@ -436,6 +443,9 @@ class ModelController:
             "mean_confidence": float(self._pred_sums[1] / n) if self._pred_sums[3] else None,
             "mean_request_mps": float(self._pred_sums[2] / n) if self._pred_sums[3] else None,
             "frames_encoded": self.frames_encoded,
+            # which head ran: a silent fall-back to torch would only show as a slower run
+            "head": self.head_backend,
+            "head_fallback": self.head_fallback,
             **self.payload.summary(),
             "interventions_log": [i.as_dict() for i in list(self.regulator.guard.log)[-2000:]],
         }

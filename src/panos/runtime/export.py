@@ -1,17 +1,21 @@
-"""Torch → ONNX, the one path: the head alone (``model.onnx``) and the deployable bundle.
+"""Torch → ONNX, the one path: the head alone (``model.onnx``), the head with its payload input and
+the deployable bundle.
 
 :func:`export_graph` writes every graph (atomically, dynamic batch, opset 17): the head of
 :func:`export_onnx` (``panos export RUN --onnx FILE``, and the ``auto`` head's ``RUN_DIR/model.onnx``
-on first use, :mod:`panos.runtime.factory`) and the backbone and head of :func:`export_bundle`
-(``panos export RUN --bundle DIR``, format in :mod:`panos.runtime.bundle`). Parity is checked against
-torch through the loaders the runtime uses (:class:`~panos.runtime.onnx_head.OnnxHead`,
-:class:`~panos.runtime.bundle.Bundle`). Needs the training install (torch); nothing on the robot
-imports this module.
+on first use for a run without a payload estimator, :mod:`panos.runtime.factory`), the head with its
+payload input of :func:`export_payload_head` (the ``auto`` head's ``RUN_DIR/head_payload.onnx`` for a
+run with one; the graph is the bundle's ``head.onnx``) and the backbone and head of
+:func:`export_bundle` (``panos export RUN --bundle DIR``, format in :mod:`panos.runtime.bundle`).
+Parity is checked against torch through the loaders the runtime uses
+(:class:`~panos.runtime.onnx_head.OnnxHead`, :class:`~panos.runtime.bundle.Bundle`). Needs the
+training install (torch); nothing on the robot imports this module.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import shutil
@@ -34,12 +38,11 @@ from panos.runtime.bundle import (
     Bundle,
     BundleConfig,
     BundleError,
-    PayloadFrame,
     is_bundle,
     sha256,
 )
 from panos.runtime.controller import feature_index
-from panos.runtime.onnx_head import HEAD_INPUTS, HEAD_OUTPUTS, OnnxHead
+from panos.runtime.onnx_head import HEAD_INPUTS, HEAD_OUTPUTS, PAYLOAD_INPUT, OnnxHead, PayloadFrame
 from panos.runtime.regulator import regulator_config
 
 
@@ -114,6 +117,87 @@ def head_parity(
     with torch.no_grad():
         want = head(torch.from_numpy(tokens), torch.from_numpy(proprio))
     return float(max(np.abs(g - w.numpy().reshape(-1)).max() for g, w in zip(got, want, strict=True)))
+
+
+def payload_frame(model: Any) -> PayloadFrame | None:
+    """The per-frame payload estimator of a head (``SpeedModel.estimate_payload``'s weights) for
+    :class:`OnnxHead` (None: the head has none)."""
+    if not model.dims.payload:
+        return None
+    return PayloadFrame(
+        bias=float(model.payload_bias.reshape(-1)[0]),
+        w_lin=[float(v) for v in model.payload_w_lin.reshape(-1)],
+        w_abs=[float(v) for v in model.payload_w_abs.reshape(-1)],
+    )
+
+
+def export_head_graph(predictor: Any, out_path: str | Path, opset: int = 17) -> Path:
+    """Write the head with its payload input: ``tokens``, raw ``proprio`` and ``payload_kg`` (B,)
+    → ``speed``, ``confidence`` (the bundle's ``head.onnx``, the ``auto`` head's
+    ``head_payload.onnx``). A head without a payload estimator ignores the payload input."""
+    import torch
+
+    data = predictor.data
+    tokens = torch.zeros(2, data.n_tokens, data.token_dim)
+    proprio = torch.zeros(2, len(data.proprio_features))
+    payload = torch.zeros(2)
+    return export_graph(
+        _head_graph(predictor.head, predictor.has_payload_estimator),
+        (tokens, proprio, payload),
+        out_path,
+        [*HEAD_INPUTS, PAYLOAD_INPUT],
+        HEAD_OUTPUTS,
+        opset,
+    )
+
+
+def export_payload_head(
+    run_dir: str | Path, out_path: str | Path, opset: int = 17, samples: int = 16
+) -> float:
+    """Write the run's head with its payload input (:func:`export_head_graph`) and return the max
+    |torch − onnxruntime| difference of :func:`payload_head_parity`."""
+    from panos.model.predictor import SpeedPredictor
+
+    predictor = SpeedPredictor.from_run(run_dir)
+    export_head_graph(predictor, out_path, opset)
+    return payload_head_parity(predictor, out_path, samples)
+
+
+def payload_head_parity(predictor: Any, onnx_path: str | Path, samples: int = 16) -> float:
+    """Max absolute difference of speed, confidence and the payload estimate they report between
+    ``SpeedPredictor.predict`` and :class:`OnnxHead` on the head with its payload input.
+
+    Random tokens and proprio around the head's normalisation; each batch once with random windowed
+    payloads and once without (the per-frame estimate), then one sample at a time with a scalar
+    payload, as the controller calls it.
+    """
+    rng = np.random.default_rng(0)
+    model = predictor.head.model
+    n_tokens, token_dim = predictor.token_shape
+    mean, std = model.token_mean.numpy(), model.token_std.numpy()
+    pmean, pstd = model.proprio_mean.numpy(), model.proprio_std.numpy()
+    tokens = (mean + std * rng.normal(size=(samples, n_tokens, token_dim))).astype(np.float32)
+    proprio = (pmean + pstd * rng.normal(size=(samples, len(pmean)))).astype(np.float32)
+    # loads around those trained on, beyond them too (the estimate extrapolates)
+    top = max([*predictor.trained_payloads_kg, 5.0])
+    payloads = rng.uniform(-0.5 * top, 2.0 * top, samples).astype(np.float32)
+    head = OnnxHead(onnx_path, payload_frame=payload_frame(model))
+    cases: list[tuple[np.ndarray, np.ndarray, np.ndarray | float | None]] = [
+        (tokens, proprio, payloads),
+        (tokens, proprio, None),
+    ]
+    cases += [(tokens[i], proprio[i], float(payloads[i])) for i in range(min(samples, 4))]
+    diffs: list[float] = []
+    for t, p, m in cases:
+        want = predictor.predict(t, p, payload_kg=m)
+        got = head.predict(t, p, payload_kg=m)
+        diffs += [float(np.abs(g - w).max()) for g, w in zip(got, want, strict=True)]
+        kg_want, kg_got = predictor.payload_estimate_kg, head.payload_estimate_kg
+        if (kg_want is None) != (kg_got is None):
+            return math.inf  # one reports an estimate, the other not: not the same head
+        if kg_want is not None and kg_got is not None:
+            diffs.append(abs(kg_want - kg_got))
+    return float(np.max(diffs))  # NaN stays NaN (fails every ``<=`` check), unlike max()
 
 
 def _resize_matrices(in_h: int, in_w: int, size: int) -> tuple[Any, Any]:
@@ -293,15 +377,7 @@ def export_bundle(
     spec, data = predictor.spec, predictor.data
     side = int(OnlineSensors(data.preset).image_size)
     backbone = backbone_from_config(spec.backbone, device="cpu")
-    model = predictor.head.model
-    has_payload = data.payload_estimator is not None
-    frame = None
-    if has_payload:
-        frame = PayloadFrame(
-            bias=float(model.payload_bias.reshape(-1)[0]),
-            w_lin=[float(v) for v in model.payload_w_lin.reshape(-1)],
-            w_abs=[float(v) for v in model.payload_w_abs.reshape(-1)],
-        )
+    frame = payload_frame(predictor.head.model) if data.payload_estimator is not None else None
     settings = spec.backbone.model_dump(mode="json")
     settings["key"] = backbone.key
     config = BundleConfig(
@@ -329,16 +405,7 @@ def export_bundle(
     try:
         image = torch.zeros(2, side, side, 3, dtype=torch.uint8)
         export_graph(_backbone_graph(backbone, side), (image,), tmp / BACKBONE_FILE, ["image"], ["tokens"])
-        tokens = torch.zeros(2, data.n_tokens, data.token_dim)
-        proprio = torch.zeros(2, len(data.proprio_features))
-        payload = torch.zeros(2)
-        export_graph(
-            _head_graph(predictor.head, has_payload),
-            (tokens, proprio, payload),
-            tmp / HEAD_FILE,
-            [*HEAD_INPUTS, "payload_kg"],
-            HEAD_OUTPUTS,
-        )
+        export_head_graph(predictor, tmp / HEAD_FILE)
         (tmp / CONFIG_FILE).write_text(config.model_dump_json(indent=2), encoding="utf-8")
         report = _parity(predictor, backbone, tmp, config, frames, seed, Path(bag) if bag else None)
         (tmp / PARITY_FILE).write_text(json.dumps(report, indent=2), encoding="utf-8")

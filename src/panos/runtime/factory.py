@@ -7,7 +7,9 @@ window, and the run's fall odometer and price of a fall where it has them.
 
 - :func:`make_model_controller` (``sim run --controller model:RUN_DIR``, ``panos run RUN_DIR``):
   ``SpeedPredictor`` tokens, and a head that is the run's ONNX export when it can be (exported into
-  the run on first use, :mod:`panos.runtime.export`), else torch; the run's hazard
+  the run on first use, :mod:`panos.runtime.export`: ``model.onnx``, or ``head_payload.onnx`` with
+  the payload input for a run with a payload estimator), else torch; the controller's summary names
+  the head that ran (``head``) and why the export was not used (``head_fallback``); the run's hazard
   (:mod:`panos.hazard.online`) gives the fall odometer.
 - :func:`make_bundle_controller` (``panos run BUNDLE_DIR``): the bundle's two graphs
   (:mod:`panos.runtime.bundle`); a bundle carries no hazard model, so no fall odometer.
@@ -26,6 +28,14 @@ from panos.runtime.regulator import Regulator, RegulatorConfig, regulator_config
 
 if TYPE_CHECKING:
     from panos.hazard.online import FallOdometer
+    from panos.model.predictor import SpeedPredictor
+    from panos.runtime.onnx_head import OnnxHead
+
+#: The ``auto`` head of a run with a payload estimator (tokens, proprio, payload_kg): the bundle's
+#: head graph, cached beside ``model.onnx`` (the head alone, which has no payload input).
+PAYLOAD_HEAD_FILE = "head_payload.onnx"
+#: The largest |torch − onnxruntime| difference the ``auto`` head accepts.
+PARITY_TOLERANCE = 1e-4
 
 
 def check_features(proprio_features: Sequence[str], preset: str) -> None:
@@ -53,6 +63,8 @@ def wire_controller(
     payload_tracker: PayloadWindow | None = None,
     fall_odometer: FallOdometer | None = None,
     fall_cost_s: float | None = None,
+    head_backend: str | None = None,
+    head_fallback: str | None = None,
 ) -> ModelController:
     """The :class:`ModelController` of an encoder and a head on the live sensors of ``preset``."""
     from panos.data.online import OnlineSensors
@@ -69,33 +81,50 @@ def wire_controller(
         payload_tracker=payload_tracker,
         fall_odometer=fall_odometer,
         fall_cost_s=fall_cost_s,
+        head_backend=head_backend,
+        head_fallback=head_fallback,
     )
 
 
-def _auto_onnx_head(run_dir: Path, onnx_path: str | Path | None) -> Head | None:
-    """The run's ONNX head (onnxruntime, 1 thread), exported on first use; None if that fails.
+def _auto_onnx_head(
+    run_dir: Path, onnx_path: str | Path | None, predictor: SpeedPredictor
+) -> tuple[OnnxHead | None, str | None]:
+    """The run's ONNX head (onnxruntime, 1 thread), exported on first use, or why there is none.
 
-    The export is cached as ``RUN_DIR/model.onnx`` (what ``panos export`` writes) when the run
-    directory is writable and the file is older than the weights or missing; the export checks
-    parity with torch, so the ONNX head computes what the torch head does.
+    A run without a payload estimator gets the head alone, cached as ``RUN_DIR/model.onnx`` (what
+    ``panos export`` writes); a run with one gets the head with its payload input, cached as
+    ``RUN_DIR/head_payload.onnx``, so that it is fed the windowed estimate and reports the estimate it
+    used as ``SpeedPredictor.predict`` does. The file is (re-)exported when the run directory is
+    writable and it is missing or older than the weights; the export checks parity with torch on
+    random inputs (max |difference| ≤ :data:`PARITY_TOLERANCE`), so the ONNX head computes what the
+    torch head does.
+
+    Returns:
+        (the head, None), or (None, the reason) when the torch head has to run instead.
     """
     from panos.runtime.onnx_head import OnnxHead
 
-    path = Path(onnx_path) if onnx_path else run_dir / "model.onnx"
+    payload = predictor.has_payload_estimator
+    path = Path(onnx_path) if onnx_path else run_dir / (PAYLOAD_HEAD_FILE if payload else "model.onnx")
     weights = run_dir / "model.safetensors"
     try:
-        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
-            from panos.runtime.export import export_onnx
+        from panos.runtime.export import export_onnx, export_payload_head, payload_frame
 
+        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
             # A per-process name: parallel evaluation workers may export the same run at once.
             mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
-            if not export_onnx(run_dir, mine) <= 1e-4:
+            diff = (export_payload_head if payload else export_onnx)(run_dir, mine)
+            if not diff <= PARITY_TOLERANCE:  # NaN fails too
                 mine.unlink(missing_ok=True)
-                return None
+                return None, f"{path.name}: parity with torch {diff:.2g} > {PARITY_TOLERANCE:g}"
             os.replace(mine, path)
-        return OnnxHead(path)
-    except Exception:  # no onnx exporter or a read-only run: the torch head does the same work
-        return None
+        head = OnnxHead(path, payload_frame=payload_frame(predictor.head.model) if payload else None)
+        if payload and not head.takes_payload:
+            # e.g. an ``onnx_path`` naming the head alone: it would estimate the payload per frame
+            return None, f"{path.name}: no payload_kg input, and the run has a payload estimator"
+        return head, None
+    except Exception as exc:  # no onnx exporter or a read-only run: the torch head does the same work
+        return None, f"{path.name}: {type(exc).__name__}: {exc}"
 
 
 def make_model_controller(
@@ -115,10 +144,12 @@ def make_model_controller(
     Args:
         run_dir: a trained run directory (``config.json`` + ``model.safetensors``).
         caution: regulator caution in [0, 1] (None: the regulator's default, 0.25).
-        head: ``auto`` (the ONNX head, exported into the run on first use, falling back to torch),
-            ``torch`` (the run's weights through ``SpeedPredictor``) or ``onnx`` (an exported head
-            run with onnxruntime; the backbone still comes from the run).
-        onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``).
+        head: ``auto`` (the ONNX head, exported into the run on first use, falling back to torch:
+            :func:`_auto_onnx_head`), ``torch`` (the run's weights through ``SpeedPredictor``) or
+            ``onnx`` (an exported head run with onnxruntime, never exported here; the backbone
+            still comes from the run).
+        onnx_path: the ONNX file (default ``RUN_DIR/model.onnx``; for a run with a payload
+            estimator ``RUN_DIR/head_payload.onnx``, under ``onnx`` only when it exists).
         async_encode: encode frames on a worker thread (robots).
         device: torch device of backbone and head.
         freeze_payload_after_s: hold the payload estimate at its value after this many seconds of
@@ -138,19 +169,26 @@ def make_model_controller(
     preset = predictor.preset
     check_features(predictor.proprio_features, preset)  # before anything (the ONNX export) is written
     run_head: Head = predictor
-    # The exported graph takes (tokens, proprio) only: a payload-aware head would estimate the payload
-    # from one instantaneous proprio vector there instead of the 1-s window it is fed here (and the
-    # run's payload estimate would not be reported), so "auto" keeps a run with a payload estimator on
-    # torch; ``head="onnx"`` still forces the graph.
+    fallback: str | None = None
     if head == "auto":
-        if not predictor.has_payload_estimator:
-            run_head = _auto_onnx_head(Path(run_dir), onnx_path) or predictor
+        onnx_head, fallback = _auto_onnx_head(Path(run_dir), onnx_path, predictor)
+        run_head = onnx_head or predictor
     elif head == "onnx":
+        from panos.runtime.export import payload_frame
         from panos.runtime.onnx_head import OnnxHead
 
-        run_head = OnnxHead(onnx_path or Path(run_dir) / "model.onnx")
+        path = Path(onnx_path) if onnx_path else Path(run_dir) / "model.onnx"
+        frame = None
+        if predictor.has_payload_estimator:
+            frame = payload_frame(predictor.head.model)
+            # the graph with the payload input when "auto" has written it; else the head alone, which
+            # estimates the payload per frame inside (and reports no estimate)
+            if not onnx_path and (Path(run_dir) / PAYLOAD_HEAD_FILE).is_file():
+                path = Path(run_dir) / PAYLOAD_HEAD_FILE
+        run_head = OnnxHead(path, payload_frame=frame)
     elif head != "torch":
         raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
+    backend = "torch" if run_head is predictor else "onnx"
     run_hazard = RunHazard.from_run(run_dir, fall_cost_s=fall_cost_s)
     if fall_cost_s is not None:
         if run_hazard is None:
@@ -178,6 +216,8 @@ def make_model_controller(
         payload_tracker=tracker,
         fall_odometer=None if run_hazard is None else FallOdometer(run_hazard),
         fall_cost_s=run_fall_cost(run_dir) if fall_cost_s is None else float(fall_cost_s),
+        head_backend=backend,
+        head_fallback=fallback,
     )
 
 
@@ -213,4 +253,5 @@ def make_bundle_controller(
         async_encode=async_encode,
         payload_tracker=bundle.payload_tracker(),
         fall_cost_s=bundle.config.fall_price_s,
+        head_backend="onnx",
     )

@@ -23,8 +23,10 @@ class Head(Protocol):
     estimate.
     """
 
-    payload_estimate_kg: float | None
-    """The payload estimate (kg) behind its latest ``predict`` (None: it has none)."""
+    @property
+    def payload_estimate_kg(self) -> float | None:
+        """The payload estimate (kg) behind its latest ``predict`` (None: it has none); only read,
+        so a plain attribute or a property (the bundle's, the priced rule's) will do."""
 
     def predict(self, tokens: np.ndarray, proprio: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
