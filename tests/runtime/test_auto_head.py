@@ -92,7 +92,7 @@ def test_a_stale_payload_head_is_exported_again_and_a_fresh_one_is_reused(
     assert path.stat().st_mtime_ns == stamp
 
 
-@pytest.mark.parametrize("failure", ["parity", "nan", "export"])
+@pytest.mark.parametrize("failure", ["parity", "nan", "export", "parity raises"])
 def test_the_auto_head_falls_back_to_torch_and_says_why(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, failure: str
 ) -> None:
@@ -105,6 +105,12 @@ def test_the_auto_head_falls_back_to_torch_and_says_why(
             raise RuntimeError("no exporter here")
 
         monkeypatch.setattr(export, "export_graph", broken)
+    elif failure == "parity raises":
+
+        def unreadable(*args: object, **kwargs: object) -> float:
+            raise RuntimeError("the written graph does not load")
+
+        monkeypatch.setattr(export, "payload_head_parity", unreadable)
     else:
         diff = 1e-3 if failure == "parity" else math.nan
         monkeypatch.setattr(export, "payload_head_parity", lambda *args, **kwargs: diff)
@@ -113,7 +119,7 @@ def test_the_auto_head_falls_back_to_torch_and_says_why(
     summary = ctrl.summary()
     assert summary["head"] == "torch"
     assert PAYLOAD_HEAD_FILE in summary["head_fallback"]
-    assert ("RuntimeError" if failure == "export" else "parity") in summary["head_fallback"]
+    assert ("parity" if failure in ("parity", "nan") else "RuntimeError") in summary["head_fallback"]
     assert not _leftovers(run)  # nothing half-made is left for the next run to load
 
 
@@ -133,3 +139,8 @@ def test_the_onnx_head_of_a_payload_run_uses_the_payload_graph_once_written(tmp_
     ctrl = make_model_controller(run, head="onnx")
     assert isinstance(ctrl.head, OnnxHead) and ctrl.head.path == run / PAYLOAD_HEAD_FILE
     assert ctrl.head.takes_payload and ctrl.summary()["head"] == "onnx"
+    # a payload graph older than the weights is not taken: the head alone runs until "auto" redoes it
+    old = (run / "model.safetensors").stat().st_mtime - 60
+    os.utime(run / PAYLOAD_HEAD_FILE, (old, old))
+    stale = make_model_controller(run, head="onnx").head
+    assert isinstance(stale, OnnxHead) and stale.path == run / "model.onnx"

@@ -86,6 +86,11 @@ def wire_controller(
     )
 
 
+def _fresh(graph: Path, weights: Path) -> bool:
+    """An exported graph exists and is not older than the run's weights."""
+    return graph.is_file() and not (weights.is_file() and graph.stat().st_mtime < weights.stat().st_mtime)
+
+
 def _auto_onnx_head(
     run_dir: Path, onnx_path: str | Path | None, predictor: SpeedPredictor
 ) -> tuple[OnnxHead | None, str | None]:
@@ -110,14 +115,16 @@ def _auto_onnx_head(
     try:
         from panos.runtime.export import export_onnx, export_payload_head, payload_frame
 
-        if not path.is_file() or (weights.is_file() and path.stat().st_mtime < weights.stat().st_mtime):
+        if not _fresh(path, weights):
             # A per-process name: parallel evaluation workers may export the same run at once.
             mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
-            diff = (export_payload_head if payload else export_onnx)(run_dir, mine)
-            if not diff <= PARITY_TOLERANCE:  # NaN fails too
+            try:
+                diff = (export_payload_head if payload else export_onnx)(run_dir, mine)
+                if not diff <= PARITY_TOLERANCE:  # NaN fails too
+                    return None, f"{path.name}: parity with torch {diff:.2g} > {PARITY_TOLERANCE:g}"
+                os.replace(mine, path)
+            finally:  # a failed export or parity check leaves nothing behind (a no-op once replaced)
                 mine.unlink(missing_ok=True)
-                return None, f"{path.name}: parity with torch {diff:.2g} > {PARITY_TOLERANCE:g}"
-            os.replace(mine, path)
         head = OnnxHead(path, payload_frame=payload_frame(predictor.head.model) if payload else None)
         if payload and not head.takes_payload:
             # e.g. an ``onnx_path`` naming the head alone: it would estimate the payload per frame
@@ -183,8 +190,9 @@ def make_model_controller(
             frame = payload_frame(predictor.head.model)
             # the graph with the payload input when "auto" has written it; else the head alone, which
             # estimates the payload per frame inside (and reports no estimate)
-            if not onnx_path and (Path(run_dir) / PAYLOAD_HEAD_FILE).is_file():
-                path = Path(run_dir) / PAYLOAD_HEAD_FILE
+            payload_graph = Path(run_dir) / PAYLOAD_HEAD_FILE
+            if not onnx_path and _fresh(payload_graph, Path(run_dir) / "model.safetensors"):
+                path = payload_graph
         run_head = OnnxHead(path, payload_frame=frame)
     elif head != "torch":
         raise ValueError(f"head must be 'auto', 'torch' or 'onnx', got {head!r}")
