@@ -2,7 +2,9 @@
 physics step, paired seed by seed with a finished full benchmark's 400-Hz calibration runs (#24).
 
     python -m benchmarks.physics_rate --benchmark /work/cache/full --out /work/cache/hz200 \\
-        --seeds 24 [--jobs 2] [--write benchmarks/results/physics_rate.md]
+        --seeds 24 [--jobs 2] [--write TABLE.md]
+
+``--write`` writes the table alone (``benchmarks/results/physics_rate.md`` quotes it under its verdict).
 
 The coarse robot: ``WorldConfig.timestep_s`` 5 ms, 4 physics steps per 50-Hz control tick, the
 accelerometers read every step (200 Hz, as before), the PD loop at the physics rate, and the torque
@@ -37,11 +39,14 @@ COARSE_SUBSTEPS = 4
 
 
 def _coarse_robot() -> None:
-    """Make every Go2 built in this process step at 200 Hz (module docstring)."""
+    """Make every Go2 built in this process step at 200 Hz (module docstring); the pool's
+    initializer, so each worker patches once."""
     import panos.sim.robot as robot
+    from panos.sim.world import WorldConfig
 
     fine = robot.ActuatorConfig()
-    fine_alpha = 0.0025 / (fine.torque_lag_s + 0.0025)
+    fine_step = WorldConfig().timestep_s
+    fine_alpha = fine_step / (fine.torque_lag_s + fine_step)
     build = robot.Go2.__init__
 
     def coarse(self: Any, world: Any, actuator: Any = None, policy: Any = None) -> None:
@@ -59,7 +64,6 @@ def _run(job: tuple[float, float, int, str]) -> dict[str, Any]:
     path = Path(out) / "metrics.json"
     if path.is_file():
         return dict(json.loads(path.read_text()))
-    _coarse_robot()
     from panos.sim.runner import run_course
     from panos.sim.world import WorldConfig
 
@@ -91,7 +95,7 @@ def compare(benchmark: Path, out: Path, seeds: list[int]) -> list[str]:
     """The report's lines: per cell falls at both rates, paired times and jerk; pooled McNemar."""
     lines = [
         "| payload | speed | falls 400 Hz [95 %] | falls 200 Hz | inside "
-        "| time 200 − 400 Hz (both finished) | jerk 200 / 400 Hz |",
+        "| time 200 − 400 Hz ± 1.96 s.e. (pairs, both finished) | jerk 200 / 400 Hz |",
         "|---|---|---|---|---|---|---|",
     ]
     inside = cells = only_fine = only_coarse = both = 0
@@ -124,10 +128,11 @@ def compare(benchmark: Path, out: Path, seeds: list[int]) -> list[str]:
             ok = lo <= k_coarse / n <= hi
             cells += 1
             inside += ok
+            # a normal ±1.96 s.e. is too narrow on a handful of pairs: none is given below 8
             t = (
                 f"{np.mean(dt):+.2f} s ± {1.96 * np.std(dt, ddof=1) / math.sqrt(len(dt)):.2f} ({len(dt)})"
-                if len(dt) > 1
-                else "—"
+                if len(dt) >= 8
+                else (f"{np.mean(dt):+.2f} s ({len(dt)})" if dt else "—")
             )
             j = f"{np.mean(jerk):.3f}" if jerk else "—"
             lines.append(
@@ -162,7 +167,7 @@ def main() -> None:
         for v in SPEEDS
         for kg in PAYLOADS
     ]
-    with ProcessPoolExecutor(args.jobs) as pool:
+    with ProcessPoolExecutor(args.jobs, initializer=_coarse_robot) as pool:
         for i, _ in enumerate(pool.map(_run, jobs), 1):
             if i % 21 == 0:
                 print(f"{i}/{len(jobs)} runs", flush=True)
