@@ -185,13 +185,18 @@ def course_fall_probability(
 
     total = 0.0
     for patch in get_course(course).patches:
-        weights = mix.get(patch.terrain)
-        if weights is None:
+        if patch.terrain not in mix:
             return math.nan
-        k = np.arange(len(weights))
-        lam = hazard.model.hazard(k, np.full(len(k), speed_mps), np.full(len(k), payload_kg))
-        total += patch.length_m * float(weights @ lam)
+        total += patch.length_m * terrain_hazard(hazard, mix[patch.terrain], speed_mps, payload_kg)
     return -math.expm1(-total)
+
+
+def terrain_hazard(hazard: RunHazard, weights: np.ndarray, speed_mps: float, payload_kg: float) -> float:
+    """The predicted falls per metre on a terrain whose metres fall in the hazard's visual contexts
+    with ``weights`` (its row of :func:`terrain_mix`), at a constant speed and payload."""
+    k = np.arange(len(weights))
+    lam = hazard.model.hazard(k, np.full(len(k), speed_mps), np.full(len(k), payload_kg))
+    return float(weights @ lam)
 
 
 def sweep_calibration(root: Path, records: Sequence[RunRecord]) -> list[SweepCell]:
