@@ -57,6 +57,9 @@ def table(benchmark: Path, method: str, course: str = "mixed") -> list[str]:
         "|---|---|" + "---|" * len(TERRAINS),
     ]
     inside = total = high = 0
+    expected = dict.fromkeys(TERRAINS, 0.0)
+    measured = dict.fromkeys(TERRAINS, 0)
+    crossed = dict.fromkeys(TERRAINS, 0)
     for kg in payloads:
         for v in speeds:
             cells = []
@@ -67,6 +70,9 @@ def table(benchmark: Path, method: str, course: str = "mixed") -> list[str]:
                     continue
                 pred = -math.expm1(-length[t] * terrain_hazard(hazard, mix[t], v, kg))
                 lo, hi = cell.ci95
+                expected[t] += pred * cell.crossings
+                measured[t] += cell.falls
+                crossed[t] += cell.crossings
                 total += 1
                 inside += lo <= pred <= hi
                 high += pred > hi
@@ -76,6 +82,15 @@ def table(benchmark: Path, method: str, course: str = "mixed") -> list[str]:
                 )
             lines.append(f"| {kg:g} kg | {v:g} | " + " | ".join(cells) + " |")
     lines += ["", f"{inside} of {total} cells inside, {high} above, {total - inside - high} below.", ""]
+    # one cell's interval is wide; over every cell a terrain's hazard too high or too low shows
+    lines += [
+        "| terrain | sweep crossings | falls the model expects | falls measured | expected / measured |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for t in TERRAINS:
+        ratio = f"{expected[t] / measured[t]:.2f}" if measured[t] else "—"
+        lines.append(f"| {t} | {crossed[t]} | {expected[t]:.1f} | {measured[t]} | {ratio} |")
+    lines.append("")
     return lines
 
 
