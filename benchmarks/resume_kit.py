@@ -22,7 +22,8 @@ import tarfile
 from collections.abc import Iterator
 from pathlib import Path
 
-#: Files a trained model keeps in the kit (``model.onnx`` is exported again on first use).
+#: Files a trained model keeps in the kit (``model.onnx`` and ``head_payload.onnx`` are exported
+#: again on first use).
 MODEL_FILES = ("config.json", "model.safetensors", "hazard.json", "report.json", "terrain_mix.json")
 #: Files a finished run keeps.
 RUN_FILES = ("metrics.json", "profile.json", "controller.json")
