@@ -97,26 +97,31 @@ def export_onnx(run_dir: str | Path, out_path: str | Path, opset: int = 17, samp
     tokens = torch.zeros(2, data.n_tokens, data.token_dim)
     proprio = torch.zeros(2, len(data.proprio_features))
     export_graph(head, (tokens, proprio), out_path, HEAD_INPUTS, HEAD_OUTPUTS, opset)
-    return head_parity(head, out_path, data.n_tokens, data.token_dim, len(data.proprio_features), samples)
+    return head_parity(head, out_path, data.n_tokens, data.token_dim, samples)
 
 
-def head_parity(
-    head: Any, onnx_path: str | Path, n_tokens: int, token_dim: int, proprio_dim: int, samples: int = 16
-) -> float:
+def head_parity(head: Any, onnx_path: str | Path, n_tokens: int, token_dim: int, samples: int = 16) -> float:
     """Max absolute difference of both outputs between the torch head and :class:`OnnxHead` on
     random inputs around the head's normalisation."""
     import torch
 
-    rng = np.random.default_rng(0)
-    model = head.model
-    mean, std = model.token_mean.numpy(), model.token_std.numpy()
-    pmean, pstd = model.proprio_mean.numpy(), model.proprio_std.numpy()
-    tokens = (mean + std * rng.normal(size=(samples, n_tokens, token_dim))).astype(np.float32)
-    proprio = (pmean + pstd * rng.normal(size=(samples, proprio_dim))).astype(np.float32)
+    tokens, proprio = _random_inputs(head.model, n_tokens, token_dim, samples, np.random.default_rng(0))
     got = OnnxHead(onnx_path).predict(tokens, proprio)
     with torch.no_grad():
         want = head(torch.from_numpy(tokens), torch.from_numpy(proprio))
     return float(max(np.abs(g - w.numpy().reshape(-1)).max() for g, w in zip(got, want, strict=True)))
+
+
+def _random_inputs(
+    model: Any, n_tokens: int, token_dim: int, samples: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """float32 tokens (samples, n_tokens, token_dim) and raw proprio (samples, d_P) drawn around a
+    head's normalisation (the parity checks' inputs)."""
+    mean, std = model.token_mean.numpy(), model.token_std.numpy()
+    pmean, pstd = model.proprio_mean.numpy(), model.proprio_std.numpy()
+    tokens = (mean + std * rng.normal(size=(samples, n_tokens, token_dim))).astype(np.float32)
+    proprio = (pmean + pstd * rng.normal(size=(samples, len(pmean)))).astype(np.float32)
+    return tokens, proprio
 
 
 def payload_frame(model: Any) -> PayloadFrame | None:
@@ -151,14 +156,10 @@ def export_head_graph(predictor: Any, out_path: str | Path, opset: int = 17) -> 
     )
 
 
-def export_payload_head(
-    run_dir: str | Path, out_path: str | Path, opset: int = 17, samples: int = 16
-) -> float:
-    """Write the run's head with its payload input (:func:`export_head_graph`) and return the max
-    |torch − onnxruntime| difference of :func:`payload_head_parity`."""
-    from panos.model.predictor import SpeedPredictor
-
-    predictor = SpeedPredictor.from_run(run_dir)
+def export_payload_head(predictor: Any, out_path: str | Path, opset: int = 17, samples: int = 16) -> float:
+    """Write a loaded run's (``SpeedPredictor``) head with its payload input
+    (:func:`export_head_graph`) and return the max |torch − onnxruntime| difference of
+    :func:`payload_head_parity`."""
     export_head_graph(predictor, out_path, opset)
     return payload_head_parity(predictor, out_path, samples)
 
@@ -174,10 +175,7 @@ def payload_head_parity(predictor: Any, onnx_path: str | Path, samples: int = 16
     rng = np.random.default_rng(0)
     model = predictor.head.model
     n_tokens, token_dim = predictor.token_shape
-    mean, std = model.token_mean.numpy(), model.token_std.numpy()
-    pmean, pstd = model.proprio_mean.numpy(), model.proprio_std.numpy()
-    tokens = (mean + std * rng.normal(size=(samples, n_tokens, token_dim))).astype(np.float32)
-    proprio = (pmean + pstd * rng.normal(size=(samples, len(pmean)))).astype(np.float32)
+    tokens, proprio = _random_inputs(model, n_tokens, token_dim, samples, rng)
     # loads around those trained on, beyond them too (the estimate extrapolates)
     top = max([*predictor.trained_payloads_kg, 5.0])
     payloads = rng.uniform(-0.5 * top, 2.0 * top, samples).astype(np.float32)

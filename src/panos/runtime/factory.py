@@ -119,7 +119,8 @@ def _auto_onnx_head(
             # A per-process name: parallel evaluation workers may export the same run at once.
             mine = path.with_name(f".{path.stem}.{os.getpid()}.onnx")
             try:
-                diff = (export_payload_head if payload else export_onnx)(run_dir, mine)
+                # the loaded predictor is the export's source: its weights are not read twice
+                diff = export_payload_head(predictor, mine) if payload else export_onnx(run_dir, mine)
                 if not diff <= PARITY_TOLERANCE:  # NaN fails too
                     return None, f"{path.name}: parity with torch {diff:.2g} > {PARITY_TOLERANCE:g}"
                 os.replace(mine, path)
